@@ -1,0 +1,4 @@
+import os
+
+# Headless plotting everywhere.
+os.environ.setdefault("MPLBACKEND", "Agg")

@@ -1,0 +1,28 @@
+import math
+
+import pytest
+import torch
+
+from vmtorch.utils import CheckpointError, load_checkpoint, save_checkpoint, write_metrics
+
+
+def test_checkpoint_round_trip_and_kind_check(tmp_path):
+    sd = {"w": torch.randn(3, 2)}
+    p = save_checkpoint(tmp_path / "a.pt", "seds", sd, config={"k": 3}, version=2)
+    ck = load_checkpoint(p, kind="seds", version=2)
+    assert torch.equal(ck["state_dict"]["w"], sd["w"])
+    assert ck["config"] == {"k": 3}
+    with pytest.raises(CheckpointError, match="expected 'gmm'"):
+        load_checkpoint(p, kind="gmm")
+    with pytest.raises(CheckpointError, match="expected version 1"):
+        load_checkpoint(p, kind="seds", version=1)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_metrics_reject_nan_and_bad_keys(tmp_path):
+    write_metrics(tmp_path, {"error_m_median": 0.1})
+    with pytest.raises(ValueError, match="not finite"):
+        write_metrics(tmp_path, {"error_m_median": math.nan})
+    with pytest.raises(ValueError, match="snake_case"):
+        write_metrics(tmp_path, {"ErrorM": 1.0})
