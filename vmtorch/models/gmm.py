@@ -611,7 +611,8 @@ class GaussianMixture(nn.Module):
             models[k] = gm
             row = {"k": k, "train_log_likelihood": float(gm.fit_log_likelihood_)}
             if criterion == "bic":
-                row["bic"] = float(gm.bic(X))
+                with torch.no_grad():
+                    row["bic"] = float(gm.bic(X))
             else:
                 scores = []
                 for f, test_idx in enumerate(folds):
@@ -620,7 +621,8 @@ class GaussianMixture(nn.Module):
                     if int(mask.sum()) < k:
                         raise ValueError(f"fold {f} leaves fewer training samples than components ({k})")
                     gf = cls(k, D, dtype=X.dtype, **ctor).to(X.device).fit(X[mask], seed=seed + f, **fit_kwargs)
-                    scores.append(float(gf.log_prob(X[test_idx]).mean()))
+                    with torch.no_grad():
+                        scores.append(float(gf.log_prob(X[test_idx]).mean()))
                 row["cv_log_likelihood"] = sum(scores) / len(scores)
             table.append(row)
         if criterion == "bic":
