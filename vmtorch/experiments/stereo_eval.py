@@ -1,0 +1,253 @@
+"""Stereo-vision accuracy over random object placements (issue 2, section 3; thesis Sec. 3.2.4).
+
+Protocol (seeded, ``cfg.seed``):
+
+1. Draw object positions uniformly in a box in front of the robot (``workspace_box_m``, root frame) and keep
+   those at ``distance_range_m`` (default 0.2-0.5 m) from the midpoint of the two eyes and above the table.
+2. Point the head at the object with a random gaze offset: the fixation point is the object position moved
+   perpendicular to the line of sight by ``dist * tan(ecc)``, ``ecc ~ U(0, max_eccentricity_deg)``, and the head
+   joints come from the fixation helper (``vmtorch.sim.fixation``; within the joint limits). So the object lands
+   anywhere from the fovea to the periphery of both images, as during a saccade.
+3. Keep the placement only if the object (its whole disc plus ``margin_px``) is inside both images, by exact
+   projection with the robot's camera poses.
+4. Move the object there, render both eyes, segment the object in each image, triangulate the two centroids
+   with the camera poses, and compare with the true centre.
+
+Timings: ``stereo_vision_ms`` is segmenting both images plus triangulating (what the control loop pays per
+cycle; the thesis budget is ~10 ms for both cameras); rendering is timed separately (``render_ms``, per eye).
+A placement where the object is not found in one image counts against ``detection_rate`` and is left out of the
+error statistics (the count is in the metrics: nothing is dropped silently).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import pybullet as p
+import torch
+from tqdm import tqdm
+
+from vmtorch.vision.segmentation import Blob, ColorSpec
+from vmtorch.vision.stereo import DegenerateStereoError, triangulate
+
+__all__ = ["Placement", "StereoEvalResult", "sample_placements", "evaluate_stereo", "stereo_metrics"]
+
+
+@dataclass
+class Placement:
+    """One object placement and the head configuration looking at it."""
+
+    point_root: np.ndarray  # (3,) object centre, root frame [m]
+    q_head: np.ndarray  # (6,) head joints [rad]
+    eccentricity_rad: float  # angle between the gaze direction and the object, seen from the eyes' midpoint
+    distance_m: float  # distance of the object from the midpoint of the eyes
+
+
+@dataclass
+class StereoEvalResult:
+    """Per-placement outcome of :func:`evaluate_stereo` (arrays over placements)."""
+
+    placements: list[Placement]
+    found: np.ndarray  # (N,) bool, blob found in both images and triangulation well posed
+    point_est: np.ndarray  # (N, 3) estimates, NaN where not found
+    error_m: np.ndarray  # (N,) Euclidean 3D error, NaN where not found
+    pixel_error_px: np.ndarray  # (N, 2) centroid vs exact projection of the centre (left, right), NaN if missing
+    reprojection_error_px: np.ndarray  # (N,)
+    stereo_ms: np.ndarray  # (N,) segment both + triangulate
+    render_ms: np.ndarray  # (N, 2) render of each eye
+    images: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # first few (left, right) renders
+    blobs: list[tuple[Blob, Blob]] = field(default_factory=list)
+
+
+def _interval(cfg: Mapping[str, Any], key: str) -> tuple[float, float]:
+    lo, hi = (float(v) for v in cfg[key])
+    if not lo < hi:
+        raise ValueError(f"{key} must be an increasing pair, got {[lo, hi]}")
+    return lo, hi
+
+
+def sample_placements(
+    n: int,
+    cfg: Mapping[str, Any],
+    rng: np.random.Generator,
+    eye_poses: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    fixate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    intrinsics: Sequence[Any],
+    object_radius_m: float,
+    eye_midpoint: np.ndarray,
+    table_top_z_m: float | None = None,
+) -> tuple[list[Placement], dict[str, int]]:
+    """Draw ``n`` placements visible in both eyes (see the module docstring).
+
+    Args:
+        n: number of placements wanted.
+        cfg: ``workspace_box_m`` ({x, y, z}: [lo, hi]), ``distance_range_m``, ``max_eccentricity_deg``,
+            ``margin_px``, ``max_draws``.
+        rng: seeded generator.
+        eye_poses: ``q_head (6,) -> (T_left, T_right)`` camera poses (4, 4) for that head configuration.
+        fixate: batched fixation ``points (B, 3) -> (q_head (B, 6), success (B,))``.
+        intrinsics: ``(left, right)`` ``CameraIntrinsics``.
+        object_radius_m: radius of the (spherical) object, for the visibility margin and the table clearance.
+        eye_midpoint: ``(3,)`` midpoint of the eyes (distances are measured from there).
+        table_top_z_m: objects must clear this height (None: no table).
+    Returns:
+        the placements and counters of the rejections (``draws``, ``rejected_distance``, ``rejected_fixation``,
+        ``rejected_visibility``).
+    Raises:
+        RuntimeError: fewer than ``n`` placements after ``max_draws`` candidate draws (the box, distances and
+            head limits are inconsistent).
+    """
+    box = cfg["workspace_box_m"]
+    lo = np.array([_interval(box, k)[0] for k in "xyz"])
+    hi = np.array([_interval(box, k)[1] for k in "xyz"])
+    d_lo, d_hi = _interval(cfg, "distance_range_m")
+    max_ecc = np.radians(float(cfg["max_eccentricity_deg"]))
+    margin_px = float(cfg.get("margin_px", 2.0))
+    max_draws = int(cfg.get("max_draws", 50 * n + 200))
+    counts = {"draws": 0, "rejected_distance": 0, "rejected_fixation": 0, "rejected_visibility": 0}
+    out: list[Placement] = []
+    batch = max(16, 2 * n)
+    while len(out) < n:
+        if counts["draws"] >= max_draws:
+            raise RuntimeError(
+                f"only {len(out)} of {n} stereo placements after {counts['draws']} draws ({counts}); "
+                "check workspace_box_m, distance_range_m and the head joint limits"
+            )
+        X = rng.uniform(lo, hi, size=(batch, 3))  # (B, 3)
+        counts["draws"] += batch
+        dist = np.linalg.norm(X - eye_midpoint, axis=1)
+        ok = (dist >= d_lo) & (dist <= d_hi)
+        if table_top_z_m is not None:
+            ok &= X[:, 2] >= table_top_z_m + object_radius_m + 0.005
+        counts["rejected_distance"] += int((~ok).sum())
+        X, dist = X[ok], dist[ok]
+        if len(X) == 0:
+            continue
+        # Gaze offset perpendicular to the line of sight: the object ends up at eccentricity ecc.
+        los = (X - eye_midpoint) / dist[:, None]  # (B, 3) unit lines of sight
+        rand = rng.normal(size=X.shape)
+        perp = rand - (rand * los).sum(1, keepdims=True) * los
+        perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+        ecc = rng.uniform(0.0, max_ecc, size=len(X))
+        aim = X + (dist * np.tan(ecc))[:, None] * perp  # (B, 3)
+        q_head, success = fixate(aim)
+        counts["rejected_fixation"] += int((~success).sum())
+        for i in np.flatnonzero(success):
+            T_l, T_r = eye_poses(q_head[i])
+            visible = True
+            for T, intr in ((T_l, intrinsics[0]), (T_r, intrinsics[1])):
+                R, t = T[:3, :3], T[:3, 3]
+                pc = R.T @ (X[i] - t)  # camera frame
+                if pc[2] <= intr.near + object_radius_m:
+                    visible = False
+                    break
+                u = intr.fx * pc[0] / pc[2] + intr.cx
+                v = intr.fy * pc[1] / pc[2] + intr.cy
+                r_px = intr.fx * object_radius_m / pc[2] + margin_px
+                if not (r_px - 0.5 <= u <= intr.width - 0.5 - r_px and r_px - 0.5 <= v <= intr.height - 0.5 - r_px):
+                    visible = False
+                    break
+            if not visible:
+                counts["rejected_visibility"] += 1
+                continue
+            out.append(Placement(X[i].copy(), np.asarray(q_head[i], float).copy(), float(ecc[i]), float(dist[i])))
+            if len(out) == n:
+                break
+    return out, counts
+
+
+def evaluate_stereo(
+    placements: Sequence[Placement],
+    set_head: Callable[[np.ndarray], None],
+    eye_poses: Callable[[], tuple[np.ndarray, np.ndarray]],
+    render: Callable[[str], np.ndarray],
+    place_object: Callable[[np.ndarray], None],
+    segmenter: Any,
+    spec: ColorSpec,
+    intrinsics: Sequence[Any],
+    min_ray_angle_rad: float = 1e-3,
+    keep_images: int = 0,
+    progress: bool = True,
+) -> StereoEvalResult:
+    """Render, segment and triangulate each placement (see the module docstring).
+
+    Args:
+        placements: from :func:`sample_placements`.
+        set_head: ``q_head (6,) -> None`` puts the robot's head there (kinematic reset).
+        eye_poses: ``() -> (T_left, T_right)`` the current camera poses (4, 4) reported by the robot.
+        render: ``side -> (H, W, 3) uint8`` renders one eye.
+        place_object: ``point (3,) -> None`` moves the object's centre there.
+        segmenter: a ``LogPolarSegmenter`` / ``FullImageSegmenter``.
+        spec: colour of the object.
+        intrinsics: ``(left, right)`` ``CameraIntrinsics``.
+        keep_images: keep the renders and blobs of the first ``keep_images`` placements (for plots).
+    """
+    n = len(placements)
+    found = np.zeros(n, bool)
+    est = np.full((n, 3), np.nan)
+    err = np.full(n, np.nan)
+    pix_err = np.full((n, 2), np.nan)
+    reproj = np.full(n, np.nan)
+    stereo_ms = np.full(n, np.nan)
+    render_ms = np.full((n, 2), np.nan)
+    images, blobs = [], []
+    for i, pl in enumerate(tqdm(placements, desc="stereo placements", disable=not progress, leave=False)):
+        set_head(pl.q_head)
+        place_object(pl.point_root)
+        T_l, T_r = eye_poses()
+        imgs = []
+        for k, side in enumerate(("left", "right")):
+            t0 = time.perf_counter()
+            imgs.append(render(side))
+            render_ms[i, k] = 1e3 * (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        b_l = segmenter.segment(imgs[0], spec)
+        b_r = segmenter.segment(imgs[1], spec)
+        ok = b_l.found and b_r.found
+        if ok:
+            try:
+                st = triangulate(b_l.uv, b_r.uv, T_l, T_r, intrinsics[0], intrinsics[1], min_ray_angle_rad)
+            except DegenerateStereoError:
+                ok = False
+        stereo_ms[i] = 1e3 * (time.perf_counter() - t0)
+        for k, (b, T, intr) in enumerate(((b_l, T_l, intrinsics[0]), (b_r, T_r, intrinsics[1]))):
+            if b.found:
+                pc = T[:3, :3].T @ (pl.point_root - T[:3, 3])
+                uv_true = np.array([intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy])
+                pix_err[i, k] = np.linalg.norm(b.uv - uv_true)
+        if ok:
+            found[i] = True
+            est[i] = st.point_root
+            err[i] = np.linalg.norm(st.point_root - pl.point_root)
+            reproj[i] = float(st.reprojection_error_px)
+        if i < keep_images:
+            images.append((imgs[0], imgs[1]))
+            blobs.append((b_l, b_r))
+    return StereoEvalResult(list(placements), found, est, err, pix_err, reproj, stereo_ms, render_ms, images, blobs)
+
+
+def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
+    """Flat metrics (units in the key names) of a :class:`StereoEvalResult`."""
+    n = len(res.found)
+    m: dict[str, float] = {
+        f"{prefix}n_placements": n,
+        f"{prefix}n_detected": int(res.found.sum()),
+        f"{prefix}detection_rate": float(res.found.mean()) if n else 0.0,
+        f"{prefix}stereo_vision_ms_median": float(np.nanmedian(res.stereo_ms)),
+        f"{prefix}render_ms_median": float(np.nanmedian(res.render_ms)),
+    }
+    if res.found.any():
+        e = res.error_m[res.found]
+        m.update(
+            {
+                f"{prefix}triangulation_error_m_median": float(np.median(e)),
+                f"{prefix}triangulation_error_m_p90": float(np.percentile(e, 90)),
+                f"{prefix}triangulation_error_m_max": float(np.max(e)),
+                f"{prefix}centroid_error_px_median": float(np.nanmedian(res.pixel_error_px)),
+                f"{prefix}reprojection_error_px_median": float(np.nanmedian(res.reprojection_error_px)),
+            }
+        )
+    return m
