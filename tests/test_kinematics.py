@@ -158,6 +158,64 @@ def test_head_joint_signs(kin):
     assert T_l[1, 2] > 0.1  # positive torso yaw: towards the robot's right
 
 
+def _dh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1.0]])
+
+
+def ikin_eye(q8: np.ndarray, side: str) -> np.ndarray:
+    """iKin iCubEye v2.x end frame (icub-facts.md table, standard DH, base H0), written here independently."""
+    h = np.pi / 2
+    table = [(0.032, 0, h, 0), (0, -0.0055, h, -h), (0, -0.2233, -h, -h), (0.0095, 0, h, h), (0, 0, -h, -h),
+             (-0.0509, 0.08205, -h, h), (0, 0.034, -h, 0), (0, 0, h, -h)]  # fmt: skip
+    T = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.0]])
+    for i, ((a, d, alpha, offset), qi) in enumerate(zip(table, q8)):
+        T = T @ _dh(a, -d if (i == 6 and side == "left") else d, alpha, qi + offset)
+    return T
+
+
+def test_cameras_match_ikin_eye_chain(kin):
+    """Independent reference for the eye geometry and joint signs: the iKin eye chain. With the neck at zero the
+    URDF eyes are iKin's to numerical precision; with the neck moving they differ by a few mm in position because
+    the URDF neck is the v2.5 mechanics and iKin's table is v2 (orientation still agrees)."""
+    qt, qh, _ = random_joints(30, seed=6)
+    for neck_moves, pos_tol in ((False, 1e-5), (True, 1e-2)):
+        qh_ = qh.copy()
+        if not neck_moves:
+            qh_[:, :3] = 0.0
+        for side in ("left", "right"):
+            T = kin.camera(t64(qt), t64(qh_), side).numpy()
+            for i in range(len(qt)):
+                pan = joints.eye_pans(qh_[i, 4], qh_[i, 5])[0 if side == "left" else 1]
+                T_ref = ikin_eye(np.r_[qt[i], qh_[i, :4], pan], side)
+                assert np.linalg.norm(T[i, :3, 3] - T_ref[:3, 3]) < pos_tol
+                assert rotation_error_deg(T[i, :3, :3], T_ref[:3, :3]) < 1e-3
+
+
+def ikin_right_arm(q10: np.ndarray) -> np.ndarray:
+    """iKin iCubArm right v2.x end frame (torso 3 + arm 7; icub-facts.md table), written here independently."""
+    h, d105 = np.pi / 2, np.radians(105.0)
+    table = [(0.032, 0, h, 0), (0, -0.0055, h, -h), (-0.0233647, -0.1433, h, -d105), (0, -0.10774, h, -h),
+             (0, 0, -h, -h), (-0.015, -0.15228, -h, -d105), (0.015, 0, h, 0), (0, -0.1413, h, -h), (0, 0, h, h),
+             (0.0625, 0.02598, 0, np.pi)]  # fmt: skip
+    T = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1.0]])
+    for (a, d, alpha, offset), qi in zip(table, q10):
+        T = T @ _dh(a, d, alpha, qi + offset)
+    return T
+
+
+def test_palm_orientation_matches_ikin_arm_chain(kin):
+    """The palm frame has the axes of iKin's hand frame (urdf.py) and sits a few cm from its origin: orientation
+    agrees with the independent iKin arm chain at every configuration (pins all 10 joint axes and signs); the
+    position only to a few cm (palm-centre offset plus v2.5 URDF vs. v2 iKin mechanics, about 1 cm)."""
+    qt, _, qa = random_joints(30, seed=7)
+    T = kin.palm(t64(qt), t64(qa)).numpy()
+    for i in range(len(qt)):
+        T_ref = ikin_right_arm(np.r_[qt[i], qa[i]])
+        assert rotation_error_deg(T[i, :3, :3], T_ref[:3, :3]) < 0.01
+        assert np.linalg.norm(T[i, :3, 3] - T_ref[:3, 3]) < 0.05
+
+
 # --------------------------------------------------------------------------------------------- fixation point
 
 

@@ -29,7 +29,7 @@ from vmtorch.sim.camera import CameraIntrinsics
 from vmtorch.sim.camera import project as project_pinhole
 from vmtorch.sim.joints import EYE_PAN_JOINTS, URDF_JOINTS, eye_pans
 
-__all__ = ["ICubKinematics", "TORSO_JOINTS", "NECK_JOINTS", "ARM_JOINTS", "EYE_JOINTS", "LINKS", "SIDES"]
+__all__ = ["ICubKinematics", "fk_throughput", "TORSO_JOINTS", "NECK_JOINTS", "ARM_JOINTS", "EYE_JOINTS", "LINKS", "SIDES"]
 
 # URDF joint names, in the order of the joint groups of docs/conventions.md (from vmtorch.sim.joints).
 TORSO_JOINTS: tuple[str, ...] = tuple(URDF_JOINTS["torso"])
@@ -249,3 +249,29 @@ class ICubKinematics(nn.Module):
             "left": self.camera(q_torso, q_head, "left"),
             "right": self.camera(q_torso, q_head, "right"),
         }
+
+
+def fk_throughput(kin: ICubKinematics, batch: int = 1000, repeats: int = 20, seed: int = 0) -> dict[str, float]:
+    """Time batched FK (palm + both cameras) at random joints within the limits.
+
+    Returns ``{"fk_batch_ms_median", "fk_configs_per_s_rate"}`` (configurations per second, all three chains).
+    """
+    import time
+
+    import numpy as np
+
+    from vmtorch.sim.joints import limits
+
+    if batch < 1 or repeats < 1:
+        raise ValueError(f"batch and repeats must be >= 1, got {batch}, {repeats}")
+    rng = np.random.default_rng(seed)
+    q = [torch.as_tensor(rng.uniform(*limits(g), (batch, len(limits(g)[0]))), dtype=kin.dtype) for g in ("torso", "head", "arm")]
+    with torch.no_grad():
+        kin(*q)  # warm-up
+        dt = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            kin(*q)
+            dt.append(time.perf_counter() - t0)
+    med = float(np.median(dt))
+    return {"fk_batch_ms_median": 1000.0 * med, "fk_configs_per_s_rate": batch / med}
