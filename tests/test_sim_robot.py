@@ -186,3 +186,121 @@ def test_tilt_up_and_vergence_converges(bullet):
     meet = Tl[:3, 3] + s * Tl[:3, 2]
     assert s > 0 and t > 0 and meet[0] < -0.1 and abs(meet[1]) < 1e-6
     np.testing.assert_allclose(meet, Tr[:3, 3] + t * Tr[:3, 2], atol=1e-9)
+
+
+# ------------------------------------------------------------------------------------------------ ICub
+from pathlib import Path  # noqa: E402
+
+from vmtorch.sim.robot import ICub  # noqa: E402
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.fixture(scope="module")
+def robot():
+    r = ICub()
+    yield r
+    r.close()
+
+
+def test_robot_config_instantiates():
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(CONFIGS / "robot" / "icub.yaml")
+    with instantiate(cfg) as r:
+        assert r.timestep_s == pytest.approx(1 / 240)
+        assert r.max_velocity["arm"] == cfg.max_velocity_rad_s.arm
+
+
+def test_reset_and_read_back_every_group(robot):
+    rng = np.random.default_rng(1)
+    for g in ("torso", "head", "arm", "hand", "proj"):
+        lo, hi = J.limits(g)
+        q = rng.uniform(lo, hi)
+        robot.reset_joints(g, q)
+        np.testing.assert_allclose(robot.joints(g), q, atol=1e-9)
+    # the eye motors act on the physical pans
+    robot.reset_joints("head", np.radians([0, 0, 0, 0, 10, 20]))
+    lp, rp = robot.urdf_joint_positions(J.EYE_PAN_JOINTS)
+    assert np.degrees(lp) == pytest.approx(20) and np.degrees(rp) == pytest.approx(0)
+    # the hand motors act through the coupling law
+    m = np.radians([40, 50, 20, 120, 30, 90, 45, 60, 150])
+    robot.reset_joints("hand", m)
+    np.testing.assert_allclose(robot.finger_joints(), J.hand_coupling(m), atol=1e-9)
+
+
+def test_link_pose_is_link_frame_and_matches_pytorch_kinematics(robot):
+    import pytorch_kinematics as pk
+
+    chain = pk.build_chain_from_urdf(robot.urdf_path.read_text()).to(dtype=torch.float64)
+    names = chain.get_joint_parameter_names()
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        for g in ("torso", "head", "arm", "hand"):
+            robot.reset_joints(g, rng.uniform(*J.limits(g)))
+        q = torch.tensor([v for v in robot.urdf_joint_positions(names)], dtype=torch.float64)
+        fk = chain.forward_kinematics(q[None])
+        for link in ("r_palm", "l_eye_camera", "r_eye_camera", "r_little_3", "r_hand"):
+            T = fk[link].get_matrix()[0].numpy()
+            np.testing.assert_allclose(robot.link_pose(link), T, atol=1e-5)
+    pos, quat = robot.palm_pose()
+    np.testing.assert_allclose(pos, robot.link_pose("r_palm")[:3, 3])
+    R = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
+    np.testing.assert_allclose(R, robot.link_pose("r_palm")[:3, :3], atol=1e-6)
+    # the r_hand link's centre of mass is offset from its frame: link_pose must not return the COM frame
+    com = p.getLinkState(robot.id, robot.link_index("r_hand"), computeForwardKinematics=True, physicsClientId=robot.client)[0]
+    assert np.linalg.norm(np.asarray(com) - robot.link_pose("r_hand")[:3, 3]) > 0.01
+
+
+def test_position_control_reaches_targets_within_speed_limit(robot):
+    robot.reset_joints("arm", np.radians([-20, 20, 0, 40, 0, 0, 0]))
+    q = np.radians([-60, 40, 20, 80, 10, -20, 10])
+    robot.set_targets("arm", q)
+    prev, vmax = robot.joints("arm"), 0.0
+    for _ in range(600):
+        robot.step()
+        cur = robot.joints("arm")
+        vmax = max(vmax, np.max(np.abs(cur - prev)) / robot.timestep_s)
+        prev = cur
+    np.testing.assert_allclose(robot.joints("arm"), q, atol=2e-3)
+    assert vmax <= robot.max_velocity["arm"] * 1.05
+    assert vmax > robot.max_velocity["arm"] * 0.5  # the limit is what shaped the motion
+    robot.step(120)  # holds its posture against gravity
+    np.testing.assert_allclose(robot.joints("arm"), q, atol=2e-3)
+
+
+def test_bad_inputs_raise_naming_the_joint(robot):
+    with pytest.raises(ValueError, match="shape"):
+        robot.set_targets("arm", np.zeros(6))
+    with pytest.raises(ValueError, match="eyes_vergence"):
+        robot.reset_joints("head", np.radians([0, 0, 0, 0, 0, -5]))
+    with pytest.raises(ValueError, match="thumb_distal is not finite"):
+        robot.set_targets("hand", [0.3, 0.3, 0, np.nan, 0, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="unknown joint group"):
+        robot.joints("legs")
+    with pytest.raises(ValueError, match="side"):
+        robot.camera_pose("center")
+    with pytest.raises(ValueError, match="unknown URDF link"):
+        robot.link_pose("l_hand")
+    with pytest.raises(ValueError, match="max_velocity_rad_s.arm"):
+        ICub(max_velocity_rad_s={"arm": -1.0})
+
+
+def test_independent_robots_in_separate_clients(robot):
+    with ICub() as other:
+        assert other.client != robot.client
+        robot.reset_joints("torso", np.radians([10, 0, 0]))
+        other.reset_joints("torso", np.radians([-10, 5, 0]))
+        other.step(10)
+        np.testing.assert_allclose(np.degrees(robot.joints("torso")), [10, 0, 0], atol=1e-6)
+        np.testing.assert_allclose(np.degrees(other.joints("torso")), [-10, 5, 0], atol=0.05)
+
+
+def test_render_and_camera_pose(robot):
+    for g in ("torso", "head"):
+        robot.reset_joints(g, np.clip(0.0, *J.limits(g)))
+    T = robot.camera_pose("left")
+    np.testing.assert_allclose(T[:3, 3], [-0.0564, -0.034, 0.3468], atol=1e-3)
+    img = robot.render("left")
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8
