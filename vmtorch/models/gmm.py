@@ -68,6 +68,14 @@ def _check_finite(name: str, t: Tensor) -> None:
         raise ValueError(f"{name} contains {n_bad} NaN/inf value(s)")
 
 
+def _check_finite_fast(name: str, t: Tensor) -> None:
+    """Same check as :func:`_check_finite`, one reduction in the common (finite) case."""
+    if not torch.is_floating_point(t):
+        raise ValueError(f"{name} must be a floating-point tensor, got dtype {t.dtype}")
+    if not bool(torch.isfinite(t.sum())):  # NaN/inf, or finite values whose sum overflows: check exactly
+        _check_finite(name, t)
+
+
 def _split_indices(in_idx: Sequence[int], n_features: int) -> tuple[list[int], list[int]]:
     """Validate ``in_idx`` and return ``(in_idx, out_idx)`` with out_idx the ascending complement."""
     if isinstance(in_idx, Tensor):
@@ -141,7 +149,7 @@ def gmr(
     din = len(i_in)
     if x.dim() < 2 or x.shape[-1] != din:
         raise ValueError(f"query x must have shape (*B, Q, {din}) for in_idx={i_in}, got {tuple(x.shape)}")
-    _check_finite("query x", x)
+    _check_finite_fast("query x", x)
 
     mu, L = _permuted_tril(means, scale_tril, i_in + i_out)  # (*B, K, D), (*B, K, D, D)
     L_ii, L_oi = L[..., :din, :din], L[..., din:, :din]  # (*B, K, Din, Din), (*B, K, Dout, Din)
@@ -169,19 +177,24 @@ def gmr(
 class GMRPlan:
     """Precomputed GMR for a fixed mixture and split (fast path of :func:`gmr`, same maths).
 
-    ``y = x @ W + c`` gives, for every component, the whitened input ``z_k`` (first Din columns) and the
-    regression ``A_k x + b_k`` (last Dout columns) in one matmul. Built with differentiable ops: a plan
-    built with grad enabled back-propagates into the parameters it came from.
+    ``z = Wz x + cz`` gives the whitened inputs ``L_ii,k^-1 (x - mu_i,k)`` of all K components and
+    ``m = Wm x + cm`` their regressions ``A_k x + b_k`` (Eq. 3.6), each in one matmul; a query then costs a
+    softmax over K and a weighted sum. Queries are laid out along the last (contiguous) axis, so the
+    softmax and sums over K stay vectorised over queries (a softmax over a short last axis of size K is
+    several times slower for 10^4 queries). Built with differentiable ops: a plan built with grad enabled
+    back-propagates into the parameters it came from.
 
     Attributes:
-        W: (*B, Din, K * (Din + Dout)) stacked ``[L_ii^-1 ; A_k]^T``.
-        c: (*B, 1, K * (Din + Dout)) stacked ``[-L_ii^-1 mu_i ; b_k]``.
-        log_const: (*B, 1, K) ``log pi_k - 1/2 log|Sigma_ii,k|``.
-        C: (*B, K, Dout, Dout) conditional covariances per component.
+        Wz: (*B, K * Din, Din) stacked ``L_ii,k^-1``;  cz: (*B, K * Din, 1) stacked ``-L_ii,k^-1 mu_i,k``.
+        Wm: (*B, K * Dout, Din) stacked ``A_k``;       cm: (*B, K * Dout, 1) stacked ``b_k``.
+        log_const: (*B, K, 1) ``log pi_k - 1/2 log|Sigma_ii,k|``.
+        C: (*B, K, Dout, Dout) conditional covariances of the components.
     """
 
-    W: Tensor
-    c: Tensor
+    Wz: Tensor
+    cz: Tensor
+    Wm: Tensor
+    cm: Tensor
     log_const: Tensor
     C: Tensor
     in_idx: tuple[int, ...]
@@ -191,7 +204,7 @@ class GMRPlan:
     def build(cls, log_priors: Tensor, means: Tensor, scale_tril: Tensor, in_idx: Sequence[int]) -> "GMRPlan":
         K, D = _check_params(log_priors, means, scale_tril)
         i_in, i_out = _split_indices(in_idx, D)
-        din = len(i_in)
+        din, dout = len(i_in), len(i_out)
         mu, L = _permuted_tril(means, scale_tril, i_in + i_out)
         L_ii, L_oi, L_oo = L[..., :din, :din], L[..., din:, :din], L[..., din:, din:]
         eye = torch.eye(din, dtype=L.dtype, device=L.device)
@@ -200,35 +213,40 @@ class GMRPlan:
         mu_i, mu_o = mu[..., :din], mu[..., din:]
         cz = -(L_ii_inv @ mu_i.unsqueeze(-1)).squeeze(-1)  # (*B, K, Din)
         b = mu_o - (A @ mu_i.unsqueeze(-1)).squeeze(-1)  # (*B, K, Dout)   Eq. 3.6
-        M = torch.cat([L_ii_inv, A], dim=-2)  # (*B, K, Din+Dout, Din)
-        batch = M.shape[:-3]
-        W = M.transpose(-1, -2).transpose(-3, -2).reshape(*batch, din, K * D)  # (*B, Din, K*D)
-        c = torch.cat([cz, b], dim=-1).reshape(*batch, 1, K * D)
+        batch = L.shape[:-3]
         half_logdet = torch.diagonal(L_ii, dim1=-2, dim2=-1).log().sum(-1)
-        log_const = (log_priors - half_logdet).unsqueeze(-2)  # (*B, 1, K)
-        C = L_oo @ L_oo.transpose(-1, -2)
-        return cls(W, c, log_const, C, tuple(i_in), tuple(i_out))
+        return cls(
+            Wz=L_ii_inv.reshape(*batch, K * din, din).contiguous(), cz=cz.reshape(*batch, K * din, 1).contiguous(),
+            Wm=A.reshape(*batch, K * dout, din).contiguous(), cm=b.reshape(*batch, K * dout, 1).contiguous(),
+            log_const=(log_priors - half_logdet).unsqueeze(-1).contiguous(), C=L_oo @ L_oo.transpose(-1, -2),
+            in_idx=tuple(i_in), out_idx=tuple(i_out),
+        )
 
     def __call__(self, x: Tensor, return_cov: bool = False, check: bool = True):
-        """x (*B, Q, Din) -> mean (*B, Q, Dout) [, cov (*B, Q, Dout, Dout)]."""
+        """x (*B, Q, Din) -> mean (*B, Q, Dout) [, cov (*B, Q, Dout, Dout)] (Eq. 3.5)."""
         din, dout = len(self.in_idx), len(self.out_idx)
         if check:
             if x.dim() < 2 or x.shape[-1] != din:
                 raise ValueError(f"query x must have shape (*B, Q, {din}), got {tuple(x.shape)}")
-            _check_finite("query x", x)
-        K = self.log_const.shape[-1]
-        y = torch.matmul(x, self.W).add_(self.c) if not x.requires_grad and not self.W.requires_grad \
-            else torch.matmul(x, self.W) + self.c  # (*B, Q, K*D)
-        y = y.unflatten(-1, (K, din + dout))  # (*B, Q, K, D)
-        z, m_k = y[..., :din], y[..., din:]
-        log_w = self.log_const - 0.5 * (z * z).sum(-1)  # (*B, Q, K)
-        h = torch.softmax(log_w, dim=-1)
-        mean = (h.unsqueeze(-2) @ m_k).squeeze(-2)  # (*B, Q, Dout)
+            _check_finite_fast("query x", x)
+        K = self.log_const.shape[-2]
+        xT = x.transpose(-1, -2)  # (*B, Din, Q)
+        if x.dim() == 2 and self.Wz.dim() == 2:  # unbatched: fused matmul-add
+            z = torch.addmm(self.cz, self.Wz, xT)  # (K*Din, Q)
+            m_k = torch.addmm(self.cm, self.Wm, xT)  # (K*Dout, Q)
+        else:
+            z = self.Wz @ xT + self.cz  # (*B, K*Din, Q)
+            m_k = self.Wm @ xT + self.cm  # (*B, K*Dout, Q)
+        z = z.unflatten(-2, (K, din))  # (*B, K, Din, Q)
+        m_k = m_k.unflatten(-2, (K, dout))  # (*B, K, Dout, Q)
+        h = torch.softmax(self.log_const - 0.5 * z.square().sum(-2), dim=-2)  # (*B, K, Q)
+        mean = (h.unsqueeze(-2) * m_k).sum(-3).transpose(-1, -2).contiguous()  # (*B, Q, Dout)
         if not return_cov:
             return mean
-        cov = torch.einsum("...qk,...kij->...qij", h, self.C)
-        dev = m_k - mean.unsqueeze(-2)
-        cov = cov + torch.einsum("...qk,...qki,...qkj->...qij", h, dev, dev)
+        hq = h.transpose(-1, -2)  # (*B, Q, K)
+        cov = torch.einsum("...qk,...kij->...qij", hq, self.C)
+        dev = m_k.movedim(-1, -3) - mean.unsqueeze(-2)  # (*B, Q, K, Dout)
+        cov = cov + torch.einsum("...qk,...qki,...qkj->...qij", hq, dev, dev)
         return mean, cov
 
 

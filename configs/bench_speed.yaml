@@ -1,0 +1,25 @@
+# Speed benchmark: python scripts/bench_speed.py [sections=[gmr]] [device=cuda] [repeats=11]
+defaults:
+  - _self_
+
+seed: 0            # random mixtures and queries
+sections: [gmr]    # named benchmark sections (scripts/bench_speed.py SECTIONS)
+device: cpu        # torch side; the gmr package always runs numpy on the CPU
+threads: 1         # torch intra-op threads (null: torch default); 1 = same footing as the numpy reference
+repeats: 7         # every time is the median over this many repetitions
+
+gmr:
+  n_single: 200    # distinct single queries timed one call each, per repetition
+  n_batched: 10000 # queries of one batched call
+  cases:           # K components, d_in -> d_out (in_idx = the first d_in features)
+    - {n_components: 5, d_in: 3, d_out: 3}
+    - {n_components: 10, d_in: 7, d_out: 7}
+  cds:             # one CDS step, thesis 3.2.2 Algorithm 1 (norm couplings, Sec. 3.3); K is not given in the thesis
+    dt: 0.01
+    inner: 50      # steps per timed repetition
+    blocks:
+      eye_ds: {n_components: 5, d_in: 2, d_out: 2}     # xi_e (retinal error, 2) -> xi_e_dot
+      eye_arm: {n_components: 5, d_in: 1, d_out: 3}    # ||xi_e|| -> desired xi_a
+      arm_ds: {n_components: 5, d_in: 3, d_out: 3}     # xi_a - xi_a_des -> xi_a_dot
+      arm_hand: {n_components: 5, d_in: 1, d_out: 9}   # ||xi_a|| -> desired xi_h
+      hand_ds: {n_components: 5, d_in: 9, d_out: 9}    # xi_h - xi_h_des -> xi_h_dot
