@@ -33,7 +33,7 @@ from tqdm import tqdm
 from vmtorch.vision.segmentation import Blob, ColorSpec
 from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
-__all__ = ["Placement", "StereoEvalResult", "sample_placements", "evaluate_stereo", "stereo_metrics"]
+__all__ = ["Placement", "StereoEvalResult", "sample_placements", "evaluate_stereo", "stereo_metrics", "run_stereo_eval"]
 
 
 @dataclass
@@ -51,13 +51,14 @@ class StereoEvalResult:
     """Per-placement outcome of :func:`evaluate_stereo` (arrays over placements)."""
 
     placements: list[Placement]
-    found: np.ndarray  # (N,) bool, blob found in both images and triangulation well posed
+    found: np.ndarray  # (N,) bool, blob found in both images, triangulation well posed and not occluded
     point_est: np.ndarray  # (N, 3) estimates, NaN where not found
     error_m: np.ndarray  # (N,) Euclidean 3D error, NaN where not found
     pixel_error_px: np.ndarray  # (N, 2) centroid vs exact projection of the centre (left, right), NaN if missing
     reprojection_error_px: np.ndarray  # (N,)
     stereo_ms: np.ndarray  # (N,) segment both + triangulate
     render_ms: np.ndarray  # (N, 2) render of each eye
+    occluded: np.ndarray  # (N,) bool, object hidden by another body in an eye (left out of the error statistics)
     images: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # first few (left, right) renders
     blobs: list[tuple[Blob, Blob]] = field(default_factory=list)
 
@@ -163,7 +164,7 @@ def evaluate_stereo(
     placements: Sequence[Placement],
     set_head: Callable[[np.ndarray], None],
     eye_poses: Callable[[], tuple[np.ndarray, np.ndarray]],
-    render: Callable[[str], np.ndarray],
+    render: Callable[[str], Any],
     place_object: Callable[[np.ndarray], None],
     segmenter: Any,
     spec: ColorSpec,
@@ -171,6 +172,9 @@ def evaluate_stereo(
     min_ray_angle_rad: float = 1e-3,
     keep_images: int = 0,
     progress: bool = True,
+    object_id: int | None = None,
+    object_radius_m: float | None = None,
+    min_visible_fraction: float = 0.85,
 ) -> StereoEvalResult:
     """Render, segment and triangulate each placement (see the module docstring).
 
@@ -178,7 +182,11 @@ def evaluate_stereo(
         placements: from :func:`sample_placements`.
         set_head: ``q_head (6,) -> None`` puts the robot's head there (kinematic reset).
         eye_poses: ``() -> (T_left, T_right)`` the current camera poses (4, 4) reported by the robot.
-        render: ``side -> (H, W, 3) uint8`` renders one eye.
+        render: ``side -> (H, W, 3) uint8`` renders one eye, or a ``RenderResult`` with ``rgb`` and ``seg``
+            (pybullet segmentation mask); with ``seg``, ``object_id`` and ``object_radius_m`` the object's visible
+            pixels are compared with the area of its projected disc, and placements where it is hidden by more
+            than ``1 - min_visible_fraction`` in either eye are flagged ``occluded`` (reported, and left out of
+            the error statistics like missed detections).
         place_object: ``point (3,) -> None`` moves the object's centre there.
         segmenter: a ``LogPolarSegmenter`` / ``FullImageSegmenter``.
         spec: colour of the object.
@@ -193,6 +201,7 @@ def evaluate_stereo(
     reproj = np.full(n, np.nan)
     stereo_ms = np.full(n, np.nan)
     render_ms = np.full((n, 2), np.nan)
+    occluded = np.zeros(n, bool)
     images, blobs = [], []
     for i, pl in enumerate(tqdm(placements, desc="stereo placements", disable=not progress, leave=False)):
         set_head(pl.q_head)
@@ -201,8 +210,17 @@ def evaluate_stereo(
         imgs = []
         for k, side in enumerate(("left", "right")):
             t0 = time.perf_counter()
-            imgs.append(render(side))
+            out = render(side)
             render_ms[i, k] = 1e3 * (time.perf_counter() - t0)
+            if hasattr(out, "rgb"):
+                if out.seg is not None and object_id is not None and object_radius_m is not None:
+                    T, intr = (T_l, intrinsics[0]) if k == 0 else (T_r, intrinsics[1])
+                    z = float((T[:3, :3].T @ (pl.point_root - T[:3, 3]))[2])
+                    disc_px = np.pi * (intr.fx * object_radius_m / z) * (intr.fy * object_radius_m / z)
+                    visible = np.count_nonzero((out.seg & ((1 << 24) - 1)) == object_id)
+                    occluded[i] |= visible < min_visible_fraction * disc_px
+                out = out.rgb
+            imgs.append(out)
         t0 = time.perf_counter()
         b_l = segmenter.segment(imgs[0], spec)
         b_r = segmenter.segment(imgs[1], spec)
@@ -218,7 +236,7 @@ def evaluate_stereo(
                 pc = T[:3, :3].T @ (pl.point_root - T[:3, 3])
                 uv_true = np.array([intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy])
                 pix_err[i, k] = np.linalg.norm(b.uv - uv_true)
-        if ok:
+        if ok and not occluded[i]:
             found[i] = True
             est[i] = st.point_root
             err[i] = np.linalg.norm(st.point_root - pl.point_root)
@@ -226,7 +244,9 @@ def evaluate_stereo(
         if i < keep_images:
             images.append((imgs[0], imgs[1]))
             blobs.append((b_l, b_r))
-    return StereoEvalResult(list(placements), found, est, err, pix_err, reproj, stereo_ms, render_ms, images, blobs)
+    return StereoEvalResult(
+        list(placements), found, est, err, pix_err, reproj, stereo_ms, render_ms, occluded, images, blobs
+    )
 
 
 def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
@@ -235,7 +255,9 @@ def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
     m: dict[str, float] = {
         f"{prefix}n_placements": n,
         f"{prefix}n_detected": int(res.found.sum()),
-        f"{prefix}detection_rate": float(res.found.mean()) if n else 0.0,
+        f"{prefix}n_occluded": int(res.occluded.sum()),
+        # detections over the placements where the object was not occluded
+        f"{prefix}detection_rate": float(res.found.sum() / max(1, n - int(res.occluded.sum()))),
         f"{prefix}stereo_vision_ms_median": float(np.nanmedian(res.stereo_ms)),
         f"{prefix}render_ms_median": float(np.nanmedian(res.render_ms)),
     }
@@ -251,3 +273,92 @@ def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
             }
         )
     return m
+
+
+def run_stereo_eval(
+    robot: Any,
+    cfg: Mapping[str, Any],
+    segmenter: Any,
+    spec: ColorSpec,
+    seed: int,
+    fixator: Any | None = None,
+    hide_bodies: Sequence[int] = (),
+    table_top_z_m: float | None = None,
+    keep_images: int = 0,
+    progress: bool = True,
+) -> tuple[dict[str, float], StereoEvalResult]:
+    """The whole protocol on a :class:`vmtorch.sim.robot.ICub` (module docstring); returns ``(metrics, result)``.
+
+    A visual-only sphere (``object_radius_m``, ``object_rgba``; no collision, so physics is untouched) is the
+    object. ``hide_bodies`` (e.g. the scene's glasses) are moved out of the way during the evaluation and put
+    back afterwards, as are the head joints. The torso stays where it is.
+
+    Args:
+        robot: the simulated iCub.
+        cfg: the ``stereo_eval`` block of ``configs/demo.yaml`` (see :func:`sample_placements` for the keys, plus
+            ``n_placements``, ``object_radius_m``, ``object_rgba``, ``min_visible_fraction``,
+            ``min_ray_angle_rad``).
+        segmenter, spec: the segmentation to evaluate and the object's colour class.
+        seed: seeds the placements.
+        fixator: a ``vmtorch.sim.fixation.Fixator`` (default: one with float64 kinematics).
+        table_top_z_m: objects are kept above this height (None: no table constraint).
+    """
+    from vmtorch.sim.fixation import Fixator
+    from vmtorch.sim.kinematics import ICubKinematics
+
+    n = int(cfg["n_placements"])
+    if n < 1:
+        raise ValueError(f"n_placements must be >= 1, got {n}")
+    radius = float(cfg["object_radius_m"])
+    if not radius > 0:
+        raise ValueError(f"object_radius_m must be > 0, got {radius}")
+    if fixator is None:
+        fixator = Fixator(kinematics=ICubKinematics(dtype=torch.float64))
+    client = robot.client
+    rgba = [float(c) for c in cfg["object_rgba"]]
+    vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=client)
+    body = p.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=[0, 0, -10], physicsClientId=client)
+    stash = {b: p.getBasePositionAndOrientation(b, physicsClientId=client) for b in hide_bodies}
+    q_head0 = robot.joints("head")
+    q_torso = robot.joints("torso")
+    intr = (robot.intrinsics["left"], robot.intrinsics["right"])
+    try:
+        for k, b in enumerate(stash):
+            p.resetBasePositionAndOrientation(b, [10.0 + k, 10.0, -10.0], [0, 0, 0, 1], physicsClientId=client)
+        mid = 0.5 * (robot.camera_pose("left")[:3, 3] + robot.camera_pose("right")[:3, 3])
+
+        def eye_poses(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            robot.reset_joints("head", q)
+            return robot.camera_pose("left"), robot.camera_pose("right")
+
+        def fixate(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            Qt = torch.as_tensor(np.tile(q_torso, (len(points), 1)), dtype=torch.float64)
+            res = fixator.solve(torch.as_tensor(points, dtype=torch.float64), Qt)
+            return res.q_head.detach().numpy(), res.success.numpy()
+
+        rng = np.random.default_rng(int(seed))
+        placements, counts = sample_placements(n, cfg, rng, eye_poses, fixate, intr, radius, mid, table_top_z_m)
+        result = evaluate_stereo(
+            placements,
+            set_head=lambda q: robot.reset_joints("head", q),
+            eye_poses=lambda: (robot.camera_pose("left"), robot.camera_pose("right")),
+            render=lambda side: robot.render(side, with_seg=True),
+            place_object=lambda x: p.resetBasePositionAndOrientation(body, x, [0, 0, 0, 1], physicsClientId=client),
+            segmenter=segmenter,
+            spec=spec,
+            intrinsics=intr,
+            min_ray_angle_rad=float(cfg.get("min_ray_angle_rad", 1e-3)),
+            keep_images=keep_images,
+            progress=progress,
+            object_id=body,
+            object_radius_m=radius,
+            min_visible_fraction=float(cfg.get("min_visible_fraction", 0.85)),
+        )
+    finally:
+        p.removeBody(body, physicsClientId=client)
+        for b, (pos, orn) in stash.items():
+            p.resetBasePositionAndOrientation(b, pos, orn, physicsClientId=client)
+        robot.reset_joints("head", q_head0)
+    metrics = stereo_metrics(result)
+    metrics.update({f"placement_{k}": int(v) for k, v in counts.items()})
+    return metrics, result
