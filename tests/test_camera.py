@@ -204,6 +204,51 @@ def test_rendered_sphere_centroid_matches_projection(sphere_world, intr):
     assert np.abs(errors.mean(0)).max() < 0.1, errors.mean(0)  # no systematic half-pixel shift
 
 
+EGL_SCRIPT = r"""
+import json, sys
+import numpy as np, pybullet as p
+from vmtorch.sim.camera import CameraIntrinsics, enable_egl, disable_egl, project_np, render
+client = p.connect(p.DIRECT)
+if not enable_egl(client):
+    print("EGL_UNAVAILABLE"); sys.exit(0)
+intr = CameraIntrinsics(fx=219.1, fy=225.0, cx=174.7, cy=102.9)
+vis = p.createVisualShape(p.GEOM_SPHERE, radius=0.008, rgbaColor=[1, 0, 0, 1], physicsClientId=client)
+body = p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=client)
+rng = np.random.default_rng(0)
+errors = []
+for _ in range(12):
+    uv = rng.uniform([10, 10], [310, 230]); z = rng.uniform(0.15, 0.8)
+    pos = np.linalg.solve(intr.K, [uv[0], uv[1], 1.0]) * z  # camera at the origin
+    p.resetBasePositionAndOrientation(body, pos, [0, 0, 0, 1], physicsClientId=client)
+    out = render(client, np.eye(4), intr, with_seg=True)  # asks for TinyRenderer: OpenGL is used
+    v, u = np.nonzero(out.seg == body)
+    errors.append([u.mean() - project_np(pos, np.eye(4), intr)[0][0], v.mean() - project_np(pos, np.eye(4), intr)[0][1]])
+disable_egl(client)
+print(json.dumps(errors))
+"""
+
+
+def test_egl_opengl_renderer_matches_projection():
+    """The OpenGL path (pybullet's eglRenderer plugin, Mesa llvmpipe without a GPU) has its own pixel-centre
+    convention; run in a subprocess so a broken EGL stack cannot take the test session down."""
+    import json
+    import subprocess
+    import sys
+
+    try:
+        res = subprocess.run([sys.executable, "-c", EGL_SCRIPT], capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.skip("EGL rendering timed out")
+    if res.returncode != 0:
+        pytest.skip(f"EGL plugin crashed or is unusable here (rc={res.returncode}): {res.stderr[-300:]}")
+    if "EGL_UNAVAILABLE" in res.stdout:
+        pytest.skip("pybullet eglRenderer plugin not available")
+    errors = np.asarray(json.loads(res.stdout.strip().splitlines()[-1]))
+    assert errors.shape == (12, 2)
+    assert np.abs(errors).max() < 1.0, errors
+    assert np.abs(errors.mean(0)).max() < 0.15, errors.mean(0)
+
+
 def test_render_rgb_only_and_bad_pose(sphere_world):
     client, _, _ = sphere_world
     rgb = render(client, np.eye(4), ICUB_SIM)

@@ -33,6 +33,9 @@ __all__ = [
     "render",
     "RenderResult",
     "renders_per_second",
+    "enable_egl",
+    "disable_egl",
+    "effective_renderer",
     "T_GL_FROM_CV",
 ]
 
@@ -268,6 +271,44 @@ def projection_matrix(intr: CameraIntrinsics, renderer: int = p.ER_TINY_RENDERER
     return P.flatten(order="F").tolist()
 
 
+_EGL_CLIENTS: dict[int, int] = {}  # physics client id -> plugin id
+
+
+def enable_egl(client: int) -> bool:
+    """Load pybullet's ``eglRenderer`` plugin (headless OpenGL) into ``client``; True if it loaded.
+
+    Once the plugin is loaded, pybullet serves EVERY ``getCameraImage`` of that client with OpenGL, whatever
+    ``renderer`` asks for (measured: TinyRenderer requests came back with OpenGL's half-pixel sampling). So
+    :func:`render` uses the OpenGL pixel convention for such clients (see :func:`effective_renderer`). On a
+    machine without a GPU the plugin falls back to Mesa's llvmpipe, which is much slower than TinyRenderer.
+    """
+    if client in _EGL_CLIENTS:
+        return True
+    import importlib.util
+
+    spec = importlib.util.find_spec("eglRenderer")  # shipped with the pybullet wheel
+    if spec is None or spec.origin is None:
+        return False
+    plugin = p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client)
+    if plugin < 0:
+        return False
+    _EGL_CLIENTS[client] = plugin
+    return True
+
+
+def disable_egl(client: int) -> None:
+    """Unload the ``eglRenderer`` plugin of ``client`` (if :func:`enable_egl` loaded one). Call it before
+    disconnecting an EGL client: pybullet reuses client ids."""
+    plugin = _EGL_CLIENTS.pop(client, None)
+    if plugin is not None:
+        p.unloadPlugin(plugin, physicsClientId=client)
+
+
+def effective_renderer(client: int, renderer: int) -> int:
+    """The renderer pybullet will really use: OpenGL on clients with the EGL plugin, else ``renderer``."""
+    return p.ER_BULLET_HARDWARE_OPENGL if client in _EGL_CLIENTS else renderer
+
+
 @dataclass
 class RenderResult:
     """Output of :func:`render`: rgb (H, W, 3) uint8; depth (H, W) metres along the optical axis; seg (H, W) int."""
@@ -299,13 +340,15 @@ def render(
         client: pybullet physics client id.
         T_root_cam: (4, 4) camera pose (numpy or torch), camera frame as in the module docstring.
         intr: intrinsics (image size, focal lengths, principal point, clipping planes).
-        renderer: ``p.ER_TINY_RENDERER`` (CPU, default) or ``p.ER_BULLET_HARDWARE_OPENGL``.
+        renderer: ``p.ER_TINY_RENDERER`` (CPU, default) or ``p.ER_BULLET_HARDWARE_OPENGL`` (needs a GUI client or
+            :func:`enable_egl`; on an EGL client OpenGL is used whatever is asked, see :func:`enable_egl`).
         with_depth, with_seg: also return metric depth (H, W) float32 and the segmentation mask (H, W) int32
             (``objectUniqueId + (linkIndex + 1) << 24`` as pybullet encodes it; -1 is background).
         shadow, light_direction: passed to pybullet.
     Returns:
         rgb (H, W, 3) uint8 if neither depth nor seg is requested, else a :class:`RenderResult`.
     """
+    renderer = effective_renderer(client, renderer)
     kwargs: dict[str, Any] = dict(
         width=intr.width,
         height=intr.height,
