@@ -29,16 +29,21 @@ from vmtorch.models.gmm import GaussianMixture, gmr
 from vmtorch.utils import write_metrics
 
 
-def _median_time(fn: Callable[[], object], repeats: int, inner: int = 1) -> float:
-    """Median over ``repeats`` of the mean wall time (s) of ``inner`` consecutive calls (one warm-up)."""
-    fn()
-    times = []
+def _median_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median wall time (s) over ``repeats`` of each function, after one warm-up call each.
+
+    The functions are interleaved (one call of each per repetition), so that the ours/reference ratios
+    are not biased by load that changes during the run (the benchmark machine may be shared).
+    """
+    for fn in fns.values():
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
             fn()
-        times.append((time.perf_counter() - t0) / inner)
-    return statistics.median(times)
+            times[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def _random_mixture(rng: np.random.Generator, K: int, D: int, cond: float = 0.5):
@@ -115,13 +120,12 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
             gmr(gm32.log_priors, gm32.means, gm32.scale_tril, in_idx, X32)
             sync()
 
-        t_ref_1 = _median_time(ref_single, R) / ns
-        t_ref_b = _median_time(lambda: ref_model.predict(in_idx, Xq), R)
         with torch.inference_mode():
-            t_1 = _median_time(ours_single, R) / ns
-            t_f1 = _median_time(func_single, R) / ns
-            t_b = _median_time(ours_batched, R)
-            t_fb = _median_time(func_batched, R)
+            t = _median_times({"ref_1": ref_single, "ours_1": ours_single, "func_1": func_single,
+                               "ref_b": lambda: ref_model.predict(in_idx, Xq), "ours_b": ours_batched,
+                               "func_b": func_batched}, R)
+        t_ref_1, t_1, t_f1 = t["ref_1"] / ns, t["ours_1"] / ns, t["func_1"] / ns
+        t_ref_b, t_b, t_fb = t["ref_b"], t["ours_b"], t["func_b"]
         m = {
             f"{tag}_single_ms": 1e3 * t_1,
             f"{tag}_single_functional_ms": 1e3 * t_f1,
@@ -201,13 +205,13 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
             s = cds_step_ref(*s)
 
     with torch.inference_mode():
-        t_cds = _median_time(run_torch, R) / inner
+        t = _median_times({"ours": run_torch, "ref": run_ref}, R)
+        t_cds, t_cds_ref = t["ours"] / inner, t["ref"] / inner
         # the same trajectory as the package (float32 vs float64): the step is implemented identically
         s_t, s_r = st_t, st_np
         for _ in range(5):
             s_t, s_r = cds_step_torch(*s_t), cds_step_ref(*s_r)
         cds_err = max(float(np.abs(a.cpu().double().numpy() - b).max()) for a, b in zip(s_t, s_r))
-    t_cds_ref = _median_time(run_ref, R) / inner
     metrics.update(cds_step_ms=1e3 * t_cds, cds_step_ref_ms=1e3 * t_cds_ref, cds_step_speedup=t_cds_ref / t_cds,
                    cds_step_max_abs_diff=cds_err)
     sizes = ", ".join(f"{n} K={int(b.n_components)} {int(b.d_in)}->{int(b.d_out)}" for n, b in sc.cds.blocks.items())
