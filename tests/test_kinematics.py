@@ -322,6 +322,16 @@ def test_rendered_sphere_matches_kinematic_projection(urdf, kin, bullet):
     p.removeBody(ball, physicsClientId=client)
 
 
+def test_projection_map_eq_5_1(kin):
+    qt, qh, _ = random_joints(6, seed=8)
+    x = np.random.default_rng(8).uniform([-0.4, -0.2, 0.0], [-0.1, 0.3, 0.3], (6, 3))
+    c = t64(np.concatenate([x, qt, qh], axis=1))  # (B, 12)
+    p_left = kin.projection_map(c, "left")  # (B, 2)
+    torch.testing.assert_close(p_left, kin.project(t64(x[:, None]), t64(qt), t64(qh), "left")[:, 0])
+    with pytest.raises(ValueError, match=r"\(B, 12\)"):
+        kin.projection_map(c[:, :9], "right")
+
+
 # --------------------------------------------------------------------------------------------- bad input
 
 

@@ -231,7 +231,8 @@ class ICubKinematics(nn.Module):
         return_depth: bool = False,
     ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Pixels (B, N, 2) of root-frame points (B, N, 3) in the ``side`` camera: ``camera()`` composed with
-        :func:`vmtorch.sim.camera.project`. ``return_depth=True`` also returns the depth (B, N) along the axis
+        :func:`vmtorch.sim.camera.project` -- the "classical" kinematic + pinhole form of the projection map
+        ``p_i = f_i(c)`` (thesis Eq. 5.1). ``return_depth=True`` also returns the depth (B, N) along the axis
         (use :func:`vmtorch.sim.camera.is_visible` for the visibility mask)."""
         if not isinstance(points, torch.Tensor) or points.ndim != 3 or points.shape[-1] != 3:
             shape = tuple(points.shape) if isinstance(points, torch.Tensor) else type(points).__name__
@@ -241,6 +242,17 @@ class ICubKinematics(nn.Module):
             raise ValueError(f"points have batch size {points.shape[0]}, joints have {T.shape[0]}")
         uv, z = project_pinhole(points.to(dtype=T.dtype, device=T.device), T[:, None], intr)  # (B, N, 2), (B, N)
         return (uv, z) if return_depth else uv
+
+    def projection_map(
+        self, c: torch.Tensor, side: Side, intr: CameraIntrinsics = CameraIntrinsics()
+    ) -> torch.Tensor:
+        """Thesis Eq. 5.1, ``p_i = f_i(c)`` with ``c = [x; q]`` (B, 12): point x (3, root frame) then the "proj"
+        joints q (9: torso 3, head 6). Returns the pixel p_i (B, 2) in camera ``side``; the exact reference that
+        the learned projection network approximates."""
+        if not isinstance(c, torch.Tensor) or c.ndim != 2 or c.shape[1] != 12:
+            shape = tuple(c.shape) if isinstance(c, torch.Tensor) else type(c).__name__
+            raise ValueError(f"c must be a tensor of shape (B, 12) = [x (3), q_torso (3), q_head (6)], got {shape}")
+        return self.project(c[:, None, :3], c[:, 3:6], c[:, 6:12], side, intr)[:, 0]
 
     def forward(self, q_torso: torch.Tensor, q_head: torch.Tensor, q_arm: torch.Tensor) -> dict[str, torch.Tensor]:
         """All poses at once: ``{"palm", "left", "right"}`` -> (B, 4, 4)."""
