@@ -1,0 +1,636 @@
+"""Babbling generators: what one sample of each data set is (thesis 4.3.2, 5.2.1, 5.2.2).
+
+Five data sets, each a :class:`BabblingGenerator` registered under its name (``configs/dataset/<name>.yaml``):
+
+``gaze`` (thesis 4.3.2, Eq. 4.3-4.6)
+    The robot looks somewhere (``q_c``: random head joints, neck roll 0), a target appears at a random visible
+    place (a pixel uniform in the image of a randomly chosen eye and a depth uniform along its ray; it must be
+    visible to the other eye too), and the fixation helper finds the head joints ``q_t`` that fixate it with both
+    eyes. Stored: the biretinal error ``xi = p_c - p_t`` (Eq. 4.3; left u, v then right u, v; px) and the joint
+    displacement ``dq = q_c - q_t`` (Eq. 4.6; 6, rad), plus ``q_c``, ``q_t``, the target pixels and position.
+``gaze_arm`` (thesis 4.3.2, Eq. 4.7)
+    Random right-arm joints (uniform within limits), the palm centre from the simulator, and the head joints that
+    fixate it. Samples whose palm cannot be fixated within the head limits are redrawn and counted.
+``projection`` (thesis 5.2.1, Fig. 5.3)
+    Torso + neck + eye joints (9) uniform within limits and a ball uniform in a box around the reachable space;
+    the ball's pixel position in both images from segmenting the rendered images (``pixels_from: render``) or
+    from the exact pinhole projection (``pixels_from: exact``), with visibility flags.
+``peripersonal`` (thesis 5.2.2, Fig. 5.4)
+    Arm joints uniform within limits -> palm position read from the simulator.
+``attention`` (thesis 5.2.2, Eq. 5.2-5.3, Fig. 5.5)
+    Head joints (6, torso fixed or random) -> the peripersonal cloud (the first ``cloud_size`` samples of the
+    ``peripersonal`` data set with seed ``cloud_seed``) projected into each camera, summarised by its mean and
+    the lower Cholesky factor of its 2D covariance, ``lambda = [mu_u, mu_v, L11, L21, L22]`` (Eq. 5.3).
+    The uniform arm babbling also reaches behind the eyes, so the summary uses the cloud points at least
+    ``min_depth_m`` in front of the camera; postures with less than ``min_in_front`` of the cloud in front, or
+    less than ``min_in_image`` of it inside the image, are redrawn (and counted).
+
+A generator draws in two phases so that the expensive part can be batched: ``propose(rng)`` (one draw, cheap,
+may raise :class:`Rejected`) and ``complete(proposals)`` (a batch, e.g. the fixation solver; each item becomes a
+sample or a :class:`Rejected`). A rejected sample is redrawn from its own random stream, so the result does not
+depend on batching or workers (see :mod:`vmtorch.data.runner`).
+
+The simulator is reached through :class:`SimWorld`, a thin adapter that loads the vmtorch iCub URDF
+(``vmtorch.sim.urdf.build_icub_urdf``) into its own pybullet DIRECT client and reads joint-driven link poses.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Mapping, Sequence
+
+import numpy as np
+
+from vmtorch.data.runner import BabblingError, Rejected
+from vmtorch.data.shards import Field, sample_rng
+from vmtorch.sim.camera import CameraIntrinsics, project_np
+from vmtorch.sim.joints import EYE_PAN_JOINTS, GROUPS, URDF_JOINTS, check_in_limits, eye_pans, limits
+
+__all__ = [
+    "GENERATORS",
+    "BabblingGenerator",
+    "SimWorld",
+    "generator_class",
+    "make_generator",
+    "GazeGenerator",
+    "GazeArmGenerator",
+    "ProjectionGenerator",
+    "PeripersonalGenerator",
+    "AttentionGenerator",
+]
+
+GENERATORS: dict[str, type["BabblingGenerator"]] = {}
+
+
+def register(cls):
+    GENERATORS[cls.name] = cls
+    return cls
+
+
+def generator_class(name: str) -> type["BabblingGenerator"]:
+    if name not in GENERATORS:
+        raise BabblingError(f"unknown babbling dataset {name!r}; expected one of {sorted(GENERATORS)}")
+    return GENERATORS[name]
+
+
+def make_generator(name: str, cfg: Mapping[str, Any], camera_cfg: Mapping[str, Any] | None = None):
+    """Instantiate the generator ``name`` with its dataset config (``name`` key allowed) and camera config."""
+    cfg = {k: v for k, v in dict(cfg).items() if k != "name"}
+    return generator_class(name)(cfg, camera_cfg or {})
+
+
+def _intrinsics(camera_cfg: Mapping[str, Any] | None) -> tuple[CameraIntrinsics, CameraIntrinsics]:
+    camera_cfg = dict(camera_cfg or {})
+    unknown = set(camera_cfg) - {"left", "right"}
+    if unknown:
+        raise BabblingError(f"camera config has unknown keys {sorted(unknown)}; expected 'left' and 'right'")
+    return CameraIntrinsics.from_config(camera_cfg.get("left")), CameraIntrinsics.from_config(camera_cfg.get("right"))
+
+
+def _deg_box(values: Any, name: str) -> np.ndarray:
+    a = np.asarray(values, dtype=np.float64)
+    if a.shape != (3, 2) or not np.isfinite(a).all() or (a[:, 0] > a[:, 1]).any():
+        raise BabblingError(f"{name} must be [[x_lo, x_hi], [y_lo, y_hi], [z_lo, z_hi]] (m), got {values}")
+    return a
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# simulator adapter
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class SimWorld:
+    """The vmtorch iCub in its own pybullet DIRECT client, posed kinematically (``resetJointState``).
+
+    Thin adapter for babbling: joint groups as in ``docs/conventions.md`` (eye version/vergence drive the two
+    eye pans), link poses in the root frame (== pybullet world), optional babbling ball, rendering through
+    :func:`vmtorch.sim.camera.render`.
+    """
+
+    def __init__(self) -> None:
+        import pybullet as p
+
+        from vmtorch.sim.urdf import build_icub_urdf
+
+        self.p = p
+        self.client = p.connect(p.DIRECT)
+        self.body = p.loadURDF(str(build_icub_urdf()), useFixedBase=True, physicsClientId=self.client)
+        self.joint_index: dict[str, int] = {}
+        self.link_index: dict[str, int] = {}
+        for j in range(p.getNumJoints(self.body, physicsClientId=self.client)):
+            info = p.getJointInfo(self.body, j, physicsClientId=self.client)
+            self.joint_index[info[1].decode()] = j
+            self.link_index[info[12].decode()] = j
+        for name in [n for g in ("torso", "head", "arm") for n in URDF_JOINTS[g] if n] + list(EYE_PAN_JOINTS):
+            if name not in self.joint_index:
+                raise BabblingError(f"the iCub URDF has no joint {name!r}")
+        self.ball: int | None = None
+        self.ball_radius = 0.0
+
+    def set(self, group: str, q: np.ndarray) -> None:
+        """Pose a joint group (radians, group order); values are checked against the limits, never clamped."""
+        q = check_in_limits(group, q)
+        p, c = self.p, self.client
+        for name, value in zip(URDF_JOINTS[group], q):
+            if name is not None:
+                p.resetJointState(self.body, self.joint_index[name], float(value), physicsClientId=c)
+        if group in ("head", "proj"):
+            k = GROUPS[group].index("eyes_version")
+            left, right = eye_pans(q[k], q[k + 1])
+            p.resetJointState(self.body, self.joint_index[EYE_PAN_JOINTS[0]], float(left), physicsClientId=c)
+            p.resetJointState(self.body, self.joint_index[EYE_PAN_JOINTS[1]], float(right), physicsClientId=c)
+
+    def link_pose(self, link: str) -> np.ndarray:
+        """(4, 4) pose of a URDF link frame in the root frame."""
+        s = self.p.getLinkState(
+            self.body, self.link_index[link], computeForwardKinematics=True, physicsClientId=self.client
+        )
+        T = np.eye(4)
+        T[:3, :3] = np.asarray(self.p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+        T[:3, 3] = s[4]
+        return T
+
+    def palm(self) -> np.ndarray:
+        """(3,) centre of the right palm (``r_palm`` frame origin), root frame, metres."""
+        return self.link_pose("r_palm")[:3, 3]
+
+    def camera(self, side: str) -> np.ndarray:
+        """(4, 4) ``T_root_cam`` of the ``side`` eye (optical frame: z forward, x right, y down)."""
+        return self.link_pose({"left": "l_eye_camera", "right": "r_eye_camera"}[side])
+
+    def add_ball(self, radius: float, rgba: Sequence[float]) -> None:
+        p, c = self.p, self.client
+        vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=list(rgba), physicsClientId=c)
+        col = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
+        self.ball = p.createMultiBody(0.0, col, vis, basePosition=[0, 0, -10], physicsClientId=c)
+        self.ball_radius = float(radius)
+
+    def place_ball(self, position: np.ndarray) -> None:
+        self.p.resetBasePositionAndOrientation(self.ball, list(map(float, position)), [0, 0, 0, 1],
+                                               physicsClientId=self.client)  # fmt: skip
+
+    def ball_touches_robot(self, margin: float = 0.0) -> bool:
+        p, c = self.p, self.client
+        p.performCollisionDetection(physicsClientId=c)
+        return len(p.getClosestPoints(self.ball, self.body, distance=margin, physicsClientId=c)) > 0
+
+    def render(self, side: str, intr: CameraIntrinsics) -> np.ndarray:
+        from vmtorch.sim.camera import render
+
+        return render(self.client, self.camera(side), intr)
+
+    def close(self) -> None:
+        if self.client is not None and self.p.isConnected(self.client):
+            self.p.disconnect(self.client)
+        self.client = None
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# base class
+# ---------------------------------------------------------------------------------------------------------------
+
+
+class BabblingGenerator:
+    """Base class: ``fields`` declares the arrays, ``propose``/``complete`` draw samples (module docstring).
+
+    ``default_io`` names the default (inputs, targets) fields of :class:`vmtorch.data.datasets.BabblingDataset`.
+    ``defaults`` lists every config key with its default; unknown keys raise (a typo must not be ignored).
+    """
+
+    name: ClassVar[str] = ""
+    fields: ClassVar[dict[str, Field]] = {}
+    default_io: ClassVar[tuple[tuple[str, ...], tuple[str, ...]]] = ((), ())
+    defaults: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, cfg: Mapping[str, Any], camera_cfg: Mapping[str, Any]):
+        self.cfg = self.resolve(cfg)
+        self.intr = _intrinsics(camera_cfg)
+        self.world = SimWorld()
+
+    @classmethod
+    def resolve(cls, cfg: Mapping[str, Any]) -> dict[str, Any]:
+        cfg = {k: v for k, v in dict(cfg).items() if k not in ("name", "datamodule")}
+        unknown = set(cfg) - set(cls.defaults)
+        if unknown:
+            raise BabblingError(f"{cls.name}: unknown config keys {sorted(unknown)}; known: {sorted(cls.defaults)}")
+        return {**cls.defaults, **cfg}
+
+    @classmethod
+    def describe(cls, cfg: Mapping[str, Any], camera_cfg: Mapping[str, Any]) -> dict[str, Any]:
+        """Robot/camera configuration recorded in the manifest and hashed into the fingerprint."""
+        from vmtorch.sim.urdf import build_icub_urdf
+
+        left, right = _intrinsics(camera_cfg)
+        return {
+            "generator": cls.resolve(cfg),
+            "robot": {
+                "urdf": build_icub_urdf().name,
+                "joint_groups": {g: list(GROUPS[g]) for g in ("torso", "head", "arm")},
+                "limits_rad": {g: [lim.tolist() for lim in limits(g)] for g in ("torso", "head", "arm")},
+            },
+            "camera": {"left": left.to_dict(), "right": right.to_dict()},
+        }
+
+    def propose(self, rng: np.random.Generator) -> dict[str, Any]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def complete(self, proposals: list[dict[str, Any]]) -> list[dict[str, np.ndarray] | Rejected]:
+        return proposals
+
+    def close(self) -> None:
+        self.world.close()
+
+    # --- helpers ------------------------------------------------------------------------------------------------
+
+    def _uniform(self, rng: np.random.Generator, group: str) -> np.ndarray:
+        lo, hi = limits(group)
+        return rng.uniform(lo, hi)
+
+    def _torso(self, rng: np.random.Generator) -> np.ndarray:
+        mode = self.cfg.get("torso", "zero")
+        if mode == "zero":
+            return np.zeros(3)
+        if mode == "uniform":
+            return self._uniform(rng, "torso")
+        raise BabblingError(f"{self.name}: torso must be 'zero' or 'uniform', got {mode!r}")
+
+    def _project(self, point: np.ndarray, side: str) -> tuple[np.ndarray, float]:
+        """Exact pixel (2,) and depth of a root-frame point in the current ``side`` camera."""
+        intr = self.intr[0 if side == "left" else 1]
+        uv, z, _ = project_np(point, self.world.camera(side), intr)
+        return uv, float(z)
+
+    def _fixator(self):
+        import torch
+
+        from vmtorch.sim.fixation import Fixator
+        from vmtorch.sim.kinematics import ICubKinematics
+
+        fc = dict(self.cfg["fixation"])
+        return Fixator(ICubKinematics(dtype=torch.float64), intrinsics=self.intr, **fc)
+
+    def _check_fixation(self, q_torso: np.ndarray, q_head: np.ndarray, point: np.ndarray) -> float:
+        """Largest distance (px) of the point's projections from the principal points in the *simulator*, an
+        independent check of the fixation solved on the torch kinematics."""
+        self.world.set("torso", q_torso)
+        self.world.set("head", q_head)
+        err = 0.0
+        for side, intr in zip(("left", "right"), self.intr):
+            uv, z = self._project(point, side)
+            if z <= 0:
+                return float("inf")
+            err = max(err, float(np.hypot(uv[0] - intr.cx, uv[1] - intr.cy)))
+        return err
+
+    def _fixate_batch(self, proposals: list[dict], q0_key: str | None) -> list[dict | Rejected]:
+        import torch
+
+        if not proposals:
+            return []
+        P = torch.tensor(np.stack([pr["point"] for pr in proposals]), dtype=torch.float64)
+        Qt = torch.tensor(np.stack([pr["q_torso"] for pr in proposals]), dtype=torch.float64)
+        Q0 = None if q0_key is None else torch.tensor(np.stack([pr[q0_key] for pr in proposals]), dtype=torch.float64)
+        res = self.fixator.solve(P, Qt, Q0)
+        out: list[dict | Rejected] = []
+        for b, pr in enumerate(proposals):
+            if not bool(res.success[b]):
+                out.append(Rejected(f"fixation_{res.reason[b]}"))
+                continue
+            q_head = res.q_head[b].numpy()
+            err = self._check_fixation(pr["q_torso"], q_head, pr["point"])
+            if err > float(self.cfg["check_tol_px"]):
+                out.append(Rejected("fixation_check_failed"))
+                continue
+            out.append({**pr, "q_fix": q_head, "check_px": err})
+        return out
+
+
+_FIX_DEFAULTS = {"eye_share": 0.3, "split_weight": 0.1, "tol_px": 0.05, "max_iter": 40}
+_HEAD = ", ".join(GROUPS["head"])
+_ARM = ", ".join(GROUPS["arm"])
+_TORSO = ", ".join(GROUPS["torso"])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# gaze
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@register
+class GazeGenerator(BabblingGenerator):
+    """Thesis 4.3.2 gaze map data: biretinal error (Eq. 4.3) <-> head joint displacement (Eq. 4.6)."""
+
+    name = "gaze"
+    fields = {
+        "xi": Field((4,), "px", "biretinal error p_c - p_t (Eq. 4.3): left u, left v, right u, right v"),
+        "dq": Field((6,), "rad", f"head joint displacement q_c - q_t (Eq. 4.6) that fixates the target: {_HEAD}"),
+        "q_c": Field((6,), "rad", f"head joints before the saccade: {_HEAD}"),
+        "q_t": Field((6,), "rad", f"head joints fixating the target (neck roll 0): {_HEAD}"),
+        "q_torso": Field((3,), "rad", f"torso joints: {_TORSO}"),
+        "px_target": Field((4,), "px", "target pixel at q_c: left u, left v, right u, right v"),
+        "target": Field((3,), "m", "target position in the root frame"),
+        "check_px": Field((1,), "px", "fixation error at q_t measured in the simulator (independent check)"),
+    }
+    default_io = (("xi",), ("dq",))
+    defaults = {
+        "torso": "zero",
+        "neck_roll_zero": True,
+        "depth_m": [0.15, 0.6],
+        "margin_px": 2.0,
+        "check_tol_px": 0.5,
+        "fixation": dict(_FIX_DEFAULTS),
+    }
+
+    def __init__(self, cfg, camera_cfg):
+        super().__init__(cfg, camera_cfg)
+        self.fixator = self._fixator()
+        d = np.asarray(self.cfg["depth_m"], dtype=float)
+        if d.shape != (2,) or not (0 < d[0] < d[1]):
+            raise BabblingError(f"gaze: depth_m must be [near, far] with 0 < near < far, got {self.cfg['depth_m']}")
+
+    def propose(self, rng):
+        q_torso = self._torso(rng)
+        q_c = self._uniform(rng, "head")
+        if self.cfg["neck_roll_zero"]:
+            q_c[1] = 0.0
+        self.world.set("torso", q_torso)
+        self.world.set("head", q_c)
+        sides = ("left", "right")
+        k = int(rng.integers(2))  # the eye in whose image the target is drawn
+        intr = self.intr[k]
+        m = float(self.cfg["margin_px"])
+        u = rng.uniform(-0.5 + m, intr.width - 0.5 - m)
+        v = rng.uniform(-0.5 + m, intr.height - 0.5 - m)
+        z = rng.uniform(*self.cfg["depth_m"])
+        p_cam = np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z, 1.0])
+        target = (self.world.camera(sides[k]) @ p_cam)[:3]
+        px = np.zeros((2, 2))
+        for j, side in enumerate(sides):
+            uv, depth = self._project(target, side)
+            ij = self.intr[j]
+            inside = (depth > ij.near) and (-0.5 + m <= uv[0] <= ij.width - 0.5 - m) and (
+                -0.5 + m <= uv[1] <= ij.height - 0.5 - m
+            )
+            if not inside:
+                raise Rejected("target_not_visible")
+            px[j] = uv
+        return {"point": target, "q_torso": q_torso, "q_c": q_c, "px": px}
+
+    def complete(self, proposals):
+        out = []
+        for pr in self._fixate_batch(proposals, q0_key="q_c"):
+            if isinstance(pr, Rejected):
+                out.append(pr)
+                continue
+            c = np.array([[i.cx, i.cy] for i in self.intr])  # (2, 2) principal points
+            out.append({
+                "xi": (c - pr["px"]).reshape(4),
+                "dq": pr["q_c"] - pr["q_fix"],
+                "q_c": pr["q_c"],
+                "q_t": pr["q_fix"],
+                "q_torso": pr["q_torso"],
+                "px_target": pr["px"].reshape(4),
+                "target": pr["point"],
+                "check_px": np.array([pr["check_px"]]),
+            })  # fmt: skip
+        return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# gaze_arm
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@register
+class GazeArmGenerator(BabblingGenerator):
+    """Thesis 4.3.2 gaze-arm map data (Eq. 4.7): arm joints <-> head joints fixating the palm."""
+
+    name = "gaze_arm"
+    fields = {
+        "q_arm": Field((7,), "rad", f"right arm joints: {_ARM}"),
+        "q_head": Field((6,), "rad", f"head joints fixating the palm centre (neck roll 0): {_HEAD}"),
+        "q_torso": Field((3,), "rad", f"torso joints: {_TORSO}"),
+        "palm": Field((3,), "m", "palm centre (r_palm origin) in the root frame"),
+        "check_px": Field((1,), "px", "fixation error measured in the simulator (independent check)"),
+    }
+    default_io = (("q_head",), ("q_arm",))
+    defaults = {"torso": "zero", "check_tol_px": 0.5, "fixation": dict(_FIX_DEFAULTS)}
+
+    def __init__(self, cfg, camera_cfg):
+        super().__init__(cfg, camera_cfg)
+        self.fixator = self._fixator()
+
+    def propose(self, rng):
+        q_torso = self._torso(rng)
+        q_arm = self._uniform(rng, "arm")
+        self.world.set("torso", q_torso)
+        self.world.set("arm", q_arm)
+        return {"point": self.world.palm(), "q_torso": q_torso, "q_arm": q_arm}
+
+    def complete(self, proposals):
+        out = []
+        for pr in self._fixate_batch(proposals, q0_key=None):
+            if isinstance(pr, Rejected):
+                out.append(pr)
+                continue
+            out.append({
+                "q_arm": pr["q_arm"], "q_head": pr["q_fix"], "q_torso": pr["q_torso"], "palm": pr["point"],
+                "check_px": np.array([pr["check_px"]]),
+            })  # fmt: skip
+        return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# projection
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@register
+class ProjectionGenerator(BabblingGenerator):
+    """Thesis 5.2.1 projection data: torso-neck-eye joints (9) + ball position (3) -> stereo pixels (4)."""
+
+    name = "projection"
+    fields = {
+        "q_proj": Field((9,), "rad", f"torso + head joints: {', '.join(GROUPS['proj'])}"),
+        "ball": Field((3,), "m", "ball centre in the root frame"),
+        "px": Field((4,), "px", "ball pixel (left u, v, right u, v) from pixels_from; NaN where not visible",
+                    allow_nan=True),  # fmt: skip
+        "visible": Field((2,), "1", "ball seen by the left, right camera (1) or not (0)"),
+        "px_exact": Field((4,), "px", "exact pinhole projection of the ball centre (left u, v, right u, v)"),
+    }
+    default_io = (("q_proj", "ball"), ("px",))
+    defaults = {
+        "pixels_from": "render",
+        "require_visible": "both",
+        "ball_box_m": [[-0.45, -0.1], [-0.1, 0.4], [-0.05, 0.45]],
+        "ball_radius_m": 0.02,
+        "ball_rgba": [0.1, 0.9, 0.1, 1.0],
+        "ball_hsv_ranges": [[[45, 120, 40], [75, 255, 255]]],
+        "arm_deg": [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0],
+        "segmentation": {"method": "full", "open_kernel_px": 0, "close_kernel_px": 0, "min_area_px": 4.0},
+    }
+
+    def __init__(self, cfg, camera_cfg):
+        super().__init__(cfg, camera_cfg)
+        from vmtorch.vision.segmentation import ColorSpec, build_segmenter
+
+        c = self.cfg
+        if c["pixels_from"] not in ("render", "exact"):
+            raise BabblingError(f"projection: pixels_from must be 'render' or 'exact', got {c['pixels_from']!r}")
+        if c["require_visible"] not in ("both", "any"):
+            raise BabblingError(f"projection: require_visible must be 'both' or 'any', got {c['require_visible']!r}")
+        self.box = _deg_box(c["ball_box_m"], "projection.ball_box_m")
+        self.world.add_ball(float(c["ball_radius_m"]), c["ball_rgba"])
+        self.world.set("arm", np.radians(np.asarray(c["arm_deg"], dtype=float)))
+        self.spec = ColorSpec.from_config("ball", {"hsv_ranges": c["ball_hsv_ranges"]})
+        self.segmenter = build_segmenter(dict(c["segmentation"]))
+
+    def _visible_exact(self, uv: np.ndarray, z: float, intr: CameraIntrinsics) -> bool:
+        """In front and the whole ball disc (radius ~ f r / z px) inside the image."""
+        if z <= intr.near:
+            return False
+        m = max(intr.fx, intr.fy) * self.world.ball_radius / z + 1.0
+        return (-0.5 + m <= uv[0] <= intr.width - 0.5 - m) and (-0.5 + m <= uv[1] <= intr.height - 0.5 - m)
+
+    def _segment(self, side: str, intr: CameraIntrinsics) -> tuple[bool, np.ndarray]:
+        blob = self.segmenter.segment(self.world.render(side, intr), self.spec)
+        if not blob.found:
+            return False, np.full(2, np.nan)
+        if blob.mask is not None:  # a blob cut by the image border has a biased centroid: not visible
+            mk = blob.mask
+            if mk.shape == (intr.height, intr.width) and (mk[0].any() or mk[-1].any() or mk[:, 0].any() or mk[:, -1].any()):
+                return False, np.full(2, np.nan)
+        return True, np.asarray(blob.uv, dtype=float)
+
+    def propose(self, rng):
+        q = self._uniform(rng, "proj")
+        ball = rng.uniform(self.box[:, 0], self.box[:, 1])
+        self.world.set("proj", q)
+        self.world.place_ball(ball)
+        if self.world.ball_touches_robot():
+            raise Rejected("ball_inside_robot")
+        px = np.full((2, 2), np.nan)
+        exact = np.zeros((2, 2))
+        vis = np.zeros(2)
+        in_view = np.zeros(2, dtype=bool)
+        for j, side in enumerate(("left", "right")):
+            intr = self.intr[j]
+            uv, z = self._project(ball, side)
+            exact[j] = uv
+            in_view[j] = self._visible_exact(uv, z, intr)
+        need = 2 if self.cfg["require_visible"] == "both" else 1
+        if in_view.sum() < need:  # cheap test first: no rendering for a ball that is out of view anyway
+            raise Rejected("ball_out_of_view")
+        for j, side in enumerate(("left", "right")):
+            if not in_view[j]:
+                continue
+            if self.cfg["pixels_from"] == "exact":
+                vis[j], px[j] = 1.0, exact[j]
+            else:
+                found, c = self._segment(side, self.intr[j])
+                if found:
+                    vis[j], px[j] = 1.0, c
+        if vis.sum() < need:
+            raise Rejected("ball_not_segmented")  # in view but hidden (e.g. by the arm) or cut by the border
+        return {"q_proj": q, "ball": ball, "px": px.reshape(4), "visible": vis, "px_exact": exact.reshape(4)}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# peripersonal
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _palm_samples(world: SimWorld, q_torso: np.ndarray, q_arm: np.ndarray) -> np.ndarray:
+    world.set("torso", q_torso)
+    world.set("arm", q_arm)
+    return world.palm()
+
+
+@register
+class PeripersonalGenerator(BabblingGenerator):
+    """Thesis 5.2.2 peripersonal space: uniformly sampled arm joints -> palm positions (the reachable cloud)."""
+
+    name = "peripersonal"
+    fields = {
+        "q_arm": Field((7,), "rad", f"right arm joints, uniform within limits: {_ARM}"),
+        "palm": Field((3,), "m", "palm centre (r_palm origin) in the root frame"),
+        "q_torso": Field((3,), "rad", f"torso joints: {_TORSO}"),
+    }
+    default_io = (("q_arm",), ("palm",))
+    defaults = {"torso": "zero"}
+
+    def propose(self, rng):
+        q_torso = self._torso(rng)
+        q_arm = self._uniform(rng, "arm")
+        return {"q_arm": q_arm, "palm": _palm_samples(self.world, q_torso, q_arm), "q_torso": q_torso}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# attention
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@register
+class AttentionGenerator(BabblingGenerator):
+    """Thesis 5.2.2 attentional landscape data: head joints -> Gaussian summary of the projected cloud (Eq. 5.3)."""
+
+    name = "attention"
+    _lam = "mu_u, mu_v, L11, L21, L22 of the projected peripersonal cloud (Eq. 5.3; Sigma = L L^T, L11, L22 > 0)"
+    fields = {
+        "q_head": Field((6,), "rad", f"head joints, uniform within limits: {_HEAD}"),
+        "q_torso": Field((3,), "rad", f"torso joints: {_TORSO}"),
+        "lambda_left": Field((5,), "px", "left camera: " + _lam),
+        "lambda_right": Field((5,), "px", "right camera: " + _lam),
+        "in_front": Field((2,), "1", "fraction of the cloud at depth >= min_depth_m (used for lambda): left, right"),
+        "in_image": Field((2,), "1", "fraction of the cloud projecting inside the left, right image"),
+    }
+    default_io = (("q_head",), ("lambda_left", "lambda_right"))
+    defaults = {
+        "torso": "zero",
+        "cloud_size": 2000,
+        "cloud_seed": 0,
+        "min_depth_m": 0.05,
+        "min_in_front": 0.5,
+        "min_in_image": 0.05,
+    }
+
+    def __init__(self, cfg, camera_cfg):
+        super().__init__(cfg, camera_cfg)
+        n = int(self.cfg["cloud_size"])
+        if n < 3:
+            raise BabblingError(f"attention: cloud_size must be >= 3, got {n}")
+        # The cloud = palm positions of samples [0, n) of the peripersonal data set with seed cloud_seed and the
+        # torso at zero: same per-sample streams and the same draw as PeripersonalGenerator.propose.
+        lo, hi = limits("arm")
+        seed = int(self.cfg["cloud_seed"])
+        self.cloud = np.stack(
+            [_palm_samples(self.world, np.zeros(3), sample_rng(seed, i).uniform(lo, hi)) for i in range(n)]
+        )  # (N, 3)
+
+    def propose(self, rng):
+        q_torso = self._torso(rng)
+        q_head = self._uniform(rng, "head")
+        self.world.set("torso", q_torso)
+        self.world.set("head", q_head)
+        lam, front, inside = [], [], []
+        for side, intr in zip(("left", "right"), self.intr):
+            uv, z, vis = project_np(self.cloud, self.world.camera(side), intr)  # (N, 2), (N,), (N,)
+            ok = z >= float(self.cfg["min_depth_m"])  # (N,) points clearly in front of the camera
+            front.append(ok.mean())
+            inside.append(vis.mean())
+            if ok.mean() < float(self.cfg["min_in_front"]):
+                raise Rejected("cloud_behind_camera")
+            if vis.mean() < float(self.cfg["min_in_image"]):
+                raise Rejected("cloud_out_of_view")
+            mu = uv[ok].mean(0)  # (2,)
+            # Sigma = L L^T (Eq. 5.3): numpy's Cholesky gives the lower factor with a positive diagonal.
+            L = np.linalg.cholesky(np.cov(uv[ok].T))  # (2, 2)
+            lam.append(np.array([mu[0], mu[1], L[0, 0], L[1, 0], L[1, 1]]))
+        return {"q_head": q_head, "q_torso": q_torso, "lambda_left": lam[0], "lambda_right": lam[1],
+                "in_front": np.array(front), "in_image": np.array(inside)}  # fmt: skip
+
+    @classmethod
+    def describe(cls, cfg, camera_cfg):
+        d = super().describe(cfg, camera_cfg)
+        c = cls.resolve(cfg)
+        d["cloud"] = f"palm positions of samples [0, {c['cloud_size']}) of dataset=peripersonal seed={c['cloud_seed']}"
+        return d
