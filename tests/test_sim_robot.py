@@ -248,6 +248,8 @@ def test_link_pose_is_link_frame_and_matches_pytorch_kinematics(robot):
     np.testing.assert_allclose(pos, robot.link_pose("r_palm")[:3, 3])
     R = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
     np.testing.assert_allclose(R, robot.link_pose("r_palm")[:3, :3], atol=1e-6)
+    # the base: link frame at the world origin (pybullet's base pose is the root_link's centre-of-mass frame)
+    np.testing.assert_allclose(robot.link_pose("root_link"), np.eye(4), atol=1e-12)
     # the r_hand link's centre of mass is offset from its frame: link_pose must not return the COM frame
     com = p.getLinkState(robot.id, robot.link_index("r_hand"), computeForwardKinematics=True, physicsClientId=robot.client)[0]
     assert np.linalg.norm(np.asarray(com) - robot.link_pose("r_hand")[:3, 3]) > 0.01

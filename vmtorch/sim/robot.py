@@ -273,8 +273,11 @@ class ICub:
     def link_pose(self, name: str) -> np.ndarray:
         """(4, 4) pose of a URDF link frame in the root (= world) frame (not the centre-of-mass frame)."""
         i = self.link_index(name)
-        if i == -1:
-            pos, quat = p.getBasePositionAndOrientation(self.id, physicsClientId=self.client)
+        if i == -1:  # pybullet's base pose is its centre-of-mass frame: remove the local inertial offset
+            com_pos, com_quat = p.getBasePositionAndOrientation(self.id, physicsClientId=self.client)
+            loc_pos, loc_quat = p.getDynamicsInfo(self.id, -1, physicsClientId=self.client)[3:5]
+            inv_pos, inv_quat = p.invertTransform(loc_pos, loc_quat)
+            pos, quat = p.multiplyTransforms(com_pos, com_quat, inv_pos, inv_quat)
         else:
             s = p.getLinkState(self.id, i, computeForwardKinematics=True, physicsClientId=self.client)
             pos, quat = s[4], s[5]

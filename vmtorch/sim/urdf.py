@@ -314,7 +314,7 @@ _FINGERS = {  # name: (y of the base, has ab/adduction joint, segment lengths)
     "ring": (0.0065, True, (0.024, 0.018, 0.015)),
     "little": (0.0195, True, (0.020, 0.015, 0.014)),
 }
-_THUMB_BASE = (-0.035, -_PALM_HALF_WIDTH, _FINGER_BASE_Z)
+_THUMB_BASE = (-0.042, -_PALM_HALF_WIDTH, _FINGER_BASE_Z)
 _THUMB_LENGTHS = (0.012, 0.022, 0.018, 0.016)  # metacarpal stub (joint 0 -> 1), then the three phalanges
 PALM_OFFSET_H = np.array([0.5 * (_PALM_X[0] + _PALM_X[1]), 0.0, 0.0])  # r_palm origin in H
 _HAND_RGBA = (0.85, 0.85, 0.85, 1)
