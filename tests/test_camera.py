@@ -88,7 +88,8 @@ def test_camera_frame_axes():
 def test_project_matches_opencv():
     rng = np.random.default_rng(1)
     T = random_pose(rng)
-    pts = np.stack([backproject(T, REAL_LEFT, rng.uniform([-50, -50], [370, 290]), rng.uniform(0.1, 3)) for _ in range(50)])
+    uv = rng.uniform([-50, -50], [370, 290], (50, 2))  # also outside the image
+    pts = np.stack([backproject(T, REAL_LEFT, uv_i, rng.uniform(0.1, 3)) for uv_i in uv])
     T_cam_root = np.linalg.inv(T)
     rvec, _ = cv2.Rodrigues(T_cam_root[:3, :3])
     ref, _ = cv2.projectPoints(pts, rvec, T_cam_root[:3, 3], REAL_LEFT.K, None)
@@ -161,9 +162,6 @@ def sphere_world():
     radius = 0.008
     vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=[1, 0, 0, 1], physicsClientId=client)
     body = p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=client)
-    # A green distractor so the colour threshold has something to reject.
-    vis2 = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.05, 0.05, 0.05], rgbaColor=[0, 1, 0, 1], physicsClientId=client)
-    p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis2, basePosition=[0, 0, -5], physicsClientId=client)
     yield client, body, radius
     p.disconnect(client)
 
@@ -222,7 +220,8 @@ for _ in range(12):
     p.resetBasePositionAndOrientation(body, pos, [0, 0, 0, 1], physicsClientId=client)
     out = render(client, np.eye(4), intr, with_seg=True)  # asks for TinyRenderer: OpenGL is used
     v, u = np.nonzero(out.seg == body)
-    errors.append([u.mean() - project_np(pos, np.eye(4), intr)[0][0], v.mean() - project_np(pos, np.eye(4), intr)[0][1]])
+    uv_proj = project_np(pos, np.eye(4), intr)[0]
+    errors.append([u.mean() - uv_proj[0], v.mean() - uv_proj[1]])
 disable_egl(client)
 print(json.dumps(errors))
 """

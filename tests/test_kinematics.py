@@ -41,7 +41,7 @@ def bullet(urdf):
     com_pos, com_orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
     local_pos, local_orn = p.getDynamicsInfo(body, -1, physicsClientId=client)[3:5]
     pos, orn = p.multiplyTransforms(com_pos, com_orn, *p.invertTransform(local_pos, local_orn))
-    assert np.allclose(pos, 0, atol=1e-9) and np.allclose(orn, [0, 0, 0, 1], atol=1e-9), "root_link must sit at the origin"
+    assert np.allclose(pos, 0, atol=1e-9) and np.allclose(orn, [0, 0, 0, 1], atol=1e-9), "root_link not at origin"
     yield client, body, joint_index, link_index
     p.disconnect(client)
 
@@ -93,6 +93,23 @@ def test_fk_matches_pybullet(kin, bullet):
     for key, (pos_err, rot_err) in worst.items():
         assert pos_err < 1e-3, f"{key}: {pos_err * 1000:.4f} mm"
         assert rot_err < 0.1, f"{key}: {rot_err:.4f} deg"
+
+
+def test_fk_matches_icub_robot_api(urdf, kin):
+    """The poses the rest of vmtorch renders from (``ICub.camera_pose``, ``ICub.link_pose``) are our FK's."""
+    from vmtorch.sim.robot import ICub
+
+    qt, qh, qa = random_joints(5, seed=9)
+    with ICub(urdf=urdf) as robot:
+        for i in range(5):
+            robot.reset_joints("torso", qt[i])
+            robot.reset_joints("head", qh[i])
+            robot.reset_joints("arm", qa[i])
+            for side in ("left", "right"):
+                T = kin.camera(t64(qt[i : i + 1]), t64(qh[i : i + 1]), side)[0].numpy()
+                np.testing.assert_allclose(robot.camera_pose(side), T, atol=1e-6)
+            T_palm = kin.palm(t64(qt[i : i + 1]), t64(qa[i : i + 1]))[0].numpy()
+            np.testing.assert_allclose(robot.link_pose("r_palm"), T_palm, atol=1e-6)
 
 
 def test_float32_module_agrees_with_float64(urdf, kin):

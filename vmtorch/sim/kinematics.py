@@ -29,7 +29,16 @@ from vmtorch.sim.camera import CameraIntrinsics
 from vmtorch.sim.camera import project as project_pinhole
 from vmtorch.sim.joints import EYE_PAN_JOINTS, URDF_JOINTS, eye_pans
 
-__all__ = ["ICubKinematics", "fk_throughput", "TORSO_JOINTS", "NECK_JOINTS", "ARM_JOINTS", "EYE_JOINTS", "LINKS", "SIDES"]
+__all__ = [
+    "ICubKinematics",
+    "fk_throughput",
+    "TORSO_JOINTS",
+    "NECK_JOINTS",
+    "ARM_JOINTS",
+    "EYE_JOINTS",
+    "LINKS",
+    "SIDES",
+]
 
 # URDF joint names, in the order of the joint groups of docs/conventions.md (from vmtorch.sim.joints).
 TORSO_JOINTS: tuple[str, ...] = tuple(URDF_JOINTS["torso"])
@@ -98,7 +107,8 @@ class ICubKinematics(nn.Module):
             chain_names = list(chain.get_joint_parameter_names())
             if sorted(chain_names) != sorted(names):
                 raise ValueError(
-                    f"URDF chain {LINKS['root']} -> {LINKS[key]} has joints {chain_names}, expected exactly {list(names)}"
+                    f"URDF chain {LINKS['root']} -> {LINKS[key]} has joints {chain_names}, "
+                    f"expected exactly {list(names)}"
                 )
             # Our input vector is ordered as `names`; the chain wants `chain_names`: gather with this permutation.
             self.register_buffer(
@@ -277,7 +287,10 @@ def fk_throughput(kin: ICubKinematics, batch: int = 1000, repeats: int = 20, see
     if batch < 1 or repeats < 1:
         raise ValueError(f"batch and repeats must be >= 1, got {batch}, {repeats}")
     rng = np.random.default_rng(seed)
-    q = [torch.as_tensor(rng.uniform(*limits(g), (batch, len(limits(g)[0]))), dtype=kin.dtype) for g in ("torso", "head", "arm")]
+    q = []  # torso (B, 3), head (B, 6), arm (B, 7)
+    for group in ("torso", "head", "arm"):
+        lo, hi = limits(group)
+        q.append(torch.as_tensor(rng.uniform(lo, hi, (batch, len(lo))), dtype=kin.dtype))
     with torch.no_grad():
         kin(*q)  # warm-up
         dt = []
