@@ -182,8 +182,10 @@ def test_rendered_sphere_centroid_matches_projection(sphere_world, intr):
     for _ in range(3):  # camera poses
         T = random_pose(rng)
         for _ in range(8):  # sphere positions all over the image, 0.15 .. 0.8 m away
-            target_uv = rng.uniform([10, 10], [intr.width - 10, intr.height - 10])
-            pos = backproject(T, intr, target_uv, rng.uniform(0.15, 0.8))
+            z = rng.uniform(0.15, 0.8)
+            m = intr.fx * radius / z + 3  # keep the whole blob inside the image (a clipped blob biases its centroid)
+            target_uv = rng.uniform([m, m], [intr.width - m, intr.height - m])
+            pos = backproject(T, intr, target_uv, z)
             p.resetBasePositionAndOrientation(body, pos, [0, 0, 0, 1], physicsClientId=client)
             out = render(client, T, intr, with_depth=True, with_seg=True)
             assert out.rgb.shape == (intr.height, intr.width, 3) and out.rgb.dtype == np.uint8
@@ -215,7 +217,8 @@ body = p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=c
 rng = np.random.default_rng(0)
 errors = []
 for _ in range(12):
-    uv = rng.uniform([10, 10], [310, 230]); z = rng.uniform(0.15, 0.8)
+    z = rng.uniform(0.15, 0.8); m = intr.fx * 0.008 / z + 3  # whole blob inside the image
+    uv = rng.uniform([m, m], [320 - m, 240 - m])
     pos = np.linalg.solve(intr.K, [uv[0], uv[1], 1.0]) * z  # camera at the origin
     p.resetBasePositionAndOrientation(body, pos, [0, 0, 0, 1], physicsClientId=client)
     out = render(client, np.eye(4), intr, with_seg=True)  # asks for TinyRenderer: OpenGL is used

@@ -325,10 +325,13 @@ def test_rendered_sphere_matches_kinematic_projection(urdf, kin, bullet):
                 rgb = render(client, T_ref, INTR)
                 c = rgb.astype(np.int32)
                 mask = (c[..., 0] > 60) & (c[..., 0] > 2 * c[..., 1] + 20) & (c[..., 0] > 2 * c[..., 2] + 20)
-                uv = kin.project(t64(pos[None, None]), t64(qt[i : i + 1]), t64(qh[i : i + 1]), side)[0, 0].numpy()
-                inside = (0 <= uv[0] < INTR.width) and (0 <= uv[1] < INTR.height)
-                if not inside:
-                    assert mask.sum() == 0
+                q_i = (t64(qt[i : i + 1]), t64(qh[i : i + 1]))
+                uv, z = kin.project(t64(pos[None, None]), *q_i, side, return_depth=True)
+                uv, z = uv[0, 0].numpy(), float(z[0, 0])
+                m = INTR.fx * 0.008 / z + 3  # blob radius in pixels + margin: only whole blobs have unbiased centroids
+                if not (m <= uv[0] <= INTR.width - 1 - m and m <= uv[1] <= INTR.height - 1 - m):
+                    if not (-m <= uv[0] <= INTR.width - 1 + m and -m <= uv[1] <= INTR.height - 1 + m):
+                        assert mask.sum() == 0  # well outside the image: nothing seen
                     continue
                 assert mask.sum() > 10, f"sphere not seen by the {side} eye at {pos}"
                 v, u = np.nonzero(mask)
