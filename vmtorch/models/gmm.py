@@ -51,8 +51,10 @@ from typing import Sequence
 import torch
 from torch import Tensor, nn
 
-__all__ = ["gmr", "GMRPlan", "GaussianMixture", "kmeans_plusplus", "em_fit", "mixture_log_prob"]
+__all__ = ["gmr", "GMRPlan", "GaussianMixture", "kmeans_plusplus", "em_fit", "mixture_log_prob", "save_gmm"]
 
+CHECKPOINT_KIND = "gmm"
+CHECKPOINT_VERSION = 1
 _MAX_REG_ESCALATIONS = 12
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -583,12 +585,13 @@ class GaussianMixture(nn.Module):
         gen = torch.Generator().manual_seed(0 if seed is None else int(seed))
         Xr = X.unsqueeze(0).expand(n_init, *X.shape)  # (R, *B, N, D): restarts batched as well
         centres = _lloyd(Xr, kmeans_plusplus(Xr, K, gen), kmeans_iter)
-        lpri, mu, L, ll, _ = em_fit(Xr, centres, max_iter=max_iter, tol=tol, reg_covar=reg)
+        lpri, mu, L, ll, n_it = em_fit(Xr, centres, max_iter=max_iter, tol=tol, reg_covar=reg)
         best = ll.argmax(0, keepdim=True)  # (1, *B)
         pick = lambda t: t.gather(0, best.reshape(best.shape + (1,) * (t.dim() - best.dim())).expand(
             (1,) + t.shape[1:])).squeeze(0)
         self.set_params(pick(lpri), pick(mu), pick(L))
         self.fit_log_likelihood_ = pick(ll)  # (*B,) mean log-likelihood per sample of the kept restart
+        self.fit_n_iter_ = pick(n_it)  # (*B,) EM iterations of the kept restart
         return self
 
     @classmethod
@@ -684,5 +687,33 @@ class GaussianMixture(nn.Module):
             return tuple(o.squeeze(0) for o in out) if return_cov else out.squeeze(0)
         return out
 
+    # ---- checkpoints -----------------------------------------------------------------------------------
+    def model_config(self) -> dict:
+        """Constructor arguments, stored in checkpoints."""
+        return {"n_components": self.n_components, "n_features": self.n_features,
+                "batch_shape": list(self.batch_shape), "dtype": str(self.means.dtype).replace("torch.", ""),
+                "reg_covar": self.reg_covar, "max_iter": self.max_iter, "tol": self.tol, "n_init": self.n_init,
+                "kmeans_iter": self.kmeans_iter}
+
+    @classmethod
+    def from_checkpoint(cls, path, map_location="cpu") -> "GaussianMixture":
+        """Load a mixture written by :func:`save_gmm` (kind ``"gmm"``, version ``CHECKPOINT_VERSION``)."""
+        from vmtorch.utils import load_checkpoint
+
+        payload = load_checkpoint(path, kind=CHECKPOINT_KIND, version=CHECKPOINT_VERSION, map_location=map_location)
+        mc = dict(payload["config"]["model"])
+        dtype = getattr(torch, mc.pop("dtype"))
+        gm = cls(mc.pop("n_components"), mc.pop("n_features"), batch_shape=mc.pop("batch_shape"), dtype=dtype, **mc)
+        gm.load_state_dict(payload["state_dict"])
+        return gm
+
     def extra_repr(self) -> str:
         return f"n_components={self.n_components}, n_features={self.n_features}, batch_shape={tuple(self.batch_shape)}"
+
+
+def save_gmm(path, model: GaussianMixture, config: dict | None = None, extra: dict | None = None):
+    """Self-describing checkpoint (kind ``"gmm"``): state_dict + model config + the caller's run config."""
+    from vmtorch.utils import save_checkpoint
+
+    cfg = {"model": model.model_config(), **({"run": config} if config is not None else {})}
+    return save_checkpoint(path, CHECKPOINT_KIND, model.state_dict(), cfg, CHECKPOINT_VERSION, extra)
