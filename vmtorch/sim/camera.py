@@ -37,6 +37,9 @@ __all__ = [
     "disable_egl",
     "effective_renderer",
     "T_GL_FROM_CV",
+    "PIXEL_SAMPLING_OFFSET",
+    "to_camera_frame",
+    "linearize_depth",
 ]
 
 # Camera frame (x right, y down, z forward) -> OpenGL eye frame (x right, y up, z backward).
@@ -235,8 +238,9 @@ def view_matrix(T_root_cam: Any) -> list[float]:
 # Where each renderer samples pixels, as (a_x, a_y) in  x_ndc = 2 (u + a_x) / W - 1,  y_ndc = 1 - 2 (v + a_y) / H.
 # OpenGL rasterises at pixel centres (i + 0.5 in window coordinates, rows counted from the bottom):
 # (0.5, 0.5). pybullet's TinyRenderer samples at integer window coordinates and flips rows as
-# row = H - 1 - y_window: (0, 1). The TinyRenderer values are measured, not assumed: tests/test_camera.py renders
-# spheres and checks the segmented centroid against :func:`project` (mean offset < 0.1 px, each < 1 px).
+# row = H - 1 - y_window: (0, 1). Both are measured, not assumed: tests/test_camera.py renders spheres with each
+# renderer (OpenGL through the EGL plugin) and checks the segmented centroid against :func:`project`
+# (mean offset < 0.1 px, each < 1 px; with the wrong offsets the mean is off by 0.5 px per axis).
 PIXEL_SAMPLING_OFFSET = {p.ER_TINY_RENDERER: (0.0, 1.0), p.ER_BULLET_HARDWARE_OPENGL: (0.5, 0.5)}
 
 
@@ -252,8 +256,7 @@ def projection_matrix(intr: CameraIntrinsics, renderer: int = p.ER_TINY_RENDERER
              [0,        0,        -(f + n) / (f - n),     -2 f n / (f - n)],
              [0,        0,        -1,                     0               ]]
 
-    (the standard OpenGL frustum from intrinsics, e.g. Hartley-Zisserman K -> glFrustum, with an explicit
-    pixel-centre convention).
+    (the usual OpenGL frustum built from pinhole intrinsics, with an explicit pixel-centre convention).
     """
     if renderer not in PIXEL_SAMPLING_OFFSET:
         raise ValueError(f"unknown pybullet renderer {renderer}; expected one of {sorted(PIXEL_SAMPLING_OFFSET)}")
