@@ -184,5 +184,9 @@ def test_gmr_bad_inputs():
             gmr(*args, [0], xb)
         with pytest.raises(ValueError, match="NaN/inf"):
             gm.condition([0], xb)
+    with pytest.raises(ValueError, match="dtype"):
+        gmr(*args, [0], x.float())
+    with pytest.raises(ValueError, match="dtype"):
+        gm.condition([0], x.float())
     with pytest.raises(ValueError, match="does not match"):
         gmr(gm.log_priors[:1], gm.means, gm.scale_tril, [0], x)

@@ -151,6 +151,8 @@ def gmr(
     din = len(i_in)
     if x.dim() < 2 or x.shape[-1] != din:
         raise ValueError(f"query x must have shape (*B, Q, {din}) for in_idx={i_in}, got {tuple(x.shape)}")
+    if x.dtype != means.dtype:
+        raise ValueError(f"query x dtype {x.dtype} differs from the mixture dtype {means.dtype}")
     _check_finite_fast("query x", x)
 
     mu, L = _permuted_tril(means, scale_tril, i_in + i_out)  # (*B, K, D), (*B, K, D, D)
@@ -230,6 +232,8 @@ class GMRPlan:
         if check:
             if x.dim() < 2 or x.shape[-1] != din:
                 raise ValueError(f"query x must have shape (*B, Q, {din}), got {tuple(x.shape)}")
+            if x.dtype != self.Wz.dtype:
+                raise ValueError(f"query x dtype {x.dtype} differs from the mixture dtype {self.Wz.dtype}")
             _check_finite_fast("query x", x)
         K = self.log_const.shape[-2]
         xT = x.transpose(-1, -2)  # (*B, Din, Q)
@@ -504,6 +508,9 @@ class GaussianMixture(nn.Module):
         return gm.set_params(torch.log(priors / priors.sum(-1, keepdim=True)), means, L)
 
     def _check_data(self, X: Tensor, name: str = "X") -> Tensor:
+        """Shape/finiteness checks; arrays and integer tensors are converted, tensors must be on our device."""
+        if isinstance(X, Tensor) and X.device != self.means.device:
+            raise ValueError(f"{name} is on {X.device} but the mixture is on {self.means.device}")
         X = torch.as_tensor(X, device=self.means.device)
         if not torch.is_floating_point(X):
             X = X.to(self.means.dtype)
@@ -564,11 +571,14 @@ class GaussianMixture(nn.Module):
         """Fit by EM (k-means++ seeding + Lloyd iterations, ``n_init`` restarts, best log-likelihood kept).
 
         Args:
-            X: (*B, N, D) with ``*B == batch_shape``: one data set per mixture.
+            X: (*B, N, D) with ``*B == batch_shape``: one data set per mixture. A tensor on another device
+                moves the mixture there (the device follows the data); EM runs in the mixture's dtype.
             seed: seeds the ``torch.Generator`` of the k-means++ draws (default 0).
             others: override the defaults given to the constructor.
         Returns self.
         """
+        if isinstance(X, Tensor) and X.device != self.means.device:
+            self.to(X.device)
         X = self._check_data(X)
         if X.shape[:-2] != self.batch_shape:
             raise ValueError(f"X batch shape {tuple(X.shape[:-2])} != model batch_shape {tuple(self.batch_shape)}")
