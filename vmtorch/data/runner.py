@@ -171,6 +171,7 @@ def describe_run(cfg: Mapping[str, Any]) -> dict[str, Any]:
 
     ds = dict(cfg["dataset"])
     name = ds.pop("name")
+    ds.pop("datamodule", None)  # how the data are loaded later does not change them
     cls = generator_class(name)
     return {
         "format": FORMAT,
@@ -178,8 +179,7 @@ def describe_run(cfg: Mapping[str, Any]) -> dict[str, Any]:
         "dataset": name,
         "seed": int(cfg["seed"]),
         "shard_size": int(cfg["shard_size"]),
-        "generator": ds,
-        "setup": cls.describe(ds, dict(cfg.get("camera") or {})),
+        "setup": cls.describe(ds, dict(cfg.get("camera") or {})),  # generator config (with defaults), robot, camera
     }
 
 
@@ -238,7 +238,10 @@ def babble(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
         "fingerprint": fp,
         "n_samples": n,
         "n_shards": len(ranges),
+        "description": (generator_class(name).__doc__ or "").strip().splitlines()[0],
         "fields": {k: f.to_dict() for k, f in generator_class(name).fields.items()},
+        "default_io": {"inputs": list(generator_class(name).default_io[0]),
+                       "targets": list(generator_class(name).default_io[1])},  # fmt: skip
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
     expected = lambda k, s, c: {"dataset": name, "fingerprint": fp, "shard": k, "start": s, "count": c}  # noqa: E731
@@ -296,7 +299,12 @@ def babble(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     for reason, c in manifest["rejected"].items():
         metrics[f"rejected_{reason}"] = c
     if n_new > 0:
+        # wall-clock throughput of this call (including worker start-up and simulator set-up) and the pure
+        # sampling rate of one worker (sum of the per-shard generation times)
         metrics["samples_per_s_rate"] = n_new / elapsed
+        shard_s = sum(metas[k]["seconds"] for k, _, _ in todo)
+        metrics["shard_generation_s"] = shard_s
+        metrics["samples_per_worker_s_rate"] = n_new / max(shard_s, 1e-9)
     return metrics, {"manifest": manifest, "out_dir": folder}
 
 

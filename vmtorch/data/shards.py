@@ -286,7 +286,8 @@ def load_arrays(folder: str | Path, names: Sequence[str] | None = None) -> tuple
     Args:
         names: fields to return (default all).
     Returns:
-        ``(arrays, manifest)`` with arrays[name] of shape (n_samples, *shape), rows in sample-index order.
+        ``(arrays, manifest)`` with arrays[name] of shape (n_samples, *shape), rows in sample-index order, plus
+        ``arrays["sample_index"]`` (n_samples,).
     Raises:
         ManifestError / ShardError with a message naming the problem (missing/partial shard, shard of another
         data set, duplicate or missing sample indices, wrong shapes, non-finite values).
@@ -306,7 +307,7 @@ def load_arrays(folder: str | Path, names: Sequence[str] | None = None) -> tuple
     extra = set(on_disk) - {s["file"] for s in manifest["shards"]}
     if extra:
         raise ManifestError(f"{folder}: shard files not in the manifest: {sorted(extra)[:5]}")
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in names}
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in [*names, "sample_index"]}
     seen = np.zeros(n, dtype=np.int64)
     for entry, (start, count) in zip(manifest["shards"], ranges):
         path = folder / entry["file"]
@@ -321,7 +322,7 @@ def load_arrays(folder: str | Path, names: Sequence[str] | None = None) -> tuple
         if idx.min() < 0 or idx.max() >= n:
             raise ShardError(f"{path}: sample_index outside [0, {n})")
         np.add.at(seen, idx, 1)
-        for k in names:
+        for k in parts:
             parts[k].append(arrays[k])
     if (seen != 1).any():
         dup = np.nonzero(seen > 1)[0][:5].tolist()

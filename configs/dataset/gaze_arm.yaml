@@ -1,0 +1,14 @@
+# Gaze-arm map data (thesis 4.3.2, Eq. 4.7): arm joints (7, uniform within limits) and the head joints (6) fixating
+# the palm centre (vmtorch.sim.fixation, checked in the simulator). Unfixatable palms are redrawn and counted.
+name: gaze_arm
+torso: zero
+check_tol_px: 0.5
+fixation: {eye_share: 0.3, split_weight: 0.1, tol_px: 0.05, max_iter: 40}
+datamodule:
+  _target_: vmtorch.data.datasets.BabblingDataModule
+  folder: data/babbling/gaze_arm
+  inputs: [q_head]
+  targets: [q_arm]
+  splits: [0.7, 0.15, 0.15]
+  split_seed: 0
+  batch_size: 256

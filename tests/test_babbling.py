@@ -1,0 +1,225 @@
+"""Babbling: determinism for a seed (1 and 2 workers), resumption without duplicates, exactly n valid samples,
+clear errors; each generator's samples checked against an independent reference (torch kinematics for values
+read from pybullet, pybullet for values solved on the kinematics, exact projection for segmented pixels)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from vmtorch.data.runner import BabblingError, babble
+from vmtorch.data.shards import ManifestError, ShardError, load_arrays, read_manifest, shard_path
+
+
+def _cfg(out, name="peripersonal", n=60, seed=0, workers=1, shard_size=20, **kw):
+    ds = {"name": name, **kw.pop("dataset", {})}
+    return {"dataset": ds, "n_samples": n, "seed": seed, "workers": workers, "shard_size": shard_size,
+            "out_dir": str(out), "progress": False, **kw}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def kin():
+    from vmtorch.sim.kinematics import ICubKinematics
+
+    return ICubKinematics(dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted peripersonal run (60 samples, 3 shards, 1 worker)."""
+    out = tmp_path_factory.mktemp("ref")
+    metrics, _ = babble(_cfg(out))
+    return out, metrics, load_arrays(out)[0]
+
+
+# ----------------------------------------------------------------------------------------------- the runner
+
+
+def test_same_seed_same_arrays_with_one_and_two_workers(reference, tmp_path):
+    _, _, ref = reference
+    metrics, _ = babble(_cfg(tmp_path / "w2", workers=2))
+    assert metrics["workers"] == 2 and metrics["complete"]
+    two = load_arrays(tmp_path / "w2")[0]
+    assert set(two) == set(ref)
+    for k in ref:
+        np.testing.assert_array_equal(two[k], ref[k], err_msg=k)
+    other = load_arrays(babble(_cfg(tmp_path / "s1", seed=1, n=20))[1]["out_dir"])[0]
+    assert not np.allclose(other["q_arm"], ref["q_arm"][:20])  # another seed, other samples
+
+
+def test_interrupted_run_resumes_without_duplicates(reference, tmp_path):
+    _, _, ref = reference
+    out = tmp_path / "resume"
+    m1, _ = babble(_cfg(out, max_new_shards=1))  # "interrupted" after one shard
+    assert not m1["complete"] and m1["n_samples_written"] == 20
+    with pytest.raises(ManifestError, match="partial babbling folder"):
+        load_arrays(out)
+    (out / "shard_00001.npz.tmp").write_bytes(b"half a shard from a killed worker")
+    mtime0 = shard_path(out, 0).stat().st_mtime_ns
+    m2, _ = babble(_cfg(out))
+    assert m2["complete"] and m2["n_samples_new"] == 40  # only the missing shards were generated
+    assert shard_path(out, 0).stat().st_mtime_ns == mtime0
+    assert not list(out.glob("*.tmp"))
+    arrays, manifest = load_arrays(out)  # checks that every sample index occurs exactly once
+    np.testing.assert_array_equal(arrays["sample_index"], np.arange(60))
+    for k in ref:
+        np.testing.assert_array_equal(arrays[k], ref[k], err_msg=k)
+    m3, _ = babble(_cfg(out))  # a complete folder: nothing to do
+    assert m3["n_samples_new"] == 0 and manifest["status"] == "complete"
+
+
+def test_bad_inputs_give_clear_errors(reference, tmp_path):
+    out, _, _ = reference
+    with pytest.raises(BabblingError, match="unknown babbling dataset 'nope'"):
+        babble(_cfg(tmp_path / "x", name="nope"))
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(BabblingError, match="another configuration"):
+        babble(_cfg(out, seed=5))  # same folder, other seed
+    with pytest.raises(BabblingError, match="n_samples=60, now n_samples=80"):
+        babble(_cfg(out, n=80))
+    with pytest.raises(BabblingError, match="n_samples must be a positive integer"):
+        babble(_cfg(tmp_path / "y", n=0))
+    with pytest.raises(BabblingError, match="unknown config keys"):
+        babble(_cfg(tmp_path / "z", dataset={"torso_mode": "zero"}))
+    with pytest.raises(ManifestError, match="no manifest.json"):
+        load_arrays(tmp_path)
+
+
+def test_missing_corrupt_or_foreign_shards_are_errors(reference, tmp_path):
+    import shutil
+
+    src, _, _ = reference
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    shard_path(bad, 1).unlink()
+    with pytest.raises(ShardError, match="shard_00001.npz listed in the manifest is missing"):
+        load_arrays(bad)
+    shard_path(bad, 1).write_bytes(shard_path(bad, 0).read_bytes()[:100])  # truncated
+    with pytest.raises(ShardError, match="not a readable shard"):
+        load_arrays(bad)
+    shutil.copy(shard_path(bad, 0), shard_path(bad, 1))  # a shard holding other samples
+    with pytest.raises(ManifestError, match="holds samples"):
+        load_arrays(bad)
+    shutil.copy(shard_path(src, 1), shard_path(bad, 1))
+    shutil.copy(shard_path(src, 1), shard_path(bad, 7))  # stray shard
+    with pytest.raises(ManifestError, match="not in the manifest"):
+        load_arrays(bad)
+    shard_path(bad, 7).unlink()
+    man = json.loads((bad / "manifest.json").read_text())
+    man["format_version"] = 99
+    (bad / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ManifestError, match="format_version 99"):
+        load_arrays(bad)
+    # a shard folder without a manifest is not silently adopted
+    (bad / "manifest.json").unlink()
+    with pytest.raises(BabblingError, match="shard files but no manifest"):
+        babble(_cfg(bad))
+
+
+def test_non_finite_values_are_rejected_on_write(tmp_path):
+    from vmtorch.data.shards import Field, write_shard
+
+    fields = {"a": Field((2,), "m", "test")}
+    arrays = {"a": np.array([[0.0, np.nan]]), "sample_index": np.array([0])}
+    with pytest.raises(ShardError, match="non-finite"):
+        write_shard(tmp_path, 0, arrays, fields, {"start": 0, "count": 1})
+    assert not list(tmp_path.iterdir())
+
+
+# ----------------------------------------------------------------------------------------------- generators
+
+
+def test_peripersonal_palm_matches_torch_kinematics(reference, kin):
+    _, _, a = reference
+    q = torch.as_tensor(a["q_arm"], dtype=torch.float64)
+    palm = kin.palm(torch.zeros(len(q), 3, dtype=torch.float64), q)[:, :3, 3].numpy()
+    np.testing.assert_allclose(a["palm"], palm, atol=1e-3)  # pybullet vs pytorch-kinematics: 1 mm
+    lo, hi = np.array([-95.5, 0, -32, 15, -60, -70, -15]), np.array([8, 160, 80, 106, 60, 25, 35])
+    deg = np.degrees(a["q_arm"])
+    assert np.all(deg >= lo - 1e-3) and np.all(deg <= hi + 1e-3)
+
+
+def test_gaze_exactly_n_valid_samples_and_rejections_counted(tmp_path, kin):
+    from vmtorch.sim.camera import project
+
+    metrics, obj = babble(_cfg(tmp_path / "gaze", name="gaze", n=12, shard_size=6))
+    a, man = load_arrays(tmp_path / "gaze")
+    assert man["n_samples"] == 12 and len(a["xi"]) == 12
+    assert man["draws"] == 12 + sum(man["rejected"].values())
+    assert sum(man["rejected"].values()) > 0 and "target_not_visible" in man["rejected"]  # 12 draws never all pass
+    assert metrics["n_rejected"] == sum(man["rejected"].values())
+    np.testing.assert_allclose(a["dq"], a["q_c"] - a["q_t"], atol=1e-6)  # Eq. 4.6
+    np.testing.assert_allclose(a["xi"], np.tile([160.0, 120.0], 2) - a["px_target"], atol=1e-4)  # Eq. 4.3
+    qt = torch.zeros(12, 3, dtype=torch.float64)
+    P = torch.as_tensor(a["target"], dtype=torch.float64)[:, None]  # (12, 1, 3)
+    for j, side in enumerate(("left", "right")):
+        T_c = kin.camera(qt, torch.as_tensor(a["q_c"], dtype=torch.float64), side)
+        uv_c, _ = project(P, T_c[:, None])  # target seen at q_c (torch kinematics vs pybullet)
+        np.testing.assert_allclose(uv_c[:, 0].numpy(), a["px_target"][:, 2 * j : 2 * j + 2], atol=0.5)
+        T_t = kin.camera(qt, torch.as_tensor(a["q_t"], dtype=torch.float64), side)
+        uv_t, z = project(P, T_t[:, None])  # and fixated at q_t
+        assert bool((z > 0).all())
+        assert np.abs(uv_t[:, 0].numpy() - [160.0, 120.0]).max() < 0.5
+    assert np.all(a["check_px"] < 0.5)
+
+
+def test_gaze_arm_head_fixates_the_palm(tmp_path, kin):
+    from vmtorch.sim.camera import project
+
+    babble(_cfg(tmp_path / "ga", name="gaze_arm", n=6, shard_size=6))
+    a, man = load_arrays(tmp_path / "ga")
+    n = len(a["q_arm"])
+    qt = torch.zeros(n, 3, dtype=torch.float64)
+    palm = kin.palm(qt, torch.as_tensor(a["q_arm"], dtype=torch.float64))[:, :3, 3]
+    np.testing.assert_allclose(a["palm"], palm.numpy(), atol=1e-3)
+    for side in ("left", "right"):
+        T = kin.camera(qt, torch.as_tensor(a["q_head"], dtype=torch.float64), side)
+        uv, _ = project(palm[:, None], T[:, None])
+        assert np.abs(uv[:, 0].numpy() - [160.0, 120.0]).max() < 0.5
+    np.testing.assert_allclose(a["q_head"][:, 1], 0.0)
+
+
+def test_projection_rendered_pixels_agree_with_exact_projection(tmp_path, kin):
+    from vmtorch.sim.camera import project
+
+    babble(_cfg(tmp_path / "pr", name="projection", n=4, shard_size=4))
+    a, man = load_arrays(tmp_path / "pr")
+    assert man["setup"]["generator"]["pixels_from"] == "render"
+    assert np.all(a["visible"] == 1.0)
+    err = np.abs(a["px"] - a["px_exact"]).reshape(-1, 2, 2)
+    assert np.hypot(err[..., 0], err[..., 1]).max() < 1.0  # segmented centroid vs projection: within 1 px
+    # the stored exact pixels against the torch kinematics (independent of pybullet)
+    q = torch.as_tensor(a["q_proj"], dtype=torch.float64)
+    for j, side in enumerate(("left", "right")):
+        T = kin.camera(q[:, :3], q[:, 3:], side)
+        uv, _ = project(torch.as_tensor(a["ball"], dtype=torch.float64)[:, None], T[:, None])
+        np.testing.assert_allclose(uv[:, 0].numpy(), a["px_exact"][:, 2 * j : 2 * j + 2], atol=0.5)
+    ex, _ = babble(_cfg(tmp_path / "pe", name="projection", n=4, shard_size=4, dataset={"pixels_from": "exact"}))
+    b = load_arrays(tmp_path / "pe")[0]
+    np.testing.assert_array_equal(b["px"], b["px_exact"])
+    np.testing.assert_array_equal(b["q_proj"], a["q_proj"])  # same streams: the flag only changes the pixels
+
+
+def test_attention_summarises_the_peripersonal_cloud(tmp_path, kin):
+    from vmtorch.sim.camera import project
+
+    babble(_cfg(tmp_path / "cloud", name="peripersonal", n=300, shard_size=300, seed=3))
+    cloud = torch.as_tensor(load_arrays(tmp_path / "cloud")[0]["palm"], dtype=torch.float64)  # (300, 3)
+    babble(_cfg(tmp_path / "att", name="attention", n=5, shard_size=5, dataset={"cloud_size": 300, "cloud_seed": 3}))
+    a, man = load_arrays(tmp_path / "att")
+    assert "peripersonal seed=3" in man["setup"]["cloud"]
+    for j, side in enumerate(("left", "right")):
+        lam = a[f"lambda_{side}"].astype(np.float64)  # (5, 5)
+        T = kin.camera(torch.as_tensor(a["q_torso"], dtype=torch.float64),
+                       torch.as_tensor(a["q_head"], dtype=torch.float64), side)  # fmt: skip
+        uv, z = project(cloud[None].expand(5, -1, -1), T[:, None])  # (5, 300, 2)
+        for b in range(5):
+            ok = z[b].numpy() >= 0.05
+            np.testing.assert_allclose(ok.mean(), a["in_front"][b, j], atol=0.01)
+            pts = uv[b].numpy()[ok]
+            np.testing.assert_allclose(lam[b, :2], pts.mean(0), rtol=1e-3, atol=0.5)
+            L = np.array([[lam[b, 2], 0.0], [lam[b, 3], lam[b, 4]]])
+            assert lam[b, 2] > 0 and lam[b, 4] > 0
+            np.testing.assert_allclose(L @ L.T, np.cov(pts.T), rtol=5e-3, atol=1.0)
+    assert np.all(a["in_image"] >= 0.05)
