@@ -5,9 +5,10 @@ Protocol (seeded, ``cfg.seed``):
 1. Draw object positions uniformly in a box in front of the robot (``workspace_box_m``, root frame) and keep
    those at ``distance_range_m`` (default 0.2-0.5 m) from the midpoint of the two eyes and above the table.
 2. Point the head at the object with a random gaze offset: the fixation point is the object position moved
-   perpendicular to the line of sight by ``dist * tan(ecc)``, ``ecc ~ U(0, max_eccentricity_deg)``, and the head
-   joints come from the fixation helper (``vmtorch.sim.fixation``; within the joint limits). So the object lands
-   anywhere from the fovea to the periphery of both images, as during a saccade.
+   perpendicular to the line of sight by ``dist * tan(ecc)``, ``ecc ~ U(0, max_eccentricity_deg)``; the neck
+   takes a random pitch and yaw (``neck_pitch_deg``, ``neck_yaw_deg``) and the eyes fixate the point
+   (:func:`point_eyes`, simple geometry; draws that need eye joints beyond their limits are rejected). So the
+   object lands anywhere from the fovea to the periphery of both images, as during a saccade.
 3. Keep the placement only if the object (its whole disc plus ``margin_px``) is inside both images, by exact
    projection with the robot's camera poses.
 4. Move the object there, render both eyes, segment the object in each image, triangulate the two centroids
@@ -27,13 +28,12 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pybullet as p
-import torch
 from tqdm import tqdm
 
 from vmtorch.vision.segmentation import Blob, ColorSpec
 from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
-__all__ = ["Placement", "StereoEvalResult", "sample_placements", "evaluate_stereo", "stereo_metrics", "run_stereo_eval"]
+__all__ = ["Placement", "StereoEvalResult", "sample_placements", "evaluate_stereo", "stereo_metrics", "run_stereo_eval", "point_eyes"]
 
 
 @dataclass
@@ -63,6 +63,61 @@ class StereoEvalResult:
     blobs: list[tuple[Blob, Blob]] = field(default_factory=list)
 
 
+def point_eyes(
+    eye_poses: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    aim: np.ndarray,
+    q_neck: np.ndarray,
+    intrinsics: Sequence[Any],
+    tol_px: float = 0.05,
+    max_iter: int = 12,
+) -> tuple[np.ndarray, bool, float]:
+    """Eye joints (tilt, version, vergence) that put ``aim`` on both optical axes, for a given neck.
+
+    Simple geometry, iterated: each eye turns by the angle under which it sees the point,
+    ``d_pan = atan((u - cx) / fx)`` (positive pan turns towards image right, the robot's +y) and
+    ``d_tilt = atan((cy - v) / fy)`` (positive tilt looks up; the common tilt takes the mean of the two
+    eyes), then ``version = (pan_l + pan_r) / 2`` and ``vergence = pan_l - pan_r`` (``joints.eye_motors``). The
+    eyes rotate about their optical centres, so this converges in 2-3 iterations; the small offset of the
+    tilt axis is what the iterations absorb.
+
+    Args:
+        eye_poses: ``q_head (6,) -> (T_left, T_right)``; only called with joints inside the limits.
+        aim: ``(3,)`` point to fixate (root frame).
+        q_neck: ``(3,)`` neck joints (pitch, roll, yaw) kept fixed.
+        intrinsics: ``(left, right)`` ``CameraIntrinsics``.
+    Returns:
+        ``(q_head (6,), success, error_px)``; success is False when the eye joints would leave their limits,
+        the point is behind an eye, or the pixel error stays above ``tol_px``.
+    """
+    from vmtorch.sim.joints import limits
+
+    lo, hi = limits("head")
+    q = np.zeros(6)
+    q[:3] = q_neck
+    pan = np.zeros(2)
+    err = np.inf
+    for _ in range(max_iter):
+        q[4], q[5] = pan.mean(), pan[0] - pan[1]
+        if np.any(q < lo) or np.any(q > hi):
+            return q, False, err
+        Ts = eye_poses(q)
+        d_pan, d_tilt, errs = np.zeros(2), np.zeros(2), []
+        for k, (T, intr) in enumerate(zip(Ts, intrinsics)):
+            pc = T[:3, :3].T @ (aim - T[:3, 3])
+            if pc[2] <= 0:
+                return q, False, np.inf
+            u, v = intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy
+            errs.append(np.hypot(u - intr.cx, v - intr.cy))
+            d_pan[k] = np.arctan((u - intr.cx) / intr.fx)
+            d_tilt[k] = np.arctan((intr.cy - v) / intr.fy)
+        err = max(errs)
+        if err < tol_px:
+            return q, True, err
+        pan += d_pan
+        q[3] += d_tilt.mean()
+    return q, False, err
+
+
 def _interval(cfg: Mapping[str, Any], key: str) -> tuple[float, float]:
     lo, hi = (float(v) for v in cfg[key])
     if not lo < hi:
@@ -75,7 +130,6 @@ def sample_placements(
     cfg: Mapping[str, Any],
     rng: np.random.Generator,
     eye_poses: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-    fixate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     intrinsics: Sequence[Any],
     object_radius_m: float,
     eye_midpoint: np.ndarray,
@@ -86,10 +140,10 @@ def sample_placements(
     Args:
         n: number of placements wanted.
         cfg: ``workspace_box_m`` ({x, y, z}: [lo, hi]), ``distance_range_m``, ``max_eccentricity_deg``,
-            ``margin_px``, ``max_draws``.
+            ``neck_pitch_deg``, ``neck_yaw_deg`` (ranges of the random neck; roll is 0), ``margin_px``,
+            ``max_draws``.
         rng: seeded generator.
         eye_poses: ``q_head (6,) -> (T_left, T_right)`` camera poses (4, 4) for that head configuration.
-        fixate: batched fixation ``points (B, 3) -> (q_head (B, 6), success (B,))``.
         intrinsics: ``(left, right)`` ``CameraIntrinsics``.
         object_radius_m: radius of the (spherical) object, for the visibility margin and the table clearance.
         eye_midpoint: ``(3,)`` midpoint of the eyes (distances are measured from there).
@@ -108,6 +162,8 @@ def sample_placements(
     max_ecc = np.radians(float(cfg["max_eccentricity_deg"]))
     margin_px = float(cfg.get("margin_px", 2.0))
     max_draws = int(cfg.get("max_draws", 50 * n + 200))
+    pitch_lo, pitch_hi = np.radians(_interval(cfg, "neck_pitch_deg"))
+    yaw_lo, yaw_hi = np.radians(_interval(cfg, "neck_yaw_deg"))
     counts = {"draws": 0, "rejected_distance": 0, "rejected_fixation": 0, "rejected_visibility": 0}
     out: list[Placement] = []
     batch = max(16, 2 * n)
@@ -134,10 +190,13 @@ def sample_placements(
         perp /= np.linalg.norm(perp, axis=1, keepdims=True)
         ecc = rng.uniform(0.0, max_ecc, size=len(X))
         aim = X + (dist * np.tan(ecc))[:, None] * perp  # (B, 3)
-        q_head, success = fixate(aim)
-        counts["rejected_fixation"] += int((~success).sum())
-        for i in np.flatnonzero(success):
-            T_l, T_r = eye_poses(q_head[i])
+        for i in range(len(X)):
+            neck = np.array([rng.uniform(pitch_lo, pitch_hi), 0.0, rng.uniform(yaw_lo, yaw_hi)])
+            q_head, success, _ = point_eyes(eye_poses, aim[i], neck, intrinsics)
+            if not success:
+                counts["rejected_fixation"] += 1
+                continue
+            T_l, T_r = eye_poses(q_head)
             visible = True
             for T, intr in ((T_l, intrinsics[0]), (T_r, intrinsics[1])):
                 R, t = T[:3, :3], T[:3, 3]
@@ -154,7 +213,7 @@ def sample_placements(
             if not visible:
                 counts["rejected_visibility"] += 1
                 continue
-            out.append(Placement(X[i].copy(), np.asarray(q_head[i], float).copy(), float(ecc[i]), float(dist[i])))
+            out.append(Placement(X[i].copy(), q_head.copy(), float(ecc[i]), float(dist[i])))
             if len(out) == n:
                 break
     return out, counts
@@ -281,7 +340,6 @@ def run_stereo_eval(
     segmenter: Any,
     spec: ColorSpec,
     seed: int,
-    fixator: Any | None = None,
     hide_bodies: Sequence[int] = (),
     table_top_z_m: float | None = None,
     keep_images: int = 0,
@@ -300,27 +358,20 @@ def run_stereo_eval(
             ``min_ray_angle_rad``).
         segmenter, spec: the segmentation to evaluate and the object's colour class.
         seed: seeds the placements.
-        fixator: a ``vmtorch.sim.fixation.Fixator`` (default: one with float64 kinematics).
         table_top_z_m: objects are kept above this height (None: no table constraint).
     """
-    from vmtorch.sim.fixation import Fixator
-    from vmtorch.sim.kinematics import ICubKinematics
-
     n = int(cfg["n_placements"])
     if n < 1:
         raise ValueError(f"n_placements must be >= 1, got {n}")
     radius = float(cfg["object_radius_m"])
     if not radius > 0:
         raise ValueError(f"object_radius_m must be > 0, got {radius}")
-    if fixator is None:
-        fixator = Fixator(kinematics=ICubKinematics(dtype=torch.float64))
     client = robot.client
     rgba = [float(c) for c in cfg["object_rgba"]]
     vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=rgba, physicsClientId=client)
     body = p.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=[0, 0, -10], physicsClientId=client)
     stash = {b: p.getBasePositionAndOrientation(b, physicsClientId=client) for b in hide_bodies}
     q_head0 = robot.joints("head")
-    q_torso = robot.joints("torso")
     intr = (robot.intrinsics["left"], robot.intrinsics["right"])
     try:
         for k, b in enumerate(stash):
@@ -331,13 +382,8 @@ def run_stereo_eval(
             robot.reset_joints("head", q)
             return robot.camera_pose("left"), robot.camera_pose("right")
 
-        def fixate(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            Qt = torch.as_tensor(np.tile(q_torso, (len(points), 1)), dtype=torch.float64)
-            res = fixator.solve(torch.as_tensor(points, dtype=torch.float64), Qt)
-            return res.q_head.detach().numpy(), res.success.numpy()
-
         rng = np.random.default_rng(int(seed))
-        placements, counts = sample_placements(n, cfg, rng, eye_poses, fixate, intr, radius, mid, table_top_z_m)
+        placements, counts = sample_placements(n, cfg, rng, eye_poses, intr, radius, mid, table_top_z_m)
         result = evaluate_stereo(
             placements,
             set_head=lambda q: robot.reset_joints("head", q),

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from vmtorch.vision.segmentation import Blob, LogPolarSegmenter  # noqa: E402
 
-__all__ = ["plot_stereo_views", "plot_stereo_accuracy"]
+__all__ = ["plot_stereo_views", "plot_stereo_accuracy", "plot_motion"]
 
 _COLOURS = {"target": "#00e5ff", "obstacle": "#ffea00", "ball": "#76ff03"}
 
@@ -139,5 +139,44 @@ def plot_stereo_accuracy(
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_motion(path: str | Path, motion: Mapping[str, object]) -> Path:
+    """Snapshots of the robot from an external camera during a motion (top) and the joint trajectories (bottom).
+
+    ``motion``: ``t`` (T,) s, ``head`` (T, 6) and ``arm`` (T, 7) rad, ``frames`` [(t, rgb)], ``settled_step``.
+    """
+    from vmtorch.sim.joints import GROUPS
+
+    frames = list(motion.get("frames", []))
+    n = max(1, len(frames))
+    fig = plt.figure(figsize=(3.2 * max(n, 3), 6.4))
+    gs = fig.add_gridspec(2, max(n, 2), height_ratios=[1.1, 1.0])
+    for k, (t, img) in enumerate(frames):
+        ax = fig.add_subplot(gs[0, k])
+        ax.imshow(img)
+        ax.set_title(f"t = {t:.2f} s", fontsize=9)
+        ax.axis("off")
+    half = max(n, 2) // 2
+    for j, (group, sl) in enumerate((("head", slice(0, half)), ("arm", slice(half, max(n, 2))))):
+        ax = fig.add_subplot(gs[1, sl])
+        q = np.degrees(np.asarray(motion[group]))
+        for i, name in enumerate(GROUPS[group]):
+            ax.plot(motion["t"], q[:, i], lw=1.2, label=name)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(f"{group} joints [deg]")
+        ax.legend(fontsize=6, ncol=2, loc="best")
+        ax.grid(alpha=0.3)
+    settled = motion.get("settled_step")
+    fig.suptitle(
+        "Head fixates the target, arm moves to the pre-reach posture (position control with speed limits)"
+        + ("" if settled is None else f"; settled at t = {float(motion['t'][settled]):.2f} s"),
+        fontsize=10,
+    )
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

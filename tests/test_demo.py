@@ -1,0 +1,116 @@
+"""The main job and the stereo evaluation on the simulated iCub (robot-level integration tests)."""
+
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from vmtorch.experiments.stereo_eval import point_eyes, run_stereo_eval
+from vmtorch.sim.joints import limits
+from vmtorch.vision.segmentation import LogPolarSegmenter, color_specs_from_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def vision_cfg(name="logpolar"):
+    return OmegaConf.to_container(OmegaConf.load(CONFIGS / "vision" / f"{name}.yaml"), resolve=True)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    from vmtorch.sim.robot import ICub
+
+    r = ICub()
+    yield r
+    r.close()
+
+
+def eye_poses(robot):
+    def f(q):
+        robot.reset_joints("head", q)
+        return robot.camera_pose("left"), robot.camera_pose("right")
+
+    return f
+
+
+EVAL_CFG = dict(
+    n_placements=4,
+    object_radius_m=0.025,
+    object_rgba=[0.1, 0.8, 0.1, 1.0],
+    workspace_box_m=dict(x=[-0.55, -0.1], y=[-0.3, 0.4], z=[-0.15, 0.35]),
+    distance_range_m=[0.2, 0.5],
+    max_eccentricity_deg=20.0,
+    margin_px=2.0,
+    neck_pitch_deg=[-30.0, 5.0],
+    neck_yaw_deg=[-25.0, 25.0],
+)
+
+
+def test_stereo_eval_on_robot_is_accurate_and_restores_the_world(robot):
+    specs = color_specs_from_config(vision_cfg()["colors"])
+    q_head0 = robot.joints("head")
+    n_bodies = p.getNumBodies(physicsClientId=robot.client)
+    m, res = run_stereo_eval(robot, EVAL_CFG, LogPolarSegmenter(), specs["ball"], seed=3, progress=False)
+    assert m["n_placements"] == 4 and m["detection_rate"] == 1.0
+    assert m["triangulation_error_m_median"] < 0.005  # measured ~1 mm; the issue's target is 1 cm
+    assert np.all(res.error_m[res.found] < 0.01)
+    for pl in res.placements:
+        assert 0.2 <= pl.distance_m <= 0.5
+    # Same seed -> same placements.
+    _, res2 = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=2), LogPolarSegmenter(), specs["ball"], seed=3,
+                              progress=False)  # fmt: skip
+    np.testing.assert_allclose(res2.placements[0].point_root, res.placements[0].point_root)
+    # The evaluation sphere is removed and the head is put back.
+    assert p.getNumBodies(physicsClientId=robot.client) == n_bodies
+    np.testing.assert_allclose(robot.joints("head"), q_head0, atol=1e-6)
+
+
+def test_point_eyes_fixates_with_both_eyes(robot):
+    """Independent reference: the fixation point of the optical axes (ICubKinematics) is the aimed point."""
+    from vmtorch.sim.kinematics import ICubKinematics
+
+    kin = ICubKinematics(dtype=torch.float64)
+    intr = (robot.intrinsics["left"], robot.intrinsics["right"])
+    rng = np.random.default_rng(0)
+    n_ok = 0
+    for _ in range(8):
+        aim = np.array([rng.uniform(-0.45, -0.25), rng.uniform(-0.1, 0.1), rng.uniform(0.12, 0.3)])
+        neck = np.radians([rng.uniform(-20, 0), 0.0, rng.uniform(-10, 10)])
+        q, ok, err = point_eyes(eye_poses(robot), aim, neck, intr)
+        if not ok:
+            continue
+        n_ok += 1
+        assert err < 0.05
+        np.testing.assert_allclose(q[:3], neck)
+        fix = kin.fixation_point(torch.zeros(1, 3, dtype=torch.float64), torch.as_tensor(q)[None])[0].numpy()
+        assert np.linalg.norm(fix - aim) < 2e-3, (fix, aim)
+    assert n_ok >= 6
+    # Out of reach of the eye joints (far to the side with the neck straight): explicit failure.
+    q, ok, _ = point_eyes(eye_poses(robot), np.array([-0.1, 0.6, 0.35]), np.zeros(3), intr)
+    assert not ok
+    robot.reset_joints("head", np.zeros(6))
+
+
+def test_robot_body_is_not_segmented_as_a_scene_object(robot):
+    """The iCub's own (red, white, grey) body in view must not be detected as any configured object colour."""
+    q_arm = np.radians([-50.0, 20.0, 10.0, 70.0, 0.0, 0.0, 0.0])
+    robot.reset_joints("arm", q_arm)
+    palm = robot.palm_pose()[0]
+    q, ok, _ = point_eyes(eye_poses(robot), palm, np.radians([-25.0, 0.0, -10.0]), (robot.intrinsics["left"], robot.intrinsics["right"]))
+    assert ok
+    robot.reset_joints("head", q)
+    specs = color_specs_from_config(vision_cfg()["colors"])
+    seg = LogPolarSegmenter()
+    try:
+        for side in ("left", "right"):
+            img = robot.render(side)
+            for name, spec in specs.items():
+                blob = seg.segment(img, spec)
+                assert not blob.found, f"robot body segmented as {name} in the {side} eye (area {blob.area_px:.0f} px)"
+    finally:
+        robot.reset_joints("head", np.zeros(6))
+        robot.reset_joints("arm", np.clip(0.0, *limits("arm")))
