@@ -14,6 +14,11 @@ gmr:
   cases:           # K components, d_in -> d_out (in_idx = the first d_in features)
     - {n_components: 5, d_in: 3, d_out: 3}
     - {n_components: 10, d_in: 7, d_out: 7}
+  error_sweep:     # float32 error only, covariances of growing condition number
+    n_components: 5
+    d_in: 3
+    d_out: 3
+    condition_numbers: [1.0e+2, 1.0e+4, 1.0e+6]
   cds:             # one CDS step, thesis 3.2.2 Algorithm 1 (norm couplings, Sec. 3.3); K is not given in the thesis
     dt: 0.01
     inner: 50      # steps per timed repetition

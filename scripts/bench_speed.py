@@ -56,6 +56,14 @@ def _random_mixture(rng: np.random.Generator, K: int, D: int, cond: float = 0.5)
     return priors, means, cov
 
 
+def _conditioned_mixture(rng: np.random.Generator, K: int, D: int, kappa: float):
+    """Like :func:`_random_mixture` but every covariance has condition number ``kappa`` (random rotation)."""
+    priors, means, _ = _random_mixture(rng, K, D)
+    Q, _ = np.linalg.qr(rng.normal(size=(K, D, D)))
+    eig = np.logspace(0.0, -np.log10(kappa), D)
+    return priors, means, (Q * eig) @ np.swapaxes(Q, -1, -2)
+
+
 def _rel_error(out: np.ndarray, ref: np.ndarray) -> float:
     """max |out - ref| / max |ref|, per output dimension, maximised over dimensions (scale-relative)."""
     return float((np.abs(out - ref).max(0) / np.abs(ref).max(0)).max())
@@ -150,6 +158,26 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
         ]
         print(f"[gmr] K={K} {din}->{dout}: float32 rel. error {max(e32, ef32):.2e}, float64 {e64:.2e} "
               f"(max |ours - gmr| / max |gmr| per output dim, {nb} queries)")
+
+    # ---- float32 accuracy against the conditioning of the covariances (error only, no timing) -----------
+    for kappa in sc.error_sweep.condition_numbers:
+        kappa = float(kappa)
+        K, din, dout = int(sc.error_sweep.n_components), int(sc.error_sweep.d_in), int(sc.error_sweep.d_out)
+        priors, means, cov = _conditioned_mixture(rng, K, din + dout, kappa)
+        ref_model = GMM(n_components=K, priors=priors, means=means, covariances=cov)
+        Xq = ref_model.sample(int(sc.n_batched))[:, :din]
+        ref_out = ref_model.predict(list(range(din)), Xq)
+        gm32 = GaussianMixture.from_params(priors, means, cov).float().to(dev).requires_grad_(False)
+        X32 = torch.as_tensor(Xq, dtype=torch.float32, device=dev)
+        with torch.inference_mode():
+            e_plan = _rel_error(gm32.condition(list(range(din)), X32).cpu().double().numpy(), ref_out)
+            e_func = _rel_error(gmr(gm32.log_priors, gm32.means, gm32.scale_tril, list(range(din)), X32)
+                                .cpu().double().numpy(), ref_out)
+        tag = f"gmr_f32_rel_error_kappa_{kappa:.0e}".replace("+0", "").replace("+", "")
+        metrics[tag] = e_plan
+        metrics[tag.replace("gmr_f32", "gmr_functional_f32")] = e_func
+        print(f"[gmr] float32, covariance condition number {kappa:.0e} (K={K} {din}->{dout}): rel. error "
+              f"{e_plan:.2e} cached plan, {e_func:.2e} functional gmr")
 
     first = f"gmr_k{int(sc.cases[0].n_components)}_d{int(sc.cases[0].d_in)}"
     metrics["gmr_single_speedup"] = metrics[f"{first}_single_speedup"]
