@@ -23,7 +23,9 @@ The ``icub-models`` wheel gives torso, neck, arms and legs but no eyes, no camer
    joints, the full iCub set: thumb 0-3 (0 = opposition), index 0-3, middle 1-3, ring 0-3, little 0-3
    (joint 0 of index/ring/little is ab/adduction, the others flexion), driven from the 9 motors by
    ``vmtorch.sim.joints.hand_coupling``. Positive flexion curls a finger towards the palm side.
-6. adds a fixed ``r_palm`` frame at the centre of the palm surface: **x towards the finger tips, y towards the
+6. desaturates the robot's colours (the icub-models covers are red, which HSV segmentation of a red target
+   would pick up): every robot material has HSV saturation <= 0.15;
+7. adds a fixed ``r_palm`` frame at the centre of the palm surface: **x towards the finger tips, y towards the
    little finger (the thumb sits on -y), z out of the palm** (the palm normal, pointing at a grasped object).
    Its axes are those of the iKin hand frame ``r_hand_dh_frame``, moved to the palm centre.
 
@@ -315,7 +317,7 @@ _FINGERS = {  # name: (y of the base, has ab/adduction joint, segment lengths)
     "little": (0.0195, True, (0.020, 0.015, 0.014)),
 }
 _THUMB_BASE = (-0.042, -_PALM_HALF_WIDTH, _FINGER_BASE_Z)
-_THUMB_LENGTHS = (0.012, 0.022, 0.018, 0.016)  # metacarpal stub (joint 0 -> 1), then the three phalanges
+_THUMB_LENGTHS = (0.008, 0.018, 0.015, 0.013)  # metacarpal stub (joint 0 -> 1), then the three phalanges
 PALM_OFFSET_H = np.array([0.5 * (_PALM_X[0] + _PALM_X[1]), 0.0, 0.0])  # r_palm origin in H
 _HAND_RGBA = (0.85, 0.85, 0.85, 1)
 _FINGER_RGBA = (0.75, 0.75, 0.78, 1)
@@ -373,6 +375,25 @@ def _add_hand(tree: _Tree) -> None:
         parent, T_parent_joint = jn, _T(minus_y * L)
     robot.append(_link("r_palm"))
     robot.append(_joint("r_palm_fixed_joint", "fixed", "r_hand", "r_palm", T_hand_H @ _T(PALM_OFFSET_H)))
+
+
+MAX_ROBOT_SATURATION = 0.15
+
+
+def _desaturate(robot: ET.Element) -> None:
+    """Make every robot colour nearly grey (HSV saturation <= MAX_ROBOT_SATURATION, same value).
+
+    The icub-models covers are red (0.635, 0.137, 0.114): an HSV segmentation of the red target would fire on the
+    robot's own arm. Scene objects use saturated colours, so the robot must not.
+    """
+    for color in robot.iter("color"):
+        rgba = np.array([float(v) for v in color.get("rgba").split()])
+        rgb = rgba[:3]
+        mx, mn = rgb.max(), rgb.min()
+        if mx > 0 and (mx - mn) / mx > MAX_ROBOT_SATURATION:
+            grey = np.full(3, 0.55 * mx)  # darker neutral grey keeps the covers distinct from the white shells
+            rgba[:3] = grey + (rgb - grey) * 0.1
+            color.set("rgba", _fmt(rgba))
 
 
 def _set_real_limits(tree: _Tree) -> None:
@@ -448,6 +469,7 @@ def _generate(src: Path, share: Path) -> str:
                 raise FileNotFoundError(f"mesh {fn} not found at {path}")
             mesh.set("filename", str(path))
     _set_real_limits(tree)
+    _desaturate(robot)
     _add_eyes(tree)
     _add_hand(tree)
     tree.refresh()
