@@ -90,6 +90,23 @@ def test_fit_batched_matches_single_fits():
         torch.testing.assert_close(gb.means[b].detach()[p], gs.means.detach(), rtol=0, atol=1e-4)
 
 
+def test_fit_and_sample_multi_dim_batch_float32():
+    """batch_shape (2, 3): fit on 6 data sets at once, shapes of every output, restarts pick per mixture."""
+    truth = _true_mixture(D=2)
+    g = torch.Generator().manual_seed(6)
+    X = torch.stack([truth.sample(400, generator=g) + b for b in range(6)]).reshape(2, 3, 400, 2).float()
+    gm = GaussianMixture(3, 2, batch_shape=(2, 3)).fit(X, seed=0, n_init=2)
+    assert gm.log_prob(X).shape == (2, 3, 400) and gm.responsibilities(X).shape == (2, 3, 400, 3)
+    assert gm.sample(7).shape == (2, 3, 7, 2) and gm.bic(X).shape == (2, 3)
+    for i, j in [(0, 0), (1, 2)]:
+        p = _match(gm.means[i, j].detach().double(), truth.means.detach() + 3 * i + j)
+        torch.testing.assert_close(gm.means[i, j].detach().double()[p], truth.means.detach() + 3 * i + j,
+                                   rtol=0, atol=0.2)
+    with torch.no_grad():
+        ll = gm.log_prob(X).mean(-1)
+    torch.testing.assert_close(ll, gm.fit_log_likelihood_, rtol=0, atol=1e-4)
+
+
 def test_log_prob_equals_torch_distributions():
     g = torch.Generator().manual_seed(0)
     B, K, D = 2, 4, 3

@@ -165,14 +165,14 @@ def gmr(
     log_w = log_priors.unsqueeze(-1) - half_logdet.unsqueeze(-1) - 0.5 * maha  # (*B, K, Q)
     h = torch.softmax(log_w, dim=-2)  # (*B, K, Q)  responsibilities h_k(x), Eq. 3.6
     m_k = mu[..., din:].unsqueeze(-1) + L_oi @ z  # (*B, K, Dout, Q)  = A_k x + b_k
-    mean = (h.unsqueeze(-2) * m_k).sum(-3).transpose(-1, -2)  # (*B, Q, Dout)
+    mean = (h.unsqueeze(-2) * m_k).sum(-3).transpose(-1, -2).contiguous()  # (*B, Q, Dout)
     if not return_cov:
         return mean
     L_oo = L[..., din:, din:]  # (*B, K, Dout, Dout)
     C_k = L_oo @ L_oo.transpose(-1, -2)  # (*B, K, Dout, Dout)
     hq = h.transpose(-1, -2)  # (*B, Q, K)
     cov = torch.einsum("...qk,...kij->...qij", hq, C_k)  # (*B, Q, Dout, Dout)
-    dev = m_k.permute(*range(m_k.dim() - 3), -1, -3, -2) - mean.unsqueeze(-2)  # (*B, Q, K, Dout)
+    dev = m_k.movedim(-1, -3) - mean.unsqueeze(-2)  # (*B, Q, K, Dout)
     cov = cov + torch.einsum("...qk,...qki,...qkj->...qij", hq, dev, dev)
     return mean, cov
 
@@ -596,9 +596,12 @@ class GaussianMixture(nn.Module):
         Xr = X.unsqueeze(0).expand(n_init, *X.shape)  # (R, *B, N, D): restarts batched as well
         centres = _lloyd(Xr, kmeans_plusplus(Xr, K, gen), kmeans_iter)
         lpri, mu, L, ll, n_it = em_fit(Xr, centres, max_iter=max_iter, tol=tol, reg_covar=reg)
-        best = ll.argmax(0, keepdim=True)  # (1, *B)
-        pick = lambda t: t.gather(0, best.reshape(best.shape + (1,) * (t.dim() - best.dim())).expand(
-            (1,) + t.shape[1:])).squeeze(0)
+        best = ll.argmax(0)  # (*B,) index of the best restart of every mixture
+
+        def pick(t: Tensor) -> Tensor:  # (R, *B, ...) -> (*B, ...)
+            idx = best.reshape(1, *best.shape, *(1,) * (t.dim() - 1 - best.dim()))
+            return t.gather(0, idx.expand(1, *t.shape[1:])).squeeze(0)
+
         self.set_params(pick(lpri), pick(mu), pick(L))
         self.fit_log_likelihood_ = pick(ll)  # (*B,) mean log-likelihood per sample of the kept restart
         self.fit_n_iter_ = pick(n_it)  # (*B,) EM iterations of the kept restart
