@@ -160,11 +160,17 @@ class ICub:
         else:
             one = CameraIntrinsics.from_config(intr)
             self.intrinsics = {s: one for s in SIDES}
-        # start posture: zero where allowed, else the nearest limit; then the optional user posture
-        for g in _MOTOR_GROUPS:
-            lo, hi = J.limits(g)
-            self.reset_joints(g, np.clip(0.0, lo, hi))
+        # home posture: zero where allowed, else the nearest limit; overridden by the optional user posture
+        self.home_posture = {g: np.clip(0.0, *J.limits(g)) for g in _MOTOR_GROUPS}
         for g, q in (_to_plain(initial) or {}).items():
+            if g not in _MOTOR_GROUPS:
+                raise ValueError(f"initial: unknown joint group {g!r}; expected a subset of {list(_MOTOR_GROUPS)}")
+            self.home_posture[g] = J.check_in_limits(g, q)
+        self.reset_home()
+
+    def reset_home(self) -> None:
+        """Kinematic reset of every group to the home posture (``initial`` or zero/nearest limit)."""
+        for g, q in self.home_posture.items():
             self.reset_joints(g, q)
 
     # ------------------------------------------------------------------------------------------ internals
