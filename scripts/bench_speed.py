@@ -29,11 +29,12 @@ from vmtorch.models.gmm import GaussianMixture, gmr
 from vmtorch.utils import write_metrics
 
 
-def _median_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
-    """Median wall time (s) over ``repeats`` of each function, after one warm-up call each.
+def _median_times(fns: dict[str, Callable[[], object]], repeats: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Median and minimum wall time (s) over ``repeats`` of each function, after one warm-up call each.
 
     The functions are interleaved (one call of each per repetition), so that the ours/reference ratios
-    are not biased by load that changes during the run (the benchmark machine may be shared).
+    are not biased by load that changes during the run (the benchmark machine may be shared). The
+    minimum ("best of") is the least load-sensitive estimate; the median is the headline figure.
     """
     for fn in fns.values():
         fn()
@@ -43,7 +44,7 @@ def _median_times(fns: dict[str, Callable[[], object]], repeats: int) -> dict[st
             t0 = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t0)
-    return {k: statistics.median(v) for k, v in times.items()}
+    return {k: statistics.median(v) for k, v in times.items()}, {k: min(v) for k, v in times.items()}
 
 
 def _random_mixture(rng: np.random.Generator, K: int, D: int, cond: float = 0.5):
@@ -129,9 +130,10 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
             sync()
 
         with torch.inference_mode():
-            t = _median_times({"ref_1": ref_single, "ours_1": ours_single, "func_1": func_single,
-                               "ref_b": lambda: ref_model.predict(in_idx, Xq), "ours_b": ours_batched,
-                               "func_b": func_batched}, R)
+            t, tmin = _median_times({"ref_1": ref_single, "ours_1": ours_single, "func_1": func_single,
+                                     "ref_b": lambda: ref_model.predict(in_idx, Xq), "ours_b": ours_batched,
+                                     "func_b": func_batched}, R)
+        best = {k: tmin[f"ref_{k[-1]}"] / tmin[k] for k in ("ours_1", "func_1", "ours_b", "func_b")}
         t_ref_1, t_1, t_f1 = t["ref_1"] / ns, t["ours_1"] / ns, t["func_1"] / ns
         t_ref_b, t_b, t_fb = t["ref_b"], t["ours_b"], t["func_b"]
         m = {
@@ -145,16 +147,22 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
             f"{tag}_single_functional_speedup": t_ref_1 / t_f1,
             f"{tag}_batched_speedup": t_ref_b / t_b,
             f"{tag}_batched_functional_speedup": t_ref_b / t_fb,
+            f"{tag}_single_speedup_best": best["ours_1"],
+            f"{tag}_batched_speedup_best": best["ours_b"],
             f"{tag}_rel_error_f32": max(e32, ef32),
             f"{tag}_rel_error_f64": e64,
         }
         metrics.update(m)
         nb = int(sc.n_batched)
         rows += [
-            [f"K={K} {din}->{dout} single (cached plan)", 1e6 * t_1, 1e6 * t_ref_1, t_ref_1 / t_1, "us/query"],
-            [f"K={K} {din}->{dout} single (functional gmr)", 1e6 * t_f1, 1e6 * t_ref_1, t_ref_1 / t_f1, "us/query"],
-            [f"K={K} {din}->{dout} batched {nb} (cached plan)", 1e3 * t_b, 1e3 * t_ref_b, t_ref_b / t_b, "ms/batch"],
-            [f"K={K} {din}->{dout} batched {nb} (functional gmr)", 1e3 * t_fb, 1e3 * t_ref_b, t_ref_b / t_fb, "ms/batch"],
+            [f"K={K} {din}->{dout} single (cached plan)", 1e6 * t_1, 1e6 * t_ref_1, t_ref_1 / t_1, best["ours_1"],
+             "us/query"],
+            [f"K={K} {din}->{dout} single (functional gmr)", 1e6 * t_f1, 1e6 * t_ref_1, t_ref_1 / t_f1,
+             best["func_1"], "us/query"],
+            [f"K={K} {din}->{dout} batched {nb} (cached plan)", 1e3 * t_b, 1e3 * t_ref_b, t_ref_b / t_b,
+             best["ours_b"], "ms/batch"],
+            [f"K={K} {din}->{dout} batched {nb} (functional gmr)", 1e3 * t_fb, 1e3 * t_ref_b, t_ref_b / t_fb,
+             best["func_b"], "ms/batch"],
         ]
         print(f"[gmr] K={K} {din}->{dout}: float32 rel. error {max(e32, ef32):.2e}, float64 {e64:.2e} "
               f"(max |ours - gmr| / max |gmr| per output dim, {nb} queries)")
@@ -182,6 +190,8 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
     first = f"gmr_k{int(sc.cases[0].n_components)}_d{int(sc.cases[0].d_in)}"
     metrics["gmr_single_speedup"] = metrics[f"{first}_single_speedup"]
     metrics["gmr_batched_speedup"] = metrics[f"{first}_batched_speedup"]
+    metrics["gmr_single_speedup_best"] = metrics[f"{first}_single_speedup_best"]
+    metrics["gmr_batched_speedup_best"] = metrics[f"{first}_batched_speedup_best"]
     metrics["gmr_max_rel_error"] = max(errs32)
     metrics["gmr_max_rel_error_f64"] = max(errs64)
 
@@ -233,7 +243,7 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
             s = cds_step_ref(*s)
 
     with torch.inference_mode():
-        t = _median_times({"ours": run_torch, "ref": run_ref}, R)
+        t, tmin = _median_times({"ours": run_torch, "ref": run_ref}, R)
         t_cds, t_cds_ref = t["ours"] / inner, t["ref"] / inner
         # the same trajectory as the package (float32 vs float64): the step is implemented identically
         s_t, s_r = st_t, st_np
@@ -241,9 +251,11 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
             s_t, s_r = cds_step_torch(*s_t), cds_step_ref(*s_r)
         cds_err = max(float(np.abs(a.cpu().double().numpy() - b).max()) for a, b in zip(s_t, s_r))
     metrics.update(cds_step_ms=1e3 * t_cds, cds_step_ref_ms=1e3 * t_cds_ref, cds_step_speedup=t_cds_ref / t_cds,
-                   cds_step_max_abs_diff=cds_err)
-    sizes = ", ".join(f"{n} K={int(b.n_components)} {int(b.d_in)}->{int(b.d_out)}" for n, b in sc.cds.blocks.items())
-    rows.append([f"CDS step (5 GMR calls: {sizes})", 1e3 * t_cds, 1e3 * t_cds_ref, t_cds_ref / t_cds, "ms/step"])
+                   cds_step_best_ms=1e3 * tmin["ours"] / inner, cds_step_max_abs_diff=cds_err)
+    sizes = ", ".join(f"{int(b.d_in)}->{int(b.d_out)}" for b in sc.cds.blocks.values())
+    sizes += f", K={'/'.join(str(int(b.n_components)) for b in sc.cds.blocks.values())}"
+    rows.append([f"CDS step (5 GMR calls: {sizes})", 1e3 * t_cds, 1e3 * t_cds_ref, t_cds_ref / t_cds,
+                 tmin["ref"] / tmin["ours"], "ms/step"])
     return metrics, rows
 
 
@@ -251,8 +263,8 @@ SECTIONS: dict[str, Callable[[DictConfig, DictConfig], tuple[dict, list[list]]]]
 
 
 def _table(rows: list[list]) -> str:
-    head = ["case", "vmtorch", "reference", "speedup", "unit"]
-    body = [[r[0], f"{r[1]:.3f}", f"{r[2]:.3f}", f"{r[3]:.1f}x", r[4]] for r in rows]
+    head = ["case", "vmtorch (median)", "gmr package (median)", "speedup (median)", "speedup (best of)", "unit"]
+    body = [[r[0], f"{r[1]:.3f}", f"{r[2]:.3f}", f"{r[3]:.1f}x", f"{r[4]:.1f}x", r[5]] for r in rows]
     w = [max(len(str(x[i])) for x in [head] + body) for i in range(len(head))]
     fmt = lambda r: "| " + " | ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) + " |"
     return "\n".join([fmt(head), "|" + "|".join("-" * (x + 2) for x in w) + "|"] + [fmt(r) for r in body])
