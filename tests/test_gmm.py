@@ -127,6 +127,20 @@ def test_log_prob_equals_torch_distributions():
     torch.testing.assert_close(gm.responsibilities(X), torch.softmax(joint, -1), rtol=1e-9, atol=1e-12)
 
 
+def test_log_prob_gradcheck_in_parameters():
+    """Likelihood training (SEDS) differentiates log_prob through the Cholesky parameterisation."""
+    truth = _true_mixture(D=2)
+    X = truth.sample(6, generator=torch.Generator().manual_seed(1))
+    gm = GaussianMixture(3, 2, dtype=torch.float64)
+    args = tuple(p.detach().clone().requires_grad_(True) for p in (truth.prior_logits, truth.means, truth._chol_raw))
+
+    def f(logits, means, raw):
+        return torch.func.functional_call(gm, {"prior_logits": logits, "means": means, "_chol_raw": raw}, (X,),
+                                          strict=True)
+
+    assert torch.autograd.gradcheck(f, args, eps=1e-6, atol=1e-6)
+
+
 def test_sample_moments():
     truth = _true_mixture(D=2)
     X = truth.sample(40000, generator=torch.Generator().manual_seed(2))

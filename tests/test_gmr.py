@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -190,3 +193,36 @@ def test_gmr_bad_inputs():
         gm.condition([0], x.float())
     with pytest.raises(ValueError, match="does not match"):
         gmr(gm.log_priors[:1], gm.means, gm.scale_tril, [0], x)
+
+
+def test_bench_speed_gmr_section_tiny(tmp_path, capsys):
+    """bench_speed sections=[gmr] on a tiny config: every documented key, float32 within 1e-5 of `gmr`."""
+    import importlib.util
+
+    from hydra import compose, initialize_config_dir
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("bench_speed", root / "scripts" / "bench_speed.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    with initialize_config_dir(config_dir=str(root / "configs"), version_base="1.3"):
+        cfg = compose(config_name="bench_speed", overrides=["sections=[gmr]", "repeats=1", "gmr.n_single=3",
+                                                            "gmr.n_batched=200", "gmr.cds.inner=2"])
+    m, _ = bench.bench_speed(cfg, tmp_path)
+    assert json.loads((tmp_path / "metrics.json").read_text()) == pytest.approx(m)
+    for key in ("gmr_single_speedup", "gmr_batched_speedup", "gmr_max_rel_error", "cds_step_ms",
+                "gmr_k10_d7_single_speedup", "gmr_k10_d7_batched_speedup", "gmr_max_rel_error_f64"):
+        assert key in m and m[key] > 0, key
+    assert m["gmr_max_rel_error"] < 1e-5 and m["gmr_max_rel_error_f64"] < 1e-12
+    assert m["cds_step_max_abs_diff"] < 1e-4  # the torch CDS step follows the package's step
+    assert "speedup (median)" in capsys.readouterr().out and (tmp_path / "speed.md").is_file()
+    with pytest.raises(ValueError, match="unknown benchmark section"):
+        bench.bench_speed(_override(cfg, sections=["nope"]), tmp_path)
+
+
+def _override(cfg, **changes):
+    from omegaconf import OmegaConf
+
+    c = OmegaConf.to_container(cfg)
+    c.update(changes)
+    return OmegaConf.create(c)

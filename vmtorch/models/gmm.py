@@ -525,6 +525,10 @@ class GaussianMixture(nn.Module):
         X = self._check_data(X)
         return mixture_log_prob(X, self.log_priors, self.means, self.scale_tril)[1]
 
+    def forward(self, X: Tensor) -> Tensor:
+        """Same as :meth:`log_prob` (so ``gm(X)`` and ``torch.func.functional_call`` give log-densities)."""
+        return self.log_prob(X)
+
     def responsibilities(self, X: Tensor) -> Tensor:
         """Posterior component probabilities: X (*B, N, D) -> (*B, N, K), computed in the log domain."""
         X = self._check_data(X)
