@@ -39,12 +39,17 @@ def test_logpolar_maps_match_cv2_warppolar():
     """Our analytic sample positions are those cv2.warpPolar actually samples (independent reference)."""
     seg = LogPolarSegmenter()
     xs, ys = np.meshgrid(np.arange(320, dtype=np.float32), np.arange(240, dtype=np.float32))
-    mx = seg.to_logpolar(xs[..., None].repeat(3, 2))[..., 0]
-    my = seg.to_logpolar(ys[..., None].repeat(3, 2))[..., 0]
+    mx = seg.to_logpolar_cv2(xs[..., None].repeat(3, 2))[..., 0]
+    my = seg.to_logpolar_cv2(ys[..., None].repeat(3, 2))[..., 0]
     inside = seg.valid & (seg.map_x > 0) & (seg.map_x < 319) & (seg.map_y > 0) & (seg.map_y < 239)
     assert inside.mean() > 0.7
     np.testing.assert_allclose(mx[inside], seg.map_x[inside], atol=1e-2)
     np.testing.assert_allclose(my[inside], seg.map_y[inside], atol=1e-2)
+    # The cached-map remap used for speed gives warpPolar's image.
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (240, 320, 3), dtype=np.uint8), (7, 7), 2)
+    diff = np.abs(seg.to_logpolar(img).astype(int) - seg.to_logpolar_cv2(img).astype(int))
+    assert diff[seg.valid].max() <= 4 and diff[seg.valid].mean() < 0.2  # fixed-point vs float interpolation
     # The Jacobian weights integrate to the area of the mapped disc (pi R^2, R = exp(W_lp K_mag) - 1).
     r_end = np.exp((seg.logpolar_size[0] - 0.5) * np.log(seg.max_radius) / seg.logpolar_size[0]) - 1.0
     assert seg.area_weight.sum() == pytest.approx(np.pi * r_end**2, rel=1e-9)

@@ -15,7 +15,8 @@ Protocol (seeded, ``cfg.seed``):
    with the camera poses, and compare with the true centre.
 
 Timings: ``stereo_vision_ms`` is segmenting both images plus triangulating (what the control loop pays per
-cycle; the thesis budget is ~10 ms for both cameras); rendering is timed separately (``render_ms``, per eye).
+cycle; the thesis budget is ~10 ms for both cameras), the fastest of ``timing_repeats`` runs per placement;
+rendering is timed separately (``render_ms``, per eye, one run).
 A placement where the object is not found in one image counts against ``detection_rate`` and is left out of the
 error statistics (the count is in the metrics: nothing is dropped silently).
 """
@@ -234,6 +235,7 @@ def evaluate_stereo(
     object_id: int | None = None,
     object_radius_m: float | None = None,
     min_visible_fraction: float = 0.85,
+    timing_repeats: int = 1,
 ) -> StereoEvalResult:
     """Render, segment and triangulate each placement (see the module docstring).
 
@@ -251,6 +253,8 @@ def evaluate_stereo(
         spec: colour of the object.
         intrinsics: ``(left, right)`` ``CameraIntrinsics``.
         keep_images: keep the renders and blobs of the first ``keep_images`` placements (for plots).
+        timing_repeats: run the vision step this many times per placement and keep the fastest time (on a
+            shared machine the minimum is the least disturbed by other processes; results are identical).
     """
     n = len(placements)
     found = np.zeros(n, bool)
@@ -280,16 +284,19 @@ def evaluate_stereo(
                     occluded[i] |= visible < min_visible_fraction * disc_px
                 out = out.rgb
             imgs.append(out)
-        t0 = time.perf_counter()
-        b_l = segmenter.segment(imgs[0], spec)
-        b_r = segmenter.segment(imgs[1], spec)
-        ok = b_l.found and b_r.found
-        if ok:
-            try:
-                st = triangulate(b_l.uv, b_r.uv, T_l, T_r, intrinsics[0], intrinsics[1], min_ray_angle_rad)
-            except DegenerateStereoError:
-                ok = False
-        stereo_ms[i] = 1e3 * (time.perf_counter() - t0)
+        best = np.inf
+        for _ in range(timing_repeats):  # identical results each time; the minimum time is the least disturbed
+            t0 = time.perf_counter()
+            b_l = segmenter.segment(imgs[0], spec)
+            b_r = segmenter.segment(imgs[1], spec)
+            ok = b_l.found and b_r.found
+            if ok:
+                try:
+                    st = triangulate(b_l.uv, b_r.uv, T_l, T_r, intrinsics[0], intrinsics[1], min_ray_angle_rad)
+                except DegenerateStereoError:
+                    ok = False
+            best = min(best, time.perf_counter() - t0)
+        stereo_ms[i] = 1e3 * best
         for k, (b, T, intr) in enumerate(((b_l, T_l, intrinsics[0]), (b_r, T_r, intrinsics[1]))):
             if b.found:
                 pc = T[:3, :3].T @ (pl.point_root - T[:3, 3])
@@ -399,6 +406,7 @@ def run_stereo_eval(
             object_id=body,
             object_radius_m=radius,
             min_visible_fraction=float(cfg.get("min_visible_fraction", 0.85)),
+            timing_repeats=int(cfg.get("timing_repeats", 1)),
         )
     finally:
         p.removeBody(body, physicsClientId=client)

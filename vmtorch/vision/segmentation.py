@@ -311,9 +311,20 @@ class LogPolarSegmenter(_SegmenterBase):
         self.valid = (
             (self.map_x >= -0.5) & (self.map_x <= w - 0.5) & (self.map_y >= -0.5) & (self.map_y <= h - 0.5)
         )
+        self._valid_u8 = self.valid.astype(np.uint8) * 255
+        # cv2.warpPolar rebuilds these maps on every call (~1 ms); remapping with the cached maps gives the same
+        # image (tests/test_segmentation.py compares the two) in a fraction of the time.
+        self._remap = cv2.convertMaps(self.map_x.astype(np.float32), self.map_y.astype(np.float32), cv2.CV_16SC2)
 
     def to_logpolar(self, image: np.ndarray) -> np.ndarray:
-        """Camera image ``(H, W, C)`` -> log-polar image ``(H_lp, W_lp, C)`` (rows = angle, cols = log radius)."""
+        """Camera image ``(H, W, C)`` -> log-polar image ``(H_lp, W_lp, C)`` (rows = angle, cols = log radius).
+
+        The ``cv2.warpPolar(..., WARP_POLAR_LOG)`` sampling, done with ``cv2.remap`` on the cached maps (see
+        :meth:`to_logpolar_cv2` for the direct call; they agree to interpolation rounding)."""
+        return cv2.remap(image, *self._remap, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def to_logpolar_cv2(self, image: np.ndarray) -> np.ndarray:
+        """Reference: the same log-polar image straight from ``cv2.warpPolar`` (rebuilds its maps each call)."""
         return cv2.warpPolar(
             image,
             self.logpolar_size,
@@ -344,18 +355,24 @@ class LogPolarSegmenter(_SegmenterBase):
             return a
 
         top, bottom = labels[0], labels[-1]
+        if not (top.any() and bottom.any()):
+            return labels
         # 8-connectivity across the seam: column c of row 0 touches columns c-1..c+1 of the last row.
+        pairs = set()
         for shift in (-1, 0, 1):
             b = np.roll(bottom, shift)
             if shift == -1:
                 b[-1] = 0
             elif shift == 1:
                 b[0] = 0
-            pairs = np.unique(np.stack([top, b], 1)[(top > 0) & (b > 0)], axis=0)
-            for a, c in pairs:
-                ra, rc = find(int(a)), find(int(c))
-                if ra != rc:
-                    parent[max(ra, rc)] = min(ra, rc)
+            m = (top > 0) & (b > 0) & (top != b)
+            pairs.update(zip(top[m].tolist(), b[m].tolist()))
+        if not pairs:
+            return labels
+        for a, c in pairs:
+            ra, rc = find(a), find(c)
+            if ra != rc:
+                parent[max(ra, rc)] = min(ra, rc)
         roots = np.array([find(i) for i in range(n)])
         return roots[labels]
 
@@ -364,7 +381,7 @@ class LogPolarSegmenter(_SegmenterBase):
         _check_image(image_rgb, self.image_size)
         lp = self.to_logpolar(image_rgb)  # (H_lp, W_lp, 3)
         mask = color_mask(lp, spec)
-        mask &= self.valid.astype(np.uint8) * 255
+        mask &= self._valid_u8
         mask = _morphology(mask, self._open_k, self._close_k)
         n, labels = cv2.connectedComponents(mask, connectivity=8)
         if n <= 1:
