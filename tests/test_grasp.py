@@ -52,8 +52,9 @@ def test_hand_grasps_and_lifts_glass():
         scene.step(240)
         names = {i: n for n, i in robot._link_index.items()}
         touching = {names[pt[3]] for pt in p.getContactPoints(robot.id, glass.body_id, physicsClientId=robot.client)}
-        assert any(n.startswith("r_thumb") for n in touching) and any(n.startswith("r_index") for n in touching)
-        # blocked by the glass, the fingers stop short of the commanded flexion
+        digits = {n.split("_")[1] for n in touching if n != "r_hand"}  # thumb, index, middle, ring, little
+        assert "r_hand" in touching and len(digits) >= 3, f"grasp contacts: {sorted(touching)}"
+        # blocked by the glass, the fingers stop short of the commanded flexion (index distal motor)
         assert robot.joints("hand")[5] < hand_posture("power_grasp")[5] - 0.2
 
         _linear_move(robot, grasp, grasp + np.array([0.0, 0.0, 0.07]), R, q, n=5)

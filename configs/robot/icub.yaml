@@ -17,7 +17,7 @@ max_force:            # motor force limits [N m]
   torso: 200.0
   head: 20.0
   arm: 40.0
-  hand: 2.0
+  hand: 0.5           # finger joints: ~12 N at 4 cm; the grasp test fails below ~0.2 or with friction 0.05
 position_gain: 0.3
 hand_friction: 1.5            # lateral friction of palm and finger links (rubber-like finger pads)
 hand_spinning_friction: 0.002

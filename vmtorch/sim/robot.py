@@ -116,7 +116,7 @@ class ICub:
         self.max_velocity = _group_values(
             "max_velocity_rad_s", max_velocity_rad_s, {"torso": 0.35, "head": 1.5, "arm": 0.8, "hand": 2.0}
         )
-        self.max_force = _group_values("max_force", max_force, {"torso": 200.0, "head": 20.0, "arm": 40.0, "hand": 2.0})
+        self.max_force = _group_values("max_force", max_force, {"torso": 200.0, "head": 20.0, "arm": 40.0, "hand": 0.5})
         self.position_gain = float(position_gain)
         self._own_client = client is None
         self.client = p.connect(p.DIRECT) if client is None else int(client)
