@@ -40,7 +40,7 @@ def eye_poses(robot):
 EVAL_CFG = dict(
     n_placements=4,
     object_radius_m=0.025,
-    object_rgba=[0.1, 0.8, 0.1, 1.0],
+    object_rgba=[0.1, 0.2, 0.95, 1.0],  # the blue babbling ball (configs/scene/babbling.yaml)
     workspace_box_m=dict(x=[-0.55, -0.1], y=[-0.3, 0.4], z=[-0.15, 0.35]),
     distance_range_m=[0.2, 0.5],
     max_eccentricity_deg=20.0,
@@ -114,3 +114,49 @@ def test_robot_body_is_not_segmented_as_a_scene_object(robot):
     finally:
         robot.reset_joints("head", np.zeros(6))
         robot.reset_joints("arm", np.clip(0.0, *limits("arm")))
+
+
+def test_scene_colours_fall_in_their_own_colour_class_only():
+    """configs/vision colour classes match the rgba of the objects in configs/scene (and no other class)."""
+    import cv2
+
+    specs = color_specs_from_config(vision_cfg()["colors"])
+    seen = 0
+    for path in sorted((CONFIGS / "scene").glob("*.yaml")):
+        for name, obj in (OmegaConf.to_container(OmegaConf.load(path))["objects"] or {}).items():
+            rgb = np.uint8(np.round(255 * np.asarray(obj["rgba"][:3])))[None, None]
+            hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[0, 0]
+            # Shading darkens a surface: check the lit colour and a half-dark version of it.
+            for scale in (1.0, 0.5):
+                px = hsv.astype(int) * [1, 1, scale]
+                inside = {n for n, s in specs.items() if any(np.all(px >= lo) and np.all(px <= hi) for lo, hi in s.hsv_ranges)}
+                assert inside == {name}, f"{path.name}:{name} hsv {px} falls in {inside}"
+            seen += 1
+    assert seen >= 3
+
+
+def test_demo_writes_the_report(tmp_path):
+    """The main job on a tiny config: files, metric keys and accuracy."""
+    import json
+
+    from vmtorch.experiments.demo import run_demo
+
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = compose(
+            config_name="demo",
+            overrides=["stereo_eval.n_placements=3", "stereo_eval.compare_full_image=false", "motion.n_frames=2",
+                       "progress=false"],  # fmt: skip
+        )
+    metrics, objects = run_demo(cfg, tmp_path)
+    for name in ("eyes.png", "motion.png", "stereo_eval.png", "metrics.json", "report.md"):
+        assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    for key in ("triangulation_error_m_median", "triangulation_error_m_p90", "stereo_vision_ms_median",
+                "render_ms_median", "detection_rate", "scene_target_error_m", "motion_settled_s"):  # fmt: skip
+        assert key in on_disk, key
+    assert on_disk["n_placements"] == 3 and on_disk["detection_rate"] == 1.0
+    assert on_disk["triangulation_error_m_median"] < 0.01
+    # The target glass: found in both eyes; its silhouette centroid is ~1 cm above its centre (top face visible).
+    assert on_disk["scene_target_detected_both"] and on_disk["scene_target_error_m"] < 0.03
+    assert objects["motion"]["settled_step"] is not None  # head and arm reached their targets
+    assert "| target | Y/Y |" in (tmp_path / "report.md").read_text()

@@ -1,0 +1,289 @@
+"""The main job (``make demo``): the simulated iCub world end to end.
+
+Builds the robot and the reach scene, moves the head (to fixate the target glass) and the arm (to a pre-reach
+posture) through position control (``set_targets`` + ``step``), renders both eyes, segments the scene objects in
+150x150 log-polar images (thesis Sec. 3.2.4), triangulates them, compares with the ground truth, runs the
+stereo evaluation over random placements (:mod:`vmtorch.experiments.stereo_eval`) and writes a report folder:
+
+* ``eyes.png``: both camera views with the detected blobs (contour, centroid ``+``; true centre ``x``) and the
+  log-polar images the segmentation works on;
+* ``motion.png``: the robot seen from outside during the motion, and the joint trajectories;
+* ``stereo_eval.png``: 3D error vs. eccentricity / distance over the placements;
+* ``report.md``: the 3D estimates vs. truth and the stereo numbers; ``metrics.json``.
+
+Ground truth of an object is its centre (``Scene.object_position``). For a cylindrical glass seen from above
+that is not exactly the centroid of its silhouette (the top face is visible), so the demo's per-object errors
+include that offset; the stereo evaluation uses a sphere, whose centre is well defined, and gives the accuracy of
+the vision pipeline.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import pybullet as p
+from omegaconf import DictConfig, OmegaConf
+
+from vmtorch.experiments.stereo_eval import point_eyes, run_stereo_eval
+from vmtorch.sim.camera import CameraIntrinsics, project_np, render
+from vmtorch.utils import seed_everything, write_metrics
+from vmtorch.vision.segmentation import build_segmenter, color_specs_from_config
+from vmtorch.vision.stereo import DegenerateStereoError, triangulate
+
+__all__ = ["run_demo", "look_at"]
+
+
+def _plain(cfg: Any) -> Any:
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+
+
+def look_at(eye: Any, target: Any, up: Any = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_root_cam`` (4, 4) of a camera at ``eye`` looking at ``target`` (z forward, x image right, y down)."""
+    eye, target, up = (np.asarray(a, dtype=np.float64) for a in (eye, target, up))
+    z = target - eye
+    if np.linalg.norm(z) < 1e-9:
+        raise ValueError("look_at: eye and target coincide")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction parallel to up")
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = eye
+    return T
+
+
+def _deg(v: Any) -> np.ndarray:
+    return np.radians(np.asarray(v, dtype=np.float64))
+
+
+def _build_world(cfg: Mapping[str, Any]):
+    """Robot and scene from the config; returns ``(robot, scene, {name: body id}, table_top_z)``."""
+    from hydra.utils import instantiate
+
+    robot = instantiate(cfg["robot"], intrinsics=_plain(cfg.get("camera")))
+    try:
+        scene = instantiate(cfg["scene"], robot=robot)
+    except Exception:
+        robot.close()
+        raise
+    bodies = {name: obj.body_id for name, obj in scene.objects.items()}
+    return robot, scene, bodies, float(scene.table_top_z)
+
+
+def _move(robot: Any, cfg: Mapping[str, Any], targets: Mapping[str, np.ndarray], external: Mapping[str, Any]):
+    """Drive the joint groups to ``targets`` ``{group: q}`` with position control (``set_targets`` + ``step``);
+    record the joints every step and external views at ``n_frames`` instants."""
+    for group, q in targets.items():
+        robot.set_targets(group, q)
+    max_steps = int(cfg["max_steps"])
+    tol = float(cfg["tol_rad"])
+    n_frames = int(cfg["n_frames"])
+    T_ext = look_at(external["eye"], external["target"])
+    intr_ext = CameraIntrinsics.from_config(external["intrinsics"])
+    traj_t, frames = [], []
+    traj = {g: [] for g in targets}
+    frame_steps = set(np.linspace(0, max_steps, n_frames).astype(int).tolist()) if n_frames > 0 else set()
+    done_at = None
+    for k in range(max_steps + 1):
+        traj_t.append(k * robot.timestep_s)
+        dev = 0.0
+        for g, q in targets.items():
+            traj[g].append(robot.joints(g))
+            dev = max(dev, float(np.abs(traj[g][-1] - q).max()))
+        if done_at is None and dev < tol:
+            done_at = k
+        if k in frame_steps or (done_at == k and n_frames > 0):
+            frames.append((k * robot.timestep_s, render(robot.client, T_ext, intr_ext)))
+        if done_at is not None and len(frames) >= n_frames:
+            break
+        if k < max_steps:
+            robot.step()
+    return {"t": np.asarray(traj_t), **{g: np.asarray(v) for g, v in traj.items()}, "frames": frames,
+            "settled_step": done_at}  # fmt: skip
+
+
+def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Run the demo (module docstring) and write the report folder into ``out_dir``.
+
+    Returns:
+        ``(metrics, objects)``; ``objects`` holds the estimates, the stereo evaluation result and the figure paths.
+    """
+    from vmtorch.vision.plots import plot_motion, plot_stereo_accuracy, plot_stereo_views
+
+    cfg = _plain(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    seed = int(cfg["seed"])
+    seed_everything(seed)
+    t_start = time.perf_counter()
+    vis = cfg["vision"]
+    segmenter = build_segmenter(vis["segmentation"])
+    specs = color_specs_from_config(vis["colors"])
+    min_angle = float(vis.get("stereo", {}).get("min_ray_angle_rad", 1e-3))
+
+    robot, scene, bodies, table_z = _build_world(cfg)
+    metrics: dict[str, Any] = {}
+    objects: dict[str, Any] = {"robot": robot, "scene": scene}
+    try:
+        mcfg = cfg["motion"]
+        intr = (robot.intrinsics["left"], robot.intrinsics["right"])
+        gaze_name = mcfg["fixate"]
+        if gaze_name not in bodies:
+            raise ValueError(f"motion.fixate={gaze_name!r} is not a scene object; scene has {sorted(bodies)}")
+        truth = {name: scene.object_position(name) for name in bodies if name in specs}
+        robot.reset_joints("arm", _deg(mcfg["start_arm_deg"]))
+        q_head0, q_torso0 = robot.joints("head"), robot.joints("torso")
+        q_torso = _deg(mcfg["torso_deg"])
+        robot.reset_joints("torso", q_torso)  # fixate from the final torso posture
+
+        def eye_poses(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            robot.reset_joints("head", q)
+            return robot.camera_pose("left"), robot.camera_pose("right")
+
+        q_head, ok, err_px = point_eyes(eye_poses, truth[gaze_name], _deg(mcfg["neck_deg"]), intr)
+        robot.reset_joints("head", q_head0)  # the motion itself goes through position control below
+        robot.reset_joints("torso", q_torso0)
+        if not ok:
+            raise RuntimeError(
+                f"cannot fixate {gaze_name} at {truth[gaze_name]} with neck {mcfg['neck_deg']} deg "
+                f"(eye joints out of range; error {err_px:.1f} px): change motion.neck_deg"
+            )
+        q_arm = _deg(mcfg["arm_target_deg"])
+        motion = _move(robot, mcfg, {"torso": q_torso, "head": q_head, "arm": q_arm}, cfg["external_view"])
+        objects["motion"] = motion
+
+        # --- one stereo pair of the scene -----------------------------------------------------------------
+        imgs = (robot.render("left"), robot.render("right"))
+        T_l, T_r = robot.camera_pose("left"), robot.camera_pose("right")
+        scene_specs = {n: specs[n] for n in truth}
+        missing = sorted(set(bodies) - set(specs))
+        if missing:
+            raise ValueError(f"scene objects {missing} have no colour spec in vision.colors ({sorted(specs)})")
+        blobs = [segmenter.segment_all(img, scene_specs) for img in imgs]
+        truth_px = [
+            {n: project_np(x, T, robot.intrinsics[s])[0] for n, x in truth.items()}
+            for T, s in ((T_l, "left"), (T_r, "right"))
+        ]
+        estimates = {}
+        for name in truth:
+            b_l, b_r = blobs[0][name], blobs[1][name]
+            row: dict[str, Any] = {"found_left": b_l.found, "found_right": b_r.found, "truth": truth.get(name)}
+            if b_l.found and b_r.found:
+                try:
+                    st = triangulate(b_l.uv, b_r.uv, T_l, T_r, robot.intrinsics["left"], robot.intrinsics["right"], min_angle)
+                    row.update(estimate=st.point_root, reprojection_px=float(st.reprojection_error_px))
+                    if row["truth"] is not None:
+                        row["error_m"] = float(np.linalg.norm(st.point_root - row["truth"]))
+                except DegenerateStereoError as exc:
+                    row["failure"] = str(exc)
+            estimates[name] = row
+            pre = f"scene_{name}"
+            metrics[f"{pre}_detected_both"] = bool(b_l.found and b_r.found)
+            if "error_m" in row:
+                metrics[f"{pre}_error_m"] = row["error_m"]
+                metrics[f"{pre}_reprojection_error_px"] = row["reprojection_px"]
+            for side, b in (("left", b_l), ("right", b_r)):
+                if b.found and name in truth_px[0]:
+                    t = truth_px[0 if side == "left" else 1][name]
+                    metrics[f"{pre}_{side}_centroid_offset_px"] = float(np.linalg.norm(b.uv - t))
+        objects["estimates"] = estimates
+        err_txt = ", ".join(
+            f"{n}: {1e3 * r['error_m']:.1f} mm" if "error_m" in r else f"{n}: not triangulated" for n, r in estimates.items()
+        )
+        figs = {
+            "eyes": plot_stereo_views(
+                out_dir / "eyes.png", imgs, blobs, truth_px, segmenter,
+                title=f"After the motion: fixating the {gaze_name}.  3D error (vs. object centre): {err_txt}",
+            ),  # fmt: skip
+            "motion": plot_motion(out_dir / "motion.png", motion),
+        }
+        metrics["motion_settled_s"] = (
+            float(motion["settled_step"] * robot.timestep_s) if motion["settled_step"] is not None else -1.0
+        )
+        for g, q in (("torso", q_torso), ("head", q_head), ("arm", q_arm)):
+            metrics[f"motion_final_{g}_error_rad"] = float(np.abs(motion[g][-1] - q).max())
+
+        # --- stereo evaluation over random placements ----------------------------------------------------
+        ecfg = cfg["stereo_eval"]
+        hide = list(bodies.values()) if ecfg.get("hide_scene_objects", True) else []
+        obj = ecfg["object_color"]
+        if obj not in specs:
+            raise ValueError(f"stereo_eval.object_color={obj!r} has no colour spec in vision.colors ({sorted(specs)})")
+        m_eval, res = run_stereo_eval(
+            robot, ecfg, segmenter, specs[obj], seed=seed, hide_bodies=hide,
+            table_top_z_m=table_z, progress=bool(cfg.get("progress", True)),
+        )  # fmt: skip
+        metrics.update(m_eval)
+        objects["stereo_eval"] = res
+        ref = None
+        if ecfg.get("compare_full_image", False):
+            from vmtorch.vision.segmentation import FullImageSegmenter
+
+            full = FullImageSegmenter(segmenter.open_kernel_px, segmenter.close_kernel_px, segmenter.min_area_px)
+            m_full, res_full = run_stereo_eval(
+                robot, ecfg, full, specs[obj], seed=seed, hide_bodies=hide,
+                table_top_z_m=table_z, progress=bool(cfg.get("progress", True)),
+            )  # fmt: skip
+            metrics.update({f"full_image_{k}": v for k, v in m_full.items() if not k.startswith("placement_")})
+            objects["stereo_eval_full_image"] = res_full
+            ref = (res_full.error_m, "full image (reference)")
+        figs["stereo_eval"] = plot_stereo_accuracy(
+            out_dir / "stereo_eval.png", res.error_m,
+            np.array([pl.eccentricity_rad for pl in res.placements]),
+            np.array([pl.distance_m for pl in res.placements]), res.found,
+            label=type(segmenter).__name__, reference=ref,
+        )  # fmt: skip
+        objects["figures"] = figs
+        metrics["demo_wall_s"] = time.perf_counter() - t_start
+        write_metrics(out_dir, metrics)
+        _write_report(out_dir / "report.md", cfg, estimates, metrics, figs)
+    finally:
+        robot.close()
+    return metrics, objects
+
+
+def _fmt_vec(x: Any) -> str:
+    return "-" if x is None else "(" + ", ".join(f"{v:+.4f}" for v in np.asarray(x)) + ")"
+
+
+def _write_report(path: Path, cfg: Mapping[str, Any], estimates: Mapping[str, Any], m: Mapping[str, Any], figs) -> None:
+    lines = [
+        "# vmtorch demo: the simulated iCub world end to end",
+        "",
+        f"Seed {cfg['seed']}, segmentation `{cfg['vision']['segmentation']['method']}` "
+        f"(log-polar {cfg['vision']['segmentation'].get('logpolar_size')}), scene objects triangulated from both eyes.",
+        "",
+        "## 3D estimates vs. truth (root frame, metres; truth = object centre)",
+        "",
+        "| object | found L/R | estimate | truth | error [mm] | reprojection [px] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in estimates.items():
+        err = f"{1e3 * r['error_m']:.1f}" if "error_m" in r else "-"
+        rep = f"{r['reprojection_px']:.2f}" if "reprojection_px" in r else "-"
+        lines.append(
+            f"| {name} | {'Y' if r['found_left'] else 'n'}/{'Y' if r['found_right'] else 'n'} | "
+            f"{_fmt_vec(r.get('estimate'))} | {_fmt_vec(r.get('truth'))} | {err} | {rep} |"
+        )
+    e = cfg["stereo_eval"]
+    lines += [
+        "",
+        f"## Stereo evaluation ({m['n_placements']} placements, seed {cfg['seed']})",
+        "",
+        f"A sphere of radius {e['object_radius_m']} m at {e['distance_range_m'][0]}-{e['distance_range_m'][1]} m "
+        f"from the eyes, gaze offset up to {e['max_eccentricity_deg']} deg from the object.",
+        "",
+        "| metric | value |",
+        "|---|---|",
+    ]
+    for k in sorted(m):
+        if k.startswith(("triangulation", "stereo", "render", "detection", "n_", "centroid", "full_image", "reprojection")):
+            v = m[k]
+            lines.append(f"| `{k}` | {v:.4g} |" if isinstance(v, float) else f"| `{k}` | {v} |")
+    lines += ["", "Figures: " + ", ".join(f"[{k}]({Path(v).name})" for k, v in figs.items()), ""]
+    path.write_text("\n".join(lines))
