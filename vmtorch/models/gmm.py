@@ -36,8 +36,12 @@ Numerics
 Fast path
 ---------
 Single-query latency on CPU is dominated by per-op overhead. :class:`GMRPlan` precomputes, once per set of
-parameters and split, the matrix ``[L_ii^-1 ; A]`` of every component and the constant terms, so that a
-query costs one matmul, a softmax and a weighted sum. :meth:`GaussianMixture.condition` caches a plan and
+parameters and split, the triangular inverses ``L_ii^-1`` and the regression matrices ``A_k`` of every
+component (stacked) and the constant terms, so that a query costs two matmuls, a softmax and a weighted
+sum (about 15 tensor ops, none of them a solve). The explicit triangular inverse is the one departure from
+"solve, never invert"; its float32 error against the float64 ``gmr`` package stays below 1e-6 relative in
+``scripts/bench_speed.py``, also for covariance condition numbers up to 1e6.
+:meth:`GaussianMixture.condition` caches a plan and
 uses it whenever no gradient with respect to the mixture parameters is needed (gradients with respect to
 the query ``x`` still flow through the plan); otherwise it calls :func:`gmr`, differentiable in everything.
 """
