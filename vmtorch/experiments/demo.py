@@ -76,18 +76,16 @@ def _build_world(cfg: Mapping[str, Any]):
 
 
 def _move(robot: Any, cfg: Mapping[str, Any], targets: Mapping[str, np.ndarray], external: Mapping[str, Any]):
-    """Drive the joint groups to ``targets`` ``{group: q}`` with position control (``set_targets`` + ``step``);
-    record the joints every step and external views at ``n_frames`` instants."""
+    """Drive the joint groups to ``targets`` ``{group: q}`` with position control (``set_targets`` + ``step``)
+    until every joint is within ``tol_rad`` (or ``max_steps``); record the joints every step. Afterwards,
+    ``n_frames`` external views evenly spaced over the motion are rendered by replaying the recorded joints
+    (kinematic resets), and the final state is put back."""
     for group, q in targets.items():
         robot.set_targets(group, q)
     max_steps = int(cfg["max_steps"])
     tol = float(cfg["tol_rad"])
-    n_frames = int(cfg["n_frames"])
-    T_ext = look_at(external["eye"], external["target"])
-    intr_ext = CameraIntrinsics.from_config(external["intrinsics"])
-    traj_t, frames = [], []
-    traj = {g: [] for g in targets}
-    frame_steps = set(np.linspace(0, max_steps, n_frames).astype(int).tolist()) if n_frames > 0 else set()
+    traj_t: list[float] = []
+    traj: dict[str, list[np.ndarray]] = {g: [] for g in targets}
     done_at = None
     for k in range(max_steps + 1):
         traj_t.append(k * robot.timestep_s)
@@ -95,16 +93,27 @@ def _move(robot: Any, cfg: Mapping[str, Any], targets: Mapping[str, np.ndarray],
         for g, q in targets.items():
             traj[g].append(robot.joints(g))
             dev = max(dev, float(np.abs(traj[g][-1] - q).max()))
-        if done_at is None and dev < tol:
+        if dev < tol:
             done_at = k
-        if k in frame_steps or (done_at == k and n_frames > 0):
-            frames.append((k * robot.timestep_s, render(robot.client, T_ext, intr_ext)))
-        if done_at is not None and len(frames) >= n_frames:
             break
         if k < max_steps:
             robot.step()
-    return {"t": np.asarray(traj_t), **{g: np.asarray(v) for g, v in traj.items()}, "frames": frames,
-            "settled_step": done_at}  # fmt: skip
+    out = {"t": np.asarray(traj_t), **{g: np.asarray(v) for g, v in traj.items()}, "settled_step": done_at}
+    frames = []
+    n_frames = int(cfg["n_frames"])
+    if n_frames > 0:
+        T_ext = look_at(external["eye"], external["target"])
+        intr_ext = CameraIntrinsics.from_config(external["intrinsics"])
+        last = len(traj_t) - 1
+        for k in np.unique(np.linspace(0, last, n_frames).round().astype(int)):
+            for g in targets:
+                robot.reset_joints(g, out[g][k])
+            frames.append((traj_t[k], render(robot.client, T_ext, intr_ext)))
+        for g in targets:  # back to the final state, controllers holding it
+            robot.reset_joints(g, out[g][last])
+            robot.set_targets(g, targets[g])
+    out["frames"] = frames
+    return out
 
 
 def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -236,7 +245,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
             out_dir / "stereo_eval.png", res.error_m,
             np.array([pl.eccentricity_rad for pl in res.placements]),
             np.array([pl.distance_m for pl in res.placements]), res.found,
-            label=type(segmenter).__name__, reference=ref,
+            label=f"{type(segmenter).__name__}", reference=ref, occluded=res.occluded,
         )  # fmt: skip
         objects["figures"] = figs
         metrics["demo_wall_s"] = time.perf_counter() - t_start

@@ -85,10 +85,10 @@ def plot_stereo_views(
             ax2.imshow(segmenter.to_logpolar(img), aspect="auto")
             for name, blob in blobs[k].items():
                 if blob.found and blob.mask is not None:
-                    ys, xs = np.nonzero(blob.mask)
-                    ax2.scatter(xs, ys, s=2, color=_COLOURS.get(name, "#ff00ff"), alpha=0.6, lw=0)
+                    ax2.contour(blob.mask.astype(float), levels=[0.5], colors=[_COLOURS.get(name, "#ff00ff")],
+                                linewidths=1.5)  # fmt: skip
             w_lp, h_lp = segmenter.logpolar_size
-            ax2.set_title(f"{side} eye, {w_lp}x{h_lp} log-polar (segmented pixels tinted)")
+            ax2.set_title(f"{side} eye, {w_lp}x{h_lp} log-polar image (blob outlined)", fontsize=10)
             ax2.set_xlabel("log radius bin")
             ax2.set_ylabel("angle bin")
     if title:
@@ -108,6 +108,7 @@ def plot_stereo_accuracy(
     found: np.ndarray,
     label: str = "log-polar",
     reference: tuple[np.ndarray, str] | None = None,
+    occluded: np.ndarray | None = None,
 ) -> Path:
     """3D error vs. eccentricity and vs. distance, and its distribution, over the stereo placements."""
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
@@ -132,9 +133,12 @@ def plot_stereo_accuracy(
     axes[2].set_xlabel("3D error [mm] (dashed: median)")
     axes[2].set_ylabel("placements")
     axes[0].legend(fontsize=8)
-    n_miss = int((~found).sum())
+    n_occ = 0 if occluded is None else int(np.sum(occluded))
+    n_miss = int((~found).sum()) - n_occ
     fig.suptitle(
-        f"Stereo triangulation over {len(found)} placements ({n_miss} not detected in both eyes)", fontsize=10
+        f"Stereo triangulation of a sphere over {len(found)} random placements "
+        f"({n_miss} missed, {n_occ} occluded by the robot and not scored)",
+        fontsize=10,
     )
     fig.tight_layout()
     path = Path(path)
@@ -165,8 +169,11 @@ def plot_motion(path: str | Path, motion: Mapping[str, object]) -> Path:
         q = np.degrees(np.asarray(motion[group]))
         for i, name in enumerate(GROUPS[group]):
             ax.plot(motion["t"], q[:, i], lw=1.2, label=name)
+        if group == "head" and "torso" in motion:
+            for i, name in enumerate(GROUPS["torso"]):
+                ax.plot(motion["t"], np.degrees(np.asarray(motion["torso"]))[:, i], lw=1.2, ls="--", label=name)
         ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"{group} joints [deg]")
+        ax.set_ylabel(f"{'torso (dashed) and head' if group == 'head' else group} joints [deg]")
         ax.legend(fontsize=6, ncol=2, loc="best")
         ax.grid(alpha=0.3)
     settled = motion.get("settled_step")
