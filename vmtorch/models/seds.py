@@ -262,7 +262,7 @@ def stability_certificate(model: SEDS | Sequence[torch.Tensor], dim: int | None 
     Args:
         model: a :class:`SEDS`, or a tuple ``(log_priors (K,), means (K, 2d), scale_tril (K, 2d, 2d))`` of
             any GMM over ``[xi, xi_dot]`` (then ``dim`` = d is required).
-        b_tol: tolerance on ``max |b_k|`` relative to ``max(1, max |mu_dot|)``.
+        b_tol: tolerance on ``max |b_k|`` relative to ``max(1, max |mu_dot|, max |A_k mu_x|)`` (round-off).
 
     Returns:
         ``{"max_eig": [K floats] (largest eigenvalue of A_k + A_k^T), "max_eig_all": float,
@@ -277,13 +277,17 @@ def stability_certificate(model: SEDS | Sequence[torch.Tensor], dim: int | None 
             if dim is None:
                 raise ValueError("dim is required when a raw (log_priors, means, scale_tril) tuple is given")
             d = int(dim)
-        cov = scale_tril @ scale_tril.transpose(-1, -2)
-        Sxx, Sdx = cov[:, :d, :d], cov[:, d:, :d]
-        A = torch.linalg.solve(Sxx, Sdx.transpose(-1, -2)).transpose(-1, -2)  # Sdx Sxx^-1, (K, d, d)
-        b = means[:, d:] - torch.einsum("kij,kj->ki", A, means[:, :d])
+        # A = Sigma_dx Sigma_xx^-1 = L_dx L_xx^-1 for the Cholesky factor of the joint covariance
+        # (Sigma_xx = L_xx L_xx^T, Sigma_dx = L_dx L_xx^T): one triangular solve, no explicit inverse.
+        L_xx, L_dx = scale_tril[:, :d, :d], scale_tril[:, d:, :d]
+        A = torch.linalg.solve_triangular(L_xx.transpose(-1, -2), L_dx.transpose(-1, -2), upper=True)
+        A = A.transpose(-1, -2)  # (K, d, d)
+        A_mu = torch.einsum("kij,kj->ki", A, means[:, :d])
+        b = means[:, d:] - A_mu
         eig = torch.linalg.eigvalsh(A + A.transpose(-1, -2)).max(-1).values  # (K,)
         max_abs_b = float(b.abs().max())
-        b_ok = max_abs_b <= b_tol * max(1.0, float(means[:, d:].abs().max()))
+        ref = float(torch.cat([means[:, d:].abs(), A_mu.abs()]).max())
+        b_ok = max_abs_b <= b_tol * max(1.0, ref)
         return {
             "max_eig": [float(e) for e in eig],
             "max_eig_all": float(eig.max()),
@@ -364,8 +368,9 @@ def fit_seds(
         max_steps, lr: optimiser steps and learning rate.
         tol, patience: early stopping. Without validation data: stop when the training objective improved by
             less than ``tol * max(1, |J|)`` over the last ``patience`` steps. With ``X_val/Xdot_val``: stop when
-            the validation objective has not improved for ``patience`` steps; the best-validation parameters
-            are restored.
+            the validation objective has not improved for ``patience`` steps. Either way the parameters with
+            the best objective seen (validation if given, else training; the projected EM initialisation
+            included) are returned; ``objective_curve`` lists every step.
         eps: stability margin of :class:`SEDS`.
         em_*: EM initialisation (``GaussianMixture.fit`` on ``[xi, xi_dot]``), seeded by ``seed``.
         normalise: train on ``xi / s`` with ``s`` the largest extent of ``X`` (conditioning of the Cholesky
@@ -456,16 +461,16 @@ def fit_seds(
         curve = [float(J())]
     val_curve = [J_val()] if has_val else []
     em_objective = curve[0]
-    best_val, best_state, since_best = (val_curve[0] if has_val else math.inf), None, 0
+    best_val, since_best = (val_curve[0] if has_val else math.inf), 0
+    best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
     stopped_early = False
+    best_train = curve[0]
     bar = tqdm(range(max_steps), desc=f"SEDS {objective}/{optimizer}", disable=not progress, leave=False)
     for step in bar:
-        snapshot = {k: v.detach().clone() for k, v in model.state_dict().items()}
         opt.step(closure)
         with torch.no_grad():
             j = float(J())
-        if not math.isfinite(j):  # a diverging step: keep the last finite parameters and stop
-            model.load_state_dict(snapshot)
+        if not math.isfinite(j):  # a diverging step: stop; the best finite parameters are restored below
             stopped_early = True
             break
         curve.append(j)
@@ -473,19 +478,23 @@ def fit_seds(
         if has_val:
             v = J_val()
             val_curve.append(v)
-            if v < best_val - tol * max(1.0, abs(best_val)):
-                best_val, since_best = v, 0
+            if v < best_val:
+                since_best = 0 if v < best_val - tol * max(1.0, abs(best_val)) else since_best + 1
+                best_val = v
                 best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
             else:
                 since_best += 1
             if since_best >= patience:
                 stopped_early = True
                 break
-        elif len(curve) > patience and curve[-1 - patience] - curve[-1] < tol * max(1.0, abs(curve[-1])):
+            continue
+        if j < best_train:
+            best_train = j
+            best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
+        if len(curve) > patience and curve[-1 - patience] - curve[-1] < tol * max(1.0, abs(curve[-1])):
             stopped_early = True
             break
-    if has_val and best_state is not None:
-        model.load_state_dict(best_state)
+    model.load_state_dict(best_state)  # the best parameters seen (validation objective, else training)
     if normalise:
         model.rescale_(s)
     result = SEDSFitResult(
