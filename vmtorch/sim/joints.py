@@ -148,11 +148,12 @@ def check_vector(group: str, q: Any) -> np.ndarray:
     return arr
 
 
-def check_in_limits(group: str, q: Any, tol: float = 1e-9) -> np.ndarray:
+def check_in_limits(group: str, q: Any, tol: float = 1e-6) -> np.ndarray:
     """Validate a joint vector of ``group`` (shape, finiteness, limits); return it as float64 ``(n,)``.
 
     Never clamps: a joint outside ``[lo - tol, hi + tol]`` raises ``ValueError`` naming the joint, its value and
-    its range (in radians and degrees).
+    its range (in radians and degrees). The small default ``tol`` (1e-6 rad) lets joint vectors read back from the
+    simulator at a limit be sent again; they are passed on unchanged.
     """
     arr = check_vector(group, q)
     lo, hi = limits(group)

@@ -17,7 +17,7 @@ distance of the object's centre; it is checked on every physics step of ``Scene.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np

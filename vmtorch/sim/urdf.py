@@ -511,10 +511,17 @@ def build_icub_urdf(cfg: Mapping[str, Any] | None = None) -> Path:
     h.update(Path(J.__file__).read_bytes())
     out_dir = _cache_dir(c)
     out = out_dir / f"icub_vmtorch_{h.hexdigest()[:16]}.urdf"
-    if out.is_file():
-        return out
+    fallback = Path(tempfile.gettempdir()) / "vmtorch" / "urdf" / out.name
+    for candidate in (out, fallback):
+        if candidate.is_file():
+            return candidate
     text = _generate(src, share)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError:  # read-only home (some CI runners): fall back to the temp folder
+        out_dir = Path(tempfile.gettempdir()) / "vmtorch" / "urdf"
+        out_dir.mkdir(parents=True, exist_ok=True)
+        out = out_dir / out.name
     fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".urdf.tmp")
     with os.fdopen(fd, "w") as f:
         f.write('<?xml version="1.0"?>\n')
