@@ -3,6 +3,7 @@ clear errors; each generator's samples checked against an independent reference 
 read from pybullet, pybullet for values solved on the kinematics, exact projection for segmented pixels)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +11,9 @@ import torch
 
 from vmtorch.data.runner import BabblingError, babble
 from vmtorch.data.shards import ManifestError, ShardError, load_arrays, read_manifest, shard_path
+
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def _cfg(out, name="peripersonal", n=60, seed=0, workers=1, shard_size=20, **kw):
@@ -180,25 +184,55 @@ def test_gaze_arm_head_fixates_the_palm(tmp_path, kin):
     np.testing.assert_allclose(a["q_head"][:, 1], 0.0)
 
 
-def test_projection_rendered_pixels_agree_with_exact_projection(tmp_path, kin):
-    from vmtorch.sim.camera import project
+def _composed(out, overrides):
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
 
-    babble(_cfg(tmp_path / "pr", name="projection", n=4, shard_size=4))
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = compose(config_name="babble", overrides=[*overrides, f"out_dir={out}", "progress=false"])
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _sphere_image_centre(centre_cam, radius, intr):
+    """Centre of the image of a sphere (an ellipse, the section of its tangent cone; not the projection of its
+    centre): along the radial direction of the projected centre, ``(tan(theta + a) + tan(theta - a)) / 2`` with
+    ``theta`` the angle of the centre from the optical axis and ``sin a = r / d``."""
+    d = np.linalg.norm(centre_cam)
+    theta = np.arccos(centre_cam[2] / d)
+    a = np.arcsin(radius / d)
+    rho = 0.5 * (np.tan(theta + a) + np.tan(theta - a))
+    direction = centre_cam[:2] / max(np.linalg.norm(centre_cam[:2]), 1e-12)
+    return np.array([intr.fx * rho * direction[0] + intr.cx, intr.fy * rho * direction[1] + intr.cy])
+
+
+def test_projection_rendered_pixels_agree_with_exact_projection(tmp_path, kin):
+    from vmtorch.sim.camera import CameraIntrinsics, project, to_camera_frame
+
+    cfg = _composed(tmp_path / "pr", ["dataset=projection", "n_samples=5", "shard_size=5"])
+    babble(cfg)
     a, man = load_arrays(tmp_path / "pr")
     assert man["setup"]["generator"]["pixels_from"] == "render"
     assert np.all(a["visible"] == 1.0)
-    err = np.abs(a["px"] - a["px_exact"]).reshape(-1, 2, 2)
-    assert np.hypot(err[..., 0], err[..., 1]).max() < 1.0  # segmented centroid vs projection: within 1 px
-    # the stored exact pixels against the torch kinematics (independent of pybullet)
     q = torch.as_tensor(a["q_proj"], dtype=torch.float64)
+    ball = torch.as_tensor(a["ball"], dtype=torch.float64)[:, None]  # (5, 1, 3)
+    radius = cfg["dataset"]["scene"]["objects"]["ball"]["size"][0]
     for j, side in enumerate(("left", "right")):
-        T = kin.camera(q[:, :3], q[:, 3:], side)
-        uv, _ = project(torch.as_tensor(a["ball"], dtype=torch.float64)[:, None], T[:, None])
+        T = kin.camera(q[:, :3], q[:, 3:], side)  # torch kinematics: independent of the pybullet poses
+        uv, _ = project(ball, T[:, None])
         np.testing.assert_allclose(uv[:, 0].numpy(), a["px_exact"][:, 2 * j : 2 * j + 2], atol=0.5)
-    ex, _ = babble(_cfg(tmp_path / "pe", name="projection", n=4, shard_size=4, dataset={"pixels_from": "exact"}))
+        seg = a["px"][:, 2 * j : 2 * j + 2]
+        # the segmented centroid is the centre of the sphere's elliptical image (< 0.5 px) ...
+        cam = to_camera_frame(ball, T[:, None])[:, 0].numpy()
+        ref = np.stack([_sphere_image_centre(c, radius, CameraIntrinsics()) for c in cam])
+        assert np.abs(seg - ref).max() < 0.5
+        # ... which lies within ~1 px of the projection of the centre (perspective offset grows off-axis/near)
+        assert np.hypot(*(seg - a["px_exact"][:, 2 * j : 2 * j + 2]).T).max() < 1.5
+    cfg = _composed(tmp_path / "pe", ["dataset=projection", "n_samples=5", "shard_size=5", "dataset.pixels_from=exact"])
+    babble(cfg)
     b = load_arrays(tmp_path / "pe")[0]
     np.testing.assert_array_equal(b["px"], b["px_exact"])
-    np.testing.assert_array_equal(b["q_proj"], a["q_proj"])  # same streams: the flag only changes the pixels
+    if "ball_not_segmented" not in man["rejected"]:  # same streams: then the flag changes only the pixels
+        np.testing.assert_array_equal(b["q_proj"], a["q_proj"])
 
 
 def test_attention_summarises_the_peripersonal_cloud(tmp_path, kin):

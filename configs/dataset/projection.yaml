@@ -1,13 +1,15 @@
-# Projection data (thesis 5.2.1, Fig. 5.3): torso + head joints (9, uniform within limits) and a ball (uniform in
-# ball_box_m) -> ball pixels in both images (4) with visibility flags (2).
+# Projection data (thesis 5.2.1, Fig. 5.3): torso + head joints (9, uniform within limits) and the babbling ball
+# (uniform in ball_box_m) -> ball pixels in both images (4) with visibility flags (2).
+defaults:
+  - /scene@scene: babbling       # the table and the babbling ball (configs/scene/babbling.yaml)
+  - _self_
 name: projection
 pixels_from: render      # render: segment the rendered images (vmtorch.vision.segmentation); exact: pinhole projection
 require_visible: both    # both | any (with any, pixels of the camera that did not see the ball are NaN)
-ball_box_m: [[-0.45, -0.1], [-0.1, 0.4], [-0.05, 0.45]]   # root frame x, y, z ranges [m] around the reachable space
-ball_radius_m: 0.02
-ball_rgba: [0.1, 0.9, 0.1, 1.0]                 # green babbling ball
-ball_hsv_ranges: [[[45, 120, 40], [75, 255, 255]]]  # OpenCV HSV thresholds of the ball colour
-arm_deg: [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0]   # fixed right-arm posture during babbling
+ball_box_m: [[-0.45, -0.1], [-0.1, 0.4], [-0.03, 0.45]]   # root frame x, y, z ranges [m] around the reachable space
+ball_object: ball        # the scene object babbled with (a sphere)
+ball_hsv_ranges: null    # null: the ball's hue +- 10 (OpenCV units), S >= 120, V >= 40
+arm_deg: [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0]   # fixed right-arm posture during babbling [deg]
 segmentation: {method: full, open_kernel_px: 0, close_kernel_px: 0, min_area_px: 4.0}
 datamodule:
   _target_: vmtorch.data.datasets.BabblingDataModule

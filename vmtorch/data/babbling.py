@@ -30,8 +30,8 @@ may raise :class:`Rejected`) and ``complete(proposals)`` (a batch, e.g. the fixa
 sample or a :class:`Rejected`). A rejected sample is redrawn from its own random stream, so the result does not
 depend on batching or workers (see :mod:`vmtorch.data.runner`).
 
-The simulator is reached through :class:`SimWorld`, a thin adapter that loads the vmtorch iCub URDF
-(``vmtorch.sim.urdf.build_icub_urdf``) into its own pybullet DIRECT client and reads joint-driven link poses.
+The simulator is reached through :class:`SimWorld`: one :class:`vmtorch.sim.robot.ICub` (its own pybullet
+DIRECT client, posed with ``reset_joints``) and, for ``projection``, the babbling :class:`vmtorch.sim.scene.Scene`.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import numpy as np
 from vmtorch.data.runner import BabblingError, Rejected
 from vmtorch.data.shards import Field, sample_rng
 from vmtorch.sim.camera import CameraIntrinsics, project_np
-from vmtorch.sim.joints import EYE_PAN_JOINTS, GROUPS, URDF_JOINTS, check_in_limits, eye_pans, limits
+from vmtorch.sim.joints import GROUPS, limits
 
 __all__ = [
     "GENERATORS",
@@ -99,89 +99,44 @@ def _deg_box(values: Any, name: str) -> np.ndarray:
 
 
 class SimWorld:
-    """The vmtorch iCub in its own pybullet DIRECT client, posed kinematically (``resetJointState``).
+    """The simulated iCub (:class:`vmtorch.sim.robot.ICub`, its own pybullet DIRECT client) posed kinematically
+    (``reset_joints``), with an optional :class:`vmtorch.sim.scene.Scene` (babbling ball, table).
 
-    Thin adapter for babbling: joint groups as in ``docs/conventions.md`` (eye version/vergence drive the two
-    eye pans), link poses in the root frame (== pybullet world), optional babbling ball, rendering through
-    :func:`vmtorch.sim.camera.render`.
+    Args:
+        intrinsics: ``(left, right)`` camera intrinsics used for rendering.
+        scene: a ``configs/scene/*.yaml`` mapping (``_target_`` ignored) or None.
     """
 
-    def __init__(self) -> None:
-        import pybullet as p
+    def __init__(self, intrinsics: Sequence[CameraIntrinsics] | None = None, scene: Mapping[str, Any] | None = None):
+        from vmtorch.sim.robot import ICub
 
-        from vmtorch.sim.urdf import build_icub_urdf
+        intr = None if intrinsics is None else {"left": intrinsics[0].to_dict(), "right": intrinsics[1].to_dict()}
+        self.robot = ICub(client=None, intrinsics=intr)
+        self.client = self.robot.client
+        self.scene = None
+        if scene is not None:
+            from vmtorch.sim.scene import Scene
 
-        self.p = p
-        self.client = p.connect(p.DIRECT)
-        self.body = p.loadURDF(str(build_icub_urdf()), useFixedBase=True, physicsClientId=self.client)
-        self.joint_index: dict[str, int] = {}
-        self.link_index: dict[str, int] = {}
-        for j in range(p.getNumJoints(self.body, physicsClientId=self.client)):
-            info = p.getJointInfo(self.body, j, physicsClientId=self.client)
-            self.joint_index[info[1].decode()] = j
-            self.link_index[info[12].decode()] = j
-        for name in [n for g in ("torso", "head", "arm") for n in URDF_JOINTS[g] if n] + list(EYE_PAN_JOINTS):
-            if name not in self.joint_index:
-                raise BabblingError(f"the iCub URDF has no joint {name!r}")
-        self.ball: int | None = None
-        self.ball_radius = 0.0
+            self.scene = Scene(self.robot, **{k: v for k, v in dict(scene).items() if k != "_target_"})
 
     def set(self, group: str, q: np.ndarray) -> None:
-        """Pose a joint group (radians, group order); values are checked against the limits, never clamped."""
-        q = check_in_limits(group, q)
-        p, c = self.p, self.client
-        for name, value in zip(URDF_JOINTS[group], q):
-            if name is not None:
-                p.resetJointState(self.body, self.joint_index[name], float(value), physicsClientId=c)
-        if group in ("head", "proj"):
-            k = GROUPS[group].index("eyes_version")
-            left, right = eye_pans(q[k], q[k + 1])
-            p.resetJointState(self.body, self.joint_index[EYE_PAN_JOINTS[0]], float(left), physicsClientId=c)
-            p.resetJointState(self.body, self.joint_index[EYE_PAN_JOINTS[1]], float(right), physicsClientId=c)
-
-    def link_pose(self, link: str) -> np.ndarray:
-        """(4, 4) pose of a URDF link frame in the root frame."""
-        s = self.p.getLinkState(
-            self.body, self.link_index[link], computeForwardKinematics=True, physicsClientId=self.client
-        )
-        T = np.eye(4)
-        T[:3, :3] = np.asarray(self.p.getMatrixFromQuaternion(s[5])).reshape(3, 3)
-        T[:3, 3] = s[4]
-        return T
+        """Pose a joint group (radians, group order); checked against the limits, never clamped."""
+        self.robot.reset_joints(group, q)
 
     def palm(self) -> np.ndarray:
-        """(3,) centre of the right palm (``r_palm`` frame origin), root frame, metres."""
-        return self.link_pose("r_palm")[:3, 3]
+        """(3,) centre of the right palm (``r_palm`` origin), root frame, metres."""
+        return self.robot.palm_pose()[0]
 
     def camera(self, side: str) -> np.ndarray:
         """(4, 4) ``T_root_cam`` of the ``side`` eye (optical frame: z forward, x right, y down)."""
-        return self.link_pose({"left": "l_eye_camera", "right": "r_eye_camera"}[side])
+        return self.robot.camera_pose(side)
 
-    def add_ball(self, radius: float, rgba: Sequence[float]) -> None:
-        p, c = self.p, self.client
-        vis = p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=list(rgba), physicsClientId=c)
-        col = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
-        self.ball = p.createMultiBody(0.0, col, vis, basePosition=[0, 0, -10], physicsClientId=c)
-        self.ball_radius = float(radius)
-
-    def place_ball(self, position: np.ndarray) -> None:
-        self.p.resetBasePositionAndOrientation(self.ball, list(map(float, position)), [0, 0, 0, 1],
-                                               physicsClientId=self.client)  # fmt: skip
-
-    def ball_touches_robot(self, margin: float = 0.0) -> bool:
-        p, c = self.p, self.client
-        p.performCollisionDetection(physicsClientId=c)
-        return len(p.getClosestPoints(self.ball, self.body, distance=margin, physicsClientId=c)) > 0
-
-    def render(self, side: str, intr: CameraIntrinsics) -> np.ndarray:
-        from vmtorch.sim.camera import render
-
-        return render(self.client, self.camera(side), intr)
+    def render(self, side: str) -> np.ndarray:
+        """(H, W, 3) uint8 RGB image of the ``side`` eye."""
+        return self.robot.render(side)
 
     def close(self) -> None:
-        if self.client is not None and self.p.isConnected(self.client):
-            self.p.disconnect(self.client)
-        self.client = None
+        self.robot.close()
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -204,7 +159,7 @@ class BabblingGenerator:
     def __init__(self, cfg: Mapping[str, Any], camera_cfg: Mapping[str, Any]):
         self.cfg = self.resolve(cfg)
         self.intr = _intrinsics(camera_cfg)
-        self.world = SimWorld()
+        self.world = SimWorld(self.intr, scene=self.cfg.get("scene"))
 
     @classmethod
     def resolve(cls, cfg: Mapping[str, Any]) -> dict[str, Any]:
@@ -424,7 +379,14 @@ class GazeArmGenerator(BabblingGenerator):
         q_arm = self._uniform(rng, "arm")
         self.world.set("torso", q_torso)
         self.world.set("arm", q_arm)
-        return {"point": self.world.palm(), "q_torso": q_torso, "q_arm": q_arm}
+        palm = self.world.palm()
+        # Cheap pre-test before the fixation solver: a palm behind the plane of the eyes (head at rest, optical
+        # axes parallel) is out of the gaze range of the head (neck yaw 45 deg + version 30 deg < 90 deg).
+        self.world.set("head", np.zeros(6))
+        mid = 0.5 * (self.world.camera("left")[:3, 3] + self.world.camera("right")[:3, 3])
+        if float(self.world.camera("left")[:3, 2] @ (palm - mid)) <= 0.0:
+            raise Rejected("palm_behind_eyes")
+        return {"point": palm, "q_torso": q_torso, "q_arm": q_arm}
 
     def complete(self, proposals):
         out = []
@@ -444,6 +406,22 @@ class GazeArmGenerator(BabblingGenerator):
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _hsv_ranges_from_rgba(rgba: Sequence[float], dh: int = 10) -> list:
+    """OpenCV HSV thresholds around the hue of a saturated colour: H +- dh (wrapping), S >= 120, V >= 40."""
+    import cv2
+
+    rgb = np.uint8([[np.clip(np.asarray(rgba[:3], dtype=float) * 255.0, 0, 255)]])
+    h, sat, _ = (int(v) for v in cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[0, 0])
+    if sat < 150:
+        raise BabblingError(f"the ball colour {list(rgba)} is not saturated enough for HSV segmentation (S={sat})")
+    lo, hi = h - dh, h + dh
+    if lo < 0:
+        return [[[0, 120, 40], [hi, 255, 255]], [[180 + lo, 120, 40], [179, 255, 255]]]
+    if hi > 179:
+        return [[[lo, 120, 40], [179, 255, 255]], [[0, 120, 40], [hi - 180, 255, 255]]]
+    return [[[lo, 120, 40], [hi, 255, 255]]]
+
+
 @register
 class ProjectionGenerator(BabblingGenerator):
     """Thesis 5.2.1 projection data: torso-neck-eye joints (9) + ball position (3) -> stereo pixels (4)."""
@@ -461,12 +439,12 @@ class ProjectionGenerator(BabblingGenerator):
     defaults = {
         "pixels_from": "render",
         "require_visible": "both",
-        "ball_box_m": [[-0.45, -0.1], [-0.1, 0.4], [-0.05, 0.45]],
-        "ball_radius_m": 0.02,
-        "ball_rgba": [0.1, 0.9, 0.1, 1.0],
-        "ball_hsv_ranges": [[[45, 120, 40], [75, 255, 255]]],
+        "ball_box_m": [[-0.45, -0.1], [-0.1, 0.4], [-0.03, 0.45]],
+        "ball_object": "ball",
+        "ball_hsv_ranges": None,
         "arm_deg": [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0],
         "segmentation": {"method": "full", "open_kernel_px": 0, "close_kernel_px": 0, "min_area_px": 4.0},
+        "scene": None,
     }
 
     def __init__(self, cfg, camera_cfg):
@@ -478,45 +456,78 @@ class ProjectionGenerator(BabblingGenerator):
             raise BabblingError(f"projection: pixels_from must be 'render' or 'exact', got {c['pixels_from']!r}")
         if c["require_visible"] not in ("both", "any"):
             raise BabblingError(f"projection: require_visible must be 'both' or 'any', got {c['require_visible']!r}")
+        scene = self.world.scene
+        if scene is None or c["ball_object"] not in scene.objects:
+            raise BabblingError(
+                f"projection: the scene must hold the babbling ball {c['ball_object']!r} (configs/scene/babbling.yaml)"
+            )
+        self.ball = scene.objects[c["ball_object"]]
+        if self.ball.shape != "sphere":
+            raise BabblingError(f"projection: scene object {c['ball_object']!r} is a {self.ball.shape}, not a sphere")
+        self.radius = float(self.ball.size[0])
         self.box = _deg_box(c["ball_box_m"], "projection.ball_box_m")
-        self.world.add_ball(float(c["ball_radius_m"]), c["ball_rgba"])
         self.world.set("arm", np.radians(np.asarray(c["arm_deg"], dtype=float)))
-        self.spec = ColorSpec.from_config("ball", {"hsv_ranges": c["ball_hsv_ranges"]})
+        hsv = c["ball_hsv_ranges"] if c["ball_hsv_ranges"] is not None else _hsv_ranges_from_rgba(self.ball.rgba)
+        self.spec = ColorSpec.from_config("ball", {"hsv_ranges": hsv})
         self.segmenter = build_segmenter(dict(c["segmentation"]))
 
+    @classmethod
+    def describe(cls, cfg, camera_cfg):
+        d = super().describe(cfg, camera_cfg)
+        c = cls.resolve(cfg)
+        if c["ball_hsv_ranges"] is None and c["scene"] is not None:
+            ball = (c["scene"].get("objects") or {}).get(c["ball_object"], {})
+            if "rgba" in ball:
+                d["ball_hsv_ranges"] = _hsv_ranges_from_rgba(ball["rgba"])
+        return d
+
     def _visible_exact(self, uv: np.ndarray, z: float, intr: CameraIntrinsics) -> bool:
-        """In front and the whole ball disc (radius ~ f r / z px) inside the image."""
-        if z <= intr.near:
+        """In front and the whole ball disc (radius ~ f r / z px, plus 1 px) inside the image."""
+        if z <= intr.near + self.radius:
             return False
-        m = max(intr.fx, intr.fy) * self.world.ball_radius / z + 1.0
+        m = max(intr.fx, intr.fy) * self.radius / z + 1.0
         return (-0.5 + m <= uv[0] <= intr.width - 0.5 - m) and (-0.5 + m <= uv[1] <= intr.height - 0.5 - m)
 
     def _segment(self, side: str, intr: CameraIntrinsics) -> tuple[bool, np.ndarray]:
-        blob = self.segmenter.segment(self.world.render(side, intr), self.spec)
+        blob = self.segmenter.segment(self.world.render(side), self.spec)
         if not blob.found:
             return False, np.full(2, np.nan)
-        if blob.mask is not None:  # a blob cut by the image border has a biased centroid: not visible
-            mk = blob.mask
-            if mk.shape == (intr.height, intr.width) and (mk[0].any() or mk[-1].any() or mk[:, 0].any() or mk[:, -1].any()):
+        mk = blob.mask  # a blob cut by the image border has a biased centroid: not visible
+        if mk is not None and mk.shape == (intr.height, intr.width):
+            if mk[0].any() or mk[-1].any() or mk[:, 0].any() or mk[:, -1].any():
                 return False, np.full(2, np.nan)
         return True, np.asarray(blob.uv, dtype=float)
+
+    def _place(self, ball: np.ndarray) -> None:
+        import pybullet as p
+
+        scene, robot = self.world.scene, self.world.robot
+        lo, hi = scene.table_bounds
+        over = bool(np.all(ball[:2] >= lo - self.radius) and np.all(ball[:2] <= hi + self.radius))
+        if over and ball[2] - self.radius < scene.table_top_z:
+            raise Rejected("ball_in_table")
+        p.resetBasePositionAndOrientation(self.ball.body_id, ball.tolist(), [0, 0, 0, 1], physicsClientId=self.world.client)
+        pts = p.getClosestPoints(robot.id, self.ball.body_id, 0.0, physicsClientId=self.world.client)
+        if any(pt[8] < 0.0 for pt in pts):
+            raise Rejected("ball_inside_robot")
+        try:
+            scene.move_object(self.ball.name, ball)  # the scene's own validation (never expected to fail here)
+        except ValueError as err:
+            raise Rejected("ball_placement_invalid") from err
 
     def propose(self, rng):
         q = self._uniform(rng, "proj")
         ball = rng.uniform(self.box[:, 0], self.box[:, 1])
         self.world.set("proj", q)
-        self.world.place_ball(ball)
-        if self.world.ball_touches_robot():
-            raise Rejected("ball_inside_robot")
+        self._place(ball)
         px = np.full((2, 2), np.nan)
         exact = np.zeros((2, 2))
         vis = np.zeros(2)
         in_view = np.zeros(2, dtype=bool)
         for j, side in enumerate(("left", "right")):
-            intr = self.intr[j]
             uv, z = self._project(ball, side)
             exact[j] = uv
-            in_view[j] = self._visible_exact(uv, z, intr)
+            in_view[j] = self._visible_exact(uv, z, self.intr[j])
         need = 2 if self.cfg["require_visible"] == "both" else 1
         if in_view.sum() < need:  # cheap test first: no rendering for a ball that is out of view anyway
             raise Rejected("ball_out_of_view")
@@ -530,7 +541,7 @@ class ProjectionGenerator(BabblingGenerator):
                 if found:
                     vis[j], px[j] = 1.0, c
         if vis.sum() < need:
-            raise Rejected("ball_not_segmented")  # in view but hidden (e.g. by the arm) or cut by the border
+            raise Rejected("ball_not_segmented")  # in view but hidden (by the arm, the table) or cut by the border
         return {"q_proj": q, "ball": ball, "px": px.reshape(4), "visible": vis, "px_exact": exact.reshape(4)}
 
 

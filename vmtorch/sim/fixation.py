@@ -180,41 +180,57 @@ class Fixator:
     def _lm(self, point, q_torso, x, with_split: bool) -> tuple[torch.Tensor, int]:
         """Bounded Levenberg-Marquardt on (B, 5) free joints; returns the solution and the iterations used.
 
-        Stops when every step is below 1e-10 rad or (projection stage) every pixel error is below 1e-4 px.
+        Each sample leaves the batch when it is done: pixel error below 1e-4 px (projection stage), or no
+        progress for 3 iterations in a row (steps below 1e-9 rad, accepted steps gaining less than
+        1e-14 + 1e-6 cost, or rejected steps with a damping already >= 1), or a saturated damping.
         """
         B = x.shape[0]
+        x = x.clone()
         mu = torch.full((B,), 1e-4, dtype=x.dtype)
         r, J = self._residual_and_jacobian(point, q_torso, x, with_split)  # (B, R), (B, R, 5)
         cost = 0.5 * (r**2).sum(1)  # (B,)
+        stall = torch.zeros(B, dtype=torch.long)
+        active = torch.ones(B, dtype=torch.bool)
         f_min = min(min(i.fx, i.fy) for i in self.intr)
         it = 0
         for it in range(1, self.max_iter + 1):
-            g = torch.einsum("brn,br->bn", J, r)  # (B, 5) gradient of the cost
+            idx = torch.nonzero(active).squeeze(1)
+            xa, ra, Ja = x[idx], r[idx], J[idx]
+            g = torch.einsum("brn,br->bn", Ja, ra)  # (b, 5) gradient of the cost
             # Active set: a variable at a bound whose descent direction (-g) points outwards is frozen.
-            at_lo = (x <= self.lo + 1e-10) & (g > 0)
-            at_hi = (x >= self.hi - 1e-10) & (g < 0)
-            free = (~(at_lo | at_hi)).to(x.dtype)  # (B, 5)
-            Jf = J * free[:, None, :]
+            at_lo = (xa <= self.lo + 1e-10) & (g > 0)
+            at_hi = (xa >= self.hi - 1e-10) & (g < 0)
+            free = (~(at_lo | at_hi)).to(x.dtype)  # (b, 5)
+            Jf = Ja * free[:, None, :]
             g = g * free
-            H = Jf.transpose(1, 2) @ Jf  # (B, 5, 5) Gauss-Newton Hessian
+            H = Jf.transpose(1, 2) @ Jf  # (b, 5, 5) Gauss-Newton Hessian
             # Marquardt damping (scaled by the Hessian diagonal) plus a small absolute floor; frozen variables get a
             # unit diagonal so that their step is exactly 0 and the system stays well posed. The damping also
             # regularises the rank-3 projection Jacobian (both v rows coincide), giving minimum-norm-like steps.
             diag = torch.diagonal(H, dim1=1, dim2=2)
-            A = H + mu[:, None, None] * torch.diag_embed(diag + 1e-9) + torch.diag_embed(1.0 - free)
-            step = -torch.linalg.solve(A, g)  # (B, 5)
-            x_new = torch.minimum(torch.maximum(x + step, self.lo), self.hi)
-            r_new, J_new = self._residual_and_jacobian(point, q_torso, x_new, with_split)
+            A = H + mu[idx, None, None] * torch.diag_embed(diag + 1e-9) + torch.diag_embed(1.0 - free)
+            step = -torch.linalg.solve(A, g)  # (b, 5)
+            x_new = torch.minimum(torch.maximum(xa + step, self.lo), self.hi)
+            r_new, J_new = self._residual_and_jacobian(point[idx], q_torso[idx], x_new, with_split)
             cost_new = 0.5 * (r_new**2).sum(1)
-            better = cost_new < cost
-            x = torch.where(better[:, None], x_new, x)
-            r = torch.where(better[:, None], r_new, r)
-            J = torch.where(better[:, None, None], J_new, J)
-            cost = torch.where(better, cost_new, cost)
-            mu = torch.where(better, (mu / 3.0).clamp_min(1e-9), (mu * 4.0).clamp_max(1e9))
-            if not with_split and (r[:, :4].abs().max(1).values * f_min < 1e-4).all():
-                break
-            if bool(((step.abs().max(1).values < 1e-10) | (mu >= 1e9)).all()):
+            better = cost_new < cost[idx]
+            gain = torch.where(better, cost[idx] - cost_new, torch.zeros_like(cost_new))
+            x[idx] = torch.where(better[:, None], x_new, xa)
+            r[idx] = torch.where(better[:, None], r_new, ra)
+            J[idx] = torch.where(better[:, None, None], J_new, Ja)
+            cost[idx] = torch.where(better, cost_new, cost[idx])
+            mu[idx] = torch.where(better, (mu[idx] / 3.0).clamp_min(1e-9), (mu[idx] * 4.0).clamp_max(1e9))
+            # no progress: an accepted step that gains (almost) nothing, or a rejected one once the damping is large
+            # (a rejected step with a small damping neither counts nor resets: LM often alternates them)
+            tiny = (gain < 1e-14 + 1e-6 * cost[idx]) | (step.abs().max(1).values < 1e-9)
+            progress = better & ~tiny
+            no_progress = (better & tiny) | (~better & (mu[idx] >= 1.0))
+            stall[idx] = torch.where(progress, torch.zeros_like(stall[idx]), stall[idx] + no_progress.long())
+            done = (stall[idx] >= 3) | (mu[idx] >= 1e9)
+            if not with_split:
+                done |= r[idx, :4].abs().max(1).values * f_min < 1e-4
+            active[idx] = ~done
+            if not bool(active.any()):
                 break
         return x.detach(), it
 
