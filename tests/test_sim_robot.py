@@ -306,3 +306,22 @@ def test_render_and_camera_pose(robot):
     np.testing.assert_allclose(T[:3, 3], [-0.0564, -0.034, 0.3468], atol=1e-3)
     img = robot.render("left")
     assert img.shape == (240, 320, 3) and img.dtype == np.uint8
+
+
+def test_eyes_do_not_see_their_own_eyeball_or_head(robot):
+    """At zero joints each camera sees no robot pixel (eyeball inside the 1 cm near plane, head shell culled)."""
+    robot.reset_home()
+    for side in ("left", "right"):
+        out = robot.render(side, with_seg=True)
+        own = (out.seg >= 0) & ((out.seg & ((1 << 24) - 1)) == robot.id)
+        assert own.sum() == 0, f"{side} eye sees {own.sum()} robot pixels"
+
+
+def test_per_eye_intrinsics_from_camera_config():
+    from omegaconf import OmegaConf
+
+    cam = OmegaConf.load(CONFIGS / "camera" / "icub_real.yaml")
+    with ICub(intrinsics=cam) as r:
+        assert r.intrinsics["left"].fx == pytest.approx(219.1) and r.intrinsics["right"].cx == pytest.approx(157.9)
+    with ICub(intrinsics={"fx": 300.0, "fy": 300.0}) as r:  # one mapping: both eyes
+        assert r.intrinsics["left"].fx == r.intrinsics["right"].fx == 300.0
