@@ -54,16 +54,21 @@ def test_stereo_eval_on_robot_is_accurate_and_restores_the_world(robot):
     specs = color_specs_from_config(vision_cfg()["colors"])
     q_head0 = robot.joints("head")
     n_bodies = p.getNumBodies(physicsClientId=robot.client)
-    m, res = run_stereo_eval(robot, EVAL_CFG, LogPolarSegmenter(), specs["ball"], seed=3, progress=False)
+    m, results = run_stereo_eval(robot, EVAL_CFG, LogPolarSegmenter(), specs["ball"], seed=3, progress=False)
+    res = results["main"]
     assert m["n_placements"] == 4 and m["detection_rate"] == 1.0
     assert m["triangulation_error_m_median"] < 0.005  # measured ~1 mm; the target is 1 cm
     assert np.all(res.error_m[res.found] < 0.01)
     for pl in res.placements:
         assert 0.2 <= pl.distance_m <= 0.5
-    # Same seed -> same placements.
-    _, res2 = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=2), LogPolarSegmenter(), specs["ball"], seed=3,
-                              progress=False)  # fmt: skip
-    np.testing.assert_allclose(res2.placements[0].point_root, res.placements[0].point_root)
+    # Same seed -> same placements; both segmenters scored on the same renders.
+    from vmtorch.vision.segmentation import FullImageSegmenter
+
+    m2, res2 = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=2), {"lp": LogPolarSegmenter(), "full": FullImageSegmenter()},
+                               specs["ball"], seed=3, progress=False)  # fmt: skip
+    np.testing.assert_allclose(res2["lp"].placements[0].point_root, res.placements[0].point_root)
+    np.testing.assert_allclose(res2["lp"].error_m[0], res.error_m[0])
+    assert m2["full_triangulation_error_m_median"] < 0.005 and "full_n_placements" in m2
     # The evaluation sphere is removed and the head is put back.
     assert p.getNumBodies(physicsClientId=robot.client) == n_bodies
     np.testing.assert_allclose(robot.joints("head"), q_head0, atol=1e-6)

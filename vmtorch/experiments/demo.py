@@ -19,12 +19,12 @@ the vision pipeline.
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import pybullet as p
 from omegaconf import DictConfig, OmegaConf
 
 from vmtorch.experiments.stereo_eval import point_eyes, run_stereo_eval
@@ -34,6 +34,8 @@ from vmtorch.vision.segmentation import build_segmenter, color_specs_from_config
 from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
 __all__ = ["run_demo", "look_at"]
+
+log = logging.getLogger(__name__)
 
 
 def _plain(cfg: Any) -> Any:
@@ -137,7 +139,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
 
     robot, scene, bodies, table_z = _build_world(cfg)
     metrics: dict[str, Any] = {}
-    objects: dict[str, Any] = {"robot": robot, "scene": scene}
+    objects: dict[str, Any] = {}
     try:
         mcfg = cfg["motion"]
         intr = (robot.intrinsics["left"], robot.intrinsics["right"])
@@ -163,6 +165,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
                 f"(eye joints out of range; error {err_px:.1f} px): change motion.neck_deg"
             )
         q_arm = _deg(mcfg["arm_target_deg"])
+        log.info("moving: torso %s, head %s, arm %s deg", *(np.round(np.degrees(q), 1).tolist() for q in (q_torso, q_head, q_arm)))
         motion = _move(robot, mcfg, {"torso": q_torso, "head": q_head, "arm": q_arm}, cfg["external_view"])
         objects["motion"] = motion
 
@@ -201,6 +204,9 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
                     t = truth_px[0 if side == "left" else 1][name]
                     metrics[f"{pre}_{side}_centroid_offset_px"] = float(np.linalg.norm(b.uv - t))
         objects["estimates"] = estimates
+        for n_, r_ in estimates.items():
+            log.info("%s: estimate %s, truth %s, error %s", n_, _fmt_vec(r_.get("estimate")), _fmt_vec(r_["truth"]),
+                     f"{1e3 * r_['error_m']:.1f} mm" if "error_m" in r_ else "-")  # fmt: skip
         err_txt = ", ".join(
             f"{n}: {1e3 * r['error_m']:.1f} mm" if "error_m" in r else f"{n}: not triangulated" for n, r in estimates.items()
         )
@@ -211,9 +217,11 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
             ),  # fmt: skip
             "motion": plot_motion(out_dir / "motion.png", motion),
         }
-        metrics["motion_settled_s"] = (
-            float(motion["settled_step"] * robot.timestep_s) if motion["settled_step"] is not None else -1.0
-        )
+        metrics["motion_settled"] = motion["settled_step"] is not None
+        if motion["settled_step"] is not None:
+            metrics["motion_settled_s"] = float(motion["settled_step"] * robot.timestep_s)
+        else:
+            log.warning("the motion did not settle within motion.max_steps=%d", mcfg["max_steps"])
         for g, q in (("torso", q_torso), ("head", q_head), ("arm", q_arm)):
             metrics[f"motion_final_{g}_error_rad"] = float(np.abs(motion[g][-1] - q).max())
 
@@ -223,24 +231,22 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
         obj = ecfg["object_color"]
         if obj not in specs:
             raise ValueError(f"stereo_eval.object_color={obj!r} has no colour spec in vision.colors ({sorted(specs)})")
-        m_eval, res = run_stereo_eval(
-            robot, ecfg, segmenter, specs[obj], seed=seed, hide_bodies=hide,
-            table_top_z_m=table_z, progress=bool(cfg.get("progress", True)),
-        )  # fmt: skip
-        metrics.update(m_eval)
-        objects["stereo_eval"] = res
-        ref = None
+        segmenters = {"main": segmenter}
         if ecfg.get("compare_full_image", False):
             from vmtorch.vision.segmentation import FullImageSegmenter
 
-            full = FullImageSegmenter(segmenter.open_kernel_px, segmenter.close_kernel_px, segmenter.min_area_px)
-            m_full, res_full = run_stereo_eval(
-                robot, ecfg, full, specs[obj], seed=seed, hide_bodies=hide,
-                table_top_z_m=table_z, progress=bool(cfg.get("progress", True)),
-            )  # fmt: skip
-            metrics.update({f"full_image_{k}": v for k, v in m_full.items() if not k.startswith("placement_")})
-            objects["stereo_eval_full_image"] = res_full
-            ref = (res_full.error_m, "full image (reference)")
+            segmenters["full_image"] = FullImageSegmenter(
+                segmenter.open_kernel_px, segmenter.close_kernel_px, segmenter.min_area_px
+            )
+        log.info("stereo evaluation: %d placements, segmenters %s", ecfg["n_placements"], list(segmenters))
+        m_eval, results = run_stereo_eval(
+            robot, ecfg, segmenters, specs[obj], seed=seed, hide_bodies=hide,
+            table_top_z_m=table_z, progress=bool(cfg.get("progress", True)),
+        )  # fmt: skip
+        metrics.update(m_eval)
+        res = results["main"]
+        objects["stereo_eval"] = results
+        ref = (results["full_image"].error_m, "full image (reference)") if "full_image" in results else None
         figs["stereo_eval"] = plot_stereo_accuracy(
             out_dir / "stereo_eval.png", res.error_m,
             np.array([pl.eccentricity_rad for pl in res.placements]),

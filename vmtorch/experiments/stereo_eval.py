@@ -226,7 +226,7 @@ def evaluate_stereo(
     eye_poses: Callable[[], tuple[np.ndarray, np.ndarray]],
     render: Callable[[str], Any],
     place_object: Callable[[np.ndarray], None],
-    segmenter: Any,
+    segmenters: Mapping[str, Any],
     spec: ColorSpec,
     intrinsics: Sequence[Any],
     min_ray_angle_rad: float = 1e-3,
@@ -236,8 +236,8 @@ def evaluate_stereo(
     object_radius_m: float | None = None,
     min_visible_fraction: float = 0.85,
     timing_repeats: int = 1,
-) -> StereoEvalResult:
-    """Render, segment and triangulate each placement (see the module docstring).
+) -> dict[str, StereoEvalResult]:
+    """Render each placement once, then segment and triangulate it with every segmenter (module docstring).
 
     Args:
         placements: from :func:`sample_placements`.
@@ -249,23 +249,27 @@ def evaluate_stereo(
             than ``1 - min_visible_fraction`` in either eye are flagged ``occluded`` (reported, and left out of
             the error statistics like missed detections).
         place_object: ``point (3,) -> None`` moves the object's centre there.
-        segmenter: a ``LogPolarSegmenter`` / ``FullImageSegmenter``.
+        segmenters: ``{label: LogPolarSegmenter | FullImageSegmenter}``, all scored on the same renders.
         spec: colour of the object.
         intrinsics: ``(left, right)`` ``CameraIntrinsics``.
         keep_images: keep the renders and blobs of the first ``keep_images`` placements (for plots).
         timing_repeats: run the vision step this many times per placement and keep the fastest time (on a
             shared machine the minimum is the least disturbed by other processes; results are identical).
+    Returns:
+        ``{label: StereoEvalResult}``.
     """
+    if not segmenters:
+        raise ValueError("no segmenter given")
+    if int(timing_repeats) < 1:
+        raise ValueError(f"timing_repeats must be >= 1, got {timing_repeats}")
     n = len(placements)
-    found = np.zeros(n, bool)
-    est = np.full((n, 3), np.nan)
-    err = np.full(n, np.nan)
-    pix_err = np.full((n, 2), np.nan)
-    reproj = np.full(n, np.nan)
-    stereo_ms = np.full(n, np.nan)
     render_ms = np.full((n, 2), np.nan)
     occluded = np.zeros(n, bool)
-    images, blobs = [], []
+    acc = {
+        lab: dict(found=np.zeros(n, bool), est=np.full((n, 3), np.nan), err=np.full(n, np.nan),
+                  pix=np.full((n, 2), np.nan), reproj=np.full(n, np.nan), ms=np.full(n, np.nan), images=[], blobs=[])
+        for lab in segmenters
+    }  # fmt: skip
     for i, pl in enumerate(tqdm(placements, desc="stereo placements", disable=not progress, leave=False)):
         set_head(pl.q_head)
         place_object(pl.point_root)
@@ -284,35 +288,41 @@ def evaluate_stereo(
                     occluded[i] |= visible < min_visible_fraction * disc_px
                 out = out.rgb
             imgs.append(out)
-        best = np.inf
-        for _ in range(timing_repeats):  # identical results each time; the minimum time is the least disturbed
-            t0 = time.perf_counter()
-            b_l = segmenter.segment(imgs[0], spec)
-            b_r = segmenter.segment(imgs[1], spec)
-            ok = b_l.found and b_r.found
-            if ok:
-                try:
-                    st = triangulate(b_l.uv, b_r.uv, T_l, T_r, intrinsics[0], intrinsics[1], min_ray_angle_rad)
-                except DegenerateStereoError:
-                    ok = False
-            best = min(best, time.perf_counter() - t0)
-        stereo_ms[i] = 1e3 * best
-        for k, (b, T, intr) in enumerate(((b_l, T_l, intrinsics[0]), (b_r, T_r, intrinsics[1]))):
-            if b.found:
-                pc = T[:3, :3].T @ (pl.point_root - T[:3, 3])
-                uv_true = np.array([intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy])
-                pix_err[i, k] = np.linalg.norm(b.uv - uv_true)
-        if ok and not occluded[i]:
-            found[i] = True
-            est[i] = st.point_root
-            err[i] = np.linalg.norm(st.point_root - pl.point_root)
-            reproj[i] = float(st.reprojection_error_px)
-        if i < keep_images:
-            images.append((imgs[0], imgs[1]))
-            blobs.append((b_l, b_r))
-    return StereoEvalResult(
-        list(placements), found, est, err, pix_err, reproj, stereo_ms, render_ms, occluded, images, blobs
-    )
+        for lab, segmenter in segmenters.items():
+            a = acc[lab]
+            best = np.inf
+            for _ in range(int(timing_repeats)):  # identical results each time; the minimum is the least disturbed
+                t0 = time.perf_counter()
+                b_l = segmenter.segment(imgs[0], spec)
+                b_r = segmenter.segment(imgs[1], spec)
+                ok = b_l.found and b_r.found
+                if ok:
+                    try:
+                        st = triangulate(b_l.uv, b_r.uv, T_l, T_r, intrinsics[0], intrinsics[1], min_ray_angle_rad)
+                    except DegenerateStereoError:
+                        ok = False
+                best = min(best, time.perf_counter() - t0)
+            a["ms"][i] = 1e3 * best
+            for k, (b, T, intr) in enumerate(((b_l, T_l, intrinsics[0]), (b_r, T_r, intrinsics[1]))):
+                if b.found:
+                    pc = T[:3, :3].T @ (pl.point_root - T[:3, 3])
+                    uv_true = np.array([intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy])
+                    a["pix"][i, k] = np.linalg.norm(b.uv - uv_true)
+            if ok and not occluded[i]:
+                a["found"][i] = True
+                a["est"][i] = st.point_root
+                a["err"][i] = np.linalg.norm(st.point_root - pl.point_root)
+                a["reproj"][i] = float(st.reprojection_error_px)
+            if i < keep_images:
+                a["images"].append((imgs[0], imgs[1]))
+                a["blobs"].append((b_l, b_r))
+    return {
+        lab: StereoEvalResult(
+            list(placements), a["found"], a["est"], a["err"], a["pix"], a["reproj"], a["ms"], render_ms,
+            occluded, a["images"], a["blobs"],
+        )  # fmt: skip
+        for lab, a in acc.items()
+    }
 
 
 def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
@@ -344,14 +354,14 @@ def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
 def run_stereo_eval(
     robot: Any,
     cfg: Mapping[str, Any],
-    segmenter: Any,
+    segmenters: Mapping[str, Any] | Any,
     spec: ColorSpec,
     seed: int,
     hide_bodies: Sequence[int] = (),
     table_top_z_m: float | None = None,
     keep_images: int = 0,
     progress: bool = True,
-) -> tuple[dict[str, float], StereoEvalResult]:
+) -> tuple[dict[str, float], dict[str, StereoEvalResult]]:
     """The whole protocol on a :class:`vmtorch.sim.robot.ICub` (module docstring); returns ``(metrics, result)``.
 
     A visual-only sphere (``object_radius_m``, ``object_rgba``; no collision, so physics is untouched) is the
@@ -363,10 +373,14 @@ def run_stereo_eval(
         cfg: the ``stereo_eval`` block of ``configs/demo.yaml`` (see :func:`sample_placements` for the keys, plus
             ``n_placements``, ``object_radius_m``, ``object_rgba``, ``min_visible_fraction``,
             ``min_ray_angle_rad``).
-        segmenter, spec: the segmentation to evaluate and the object's colour class.
+        segmenters: ``{label: segmenter}`` scored on the same renders (or one segmenter, labelled ``main``); the
+            metrics of the first carry no prefix, the others are prefixed ``<label>_``.
+        spec: the object's colour class.
         seed: seeds the placements.
         table_top_z_m: objects are kept above this height (None: no table constraint).
     """
+    if not isinstance(segmenters, Mapping):
+        segmenters = {"main": segmenters}
     n = int(cfg["n_placements"])
     if n < 1:
         raise ValueError(f"n_placements must be >= 1, got {n}")
@@ -391,13 +405,13 @@ def run_stereo_eval(
 
         rng = np.random.default_rng(int(seed))
         placements, counts = sample_placements(n, cfg, rng, eye_poses, intr, radius, mid, table_top_z_m)
-        result = evaluate_stereo(
+        results = evaluate_stereo(
             placements,
             set_head=lambda q: robot.reset_joints("head", q),
             eye_poses=lambda: (robot.camera_pose("left"), robot.camera_pose("right")),
             render=lambda side: robot.render(side, with_seg=True),
             place_object=lambda x: p.resetBasePositionAndOrientation(body, x, [0, 0, 0, 1], physicsClientId=client),
-            segmenter=segmenter,
+            segmenters=segmenters,
             spec=spec,
             intrinsics=intr,
             min_ray_angle_rad=float(cfg.get("min_ray_angle_rad", 1e-3)),
@@ -413,6 +427,8 @@ def run_stereo_eval(
         for b, (pos, orn) in stash.items():
             p.resetBasePositionAndOrientation(b, pos, orn, physicsClientId=client)
         robot.reset_joints("head", q_head0)
-    metrics = stereo_metrics(result)
+    metrics: dict[str, float] = {}
+    for k, (lab, res) in enumerate(results.items()):
+        metrics.update(stereo_metrics(res, prefix="" if k == 0 else f"{lab}_"))
     metrics.update({f"placement_{k}": int(v) for k, v in counts.items()})
-    return metrics, result
+    return metrics, results
