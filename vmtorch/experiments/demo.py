@@ -191,6 +191,9 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
                     row.update(estimate=st.point_root, reprojection_px=float(st.reprojection_error_px))
                     if row["truth"] is not None:
                         row["error_m"] = float(np.linalg.norm(st.point_root - row["truth"]))
+                        # horizontal part (what a reach on the table needs); the vertical part holds the
+                        # silhouette-vs-centre offset of a glass seen from above
+                        row["error_xy_m"] = float(np.linalg.norm((st.point_root - row["truth"])[:2]))
                 except DegenerateStereoError as exc:
                     row["failure"] = str(exc)
             estimates[name] = row
@@ -198,6 +201,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
             metrics[f"{pre}_detected_both"] = bool(b_l.found and b_r.found)
             if "error_m" in row:
                 metrics[f"{pre}_error_m"] = row["error_m"]
+                metrics[f"{pre}_error_xy_m"] = row["error_xy_m"]
                 metrics[f"{pre}_reprojection_error_px"] = row["reprojection_px"]
             for side, b in (("left", b_l), ("right", b_r)):
                 if b.found and name in truth_px[0]:
@@ -275,16 +279,23 @@ def _write_report(path: Path, cfg: Mapping[str, Any], estimates: Mapping[str, An
         "",
         "## 3D estimates vs. truth (root frame, metres; truth = object centre)",
         "",
-        "| object | found L/R | estimate | truth | error [mm] | reprojection [px] |",
-        "|---|---|---|---|---|---|",
+        "| object | found L/R | estimate | truth | error [mm] | horizontal error [mm] | reprojection [px] |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in estimates.items():
         err = f"{1e3 * r['error_m']:.1f}" if "error_m" in r else "-"
+        err_xy = f"{1e3 * r['error_xy_m']:.1f}" if "error_xy_m" in r else "-"
         rep = f"{r['reprojection_px']:.2f}" if "reprojection_px" in r else "-"
         lines.append(
             f"| {name} | {'Y' if r['found_left'] else 'n'}/{'Y' if r['found_right'] else 'n'} | "
-            f"{_fmt_vec(r.get('estimate'))} | {_fmt_vec(r.get('truth'))} | {err} | {rep} |"
+            f"{_fmt_vec(r.get('estimate'))} | {_fmt_vec(r.get('truth'))} | {err} | {err_xy} | {rep} |"
         )
+    lines += [
+        "",
+        "The truth is the object's centre. The blob centroid of an upright cylinder seen from above is the centroid",
+        "of its silhouette (side and top face), which lies above the centre, so most of the error of a glass is",
+        "vertical; the sphere evaluation below measures the vision pipeline itself.",
+    ]
     e = cfg["stereo_eval"]
     lines += [
         "",
