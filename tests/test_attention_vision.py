@@ -1,0 +1,151 @@
+"""Attention-driven processing (thesis 5.3.1): thresholding by a pixel budget and Gibbs sampling of anchors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from vmtorch.models.attention import gaussian_landscape, kernel_landscape
+from vmtorch.vision.attention import EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget
+
+
+def _two_blobs(H=48, W=64):
+    """A bimodal landscape with an elongated, correlated blob and a small one (zero outside their 3-sigma cuts)."""
+    a = gaussian_landscape(torch.tensor([20.0, 18.0]), torch.tensor([[9.0, 0.0], [5.0, 6.0]]), (H, W))
+    b = gaussian_landscape(torch.tensor([50.0, 35.0]), torch.tensor([[4.0, 0.0], [0.0, 3.0]]), (H, W))
+    return (0.7 * a + 0.3 * b).numpy().astype(np.float64)
+
+
+# ------------------------------------------------------------------------------------------------ thresholding
+
+
+def test_threshold_selects_exactly_the_budget_most_salient_pixels():
+    rng = np.random.default_rng(0)
+    lam = rng.random((24, 32))  # distinct values: no ties
+    for k in (1, 37, 300, 767):
+        res = threshold_by_budget(lam, k)
+        ref = np.sort(lam.ravel())[::-1][:k]  # independent reference: a full sort
+        assert res.n_selected == k and res.mask.sum() == k
+        np.testing.assert_array_equal(np.sort(lam[res.mask])[::-1], ref)
+        assert res.threshold == ref[-1] and not res.limited_by_support
+
+
+def test_threshold_never_selects_zero_saliency_and_reports_a_too_large_budget():
+    lam = _two_blobs()
+    support = int((lam > 0).sum())
+    res = threshold_by_budget(lam, support + 500)
+    assert res.limited_by_support and res.n_selected == support
+    np.testing.assert_array_equal(res.mask, lam > 0)
+
+
+def test_subsampled_threshold_is_close_to_the_budget():
+    lam = gaussian_landscape(torch.tensor([150.0, 110.0]), torch.tensor([[60.0, 0.0], [20.0, 40.0]])).numpy()
+    budget = int(0.3 * lam.size)  # thesis: 30 % of the pixels for SURF
+    res = threshold_by_budget(lam, budget, subsample=4)  # 4800 subsampled pixels as in the thesis
+    assert abs(res.n_selected - budget) < 0.03 * budget
+
+
+def test_threshold_budget_from_a_measured_cost():
+    calls = []
+    budget = ProcessingBudget.measure(lambda img: calls.append(float(img.sum())), np.ones((240, 320)),
+                                      n_units=240 * 320, repeats=3)  # fmt: skip
+    assert len(calls) == 4 and budget.unit_cost_s > 0
+    assert budget.units(budget.measured_s) in (budget.n_units - 1, budget.n_units)
+    assert ProcessingBudget(1e-6, 1.0, 1).units(0.01) == 10000
+    with pytest.raises(ValueError, match="budget_s"):
+        budget.units(float("nan"))
+
+
+def test_threshold_bad_input_gives_clear_errors():
+    lam = _two_blobs()
+    with pytest.raises(EmptyAttentionError, match="budget of 0"):
+        threshold_by_budget(lam, 0)
+    with pytest.raises(EmptyAttentionError, match="zero everywhere"):
+        threshold_by_budget(np.zeros((10, 10)), 5)
+    bad = lam.copy()
+    bad[3, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        threshold_by_budget(bad, 5)
+    with pytest.raises(ValueError, match="negative"):
+        threshold_by_budget(-lam, 5)
+    with pytest.raises(ValueError, match="2-D"):
+        threshold_by_budget(lam.ravel(), 5)
+    with pytest.raises(ValueError, match="floats"):
+        threshold_by_budget(np.ones((4, 4), dtype=np.uint8), 5)
+
+
+# ------------------------------------------------------------------------------------------------ Gibbs sampler
+
+
+def _chi2_pvalue(samples: np.ndarray, lam: np.ndarray, block: int = 4, min_expected: float = 5.0) -> float:
+    """Chi-square goodness of fit of anchor counts against the landscape on block x block cells."""
+    H, W = lam.shape
+    pmf = lam / lam.sum()
+    cells = (samples[:, 1] // block) * (W // block) + samples[:, 0] // block
+    obs = np.bincount(cells, minlength=(H // block) * (W // block)).astype(float)
+    exp = pmf.reshape(H // block, block, W // block, block).sum((1, 3)).ravel() * len(samples)
+    keep = exp >= min_expected
+    assert obs[exp == 0].sum() == 0, "anchors in cells of zero saliency"
+    o, e = obs[keep], exp[keep]
+    o = np.append(o, obs[~keep].sum())  # pool the sparse cells
+    e = np.append(e, exp[~keep].sum())
+    return float(stats.chisquare(o, e * o.sum() / e.sum()).pvalue)
+
+
+def test_gibbs_anchors_follow_the_landscape_chi_square():
+    lam = _two_blobs()
+    independent = gibbs_sample(lam, 20000, rng=1, n_chains=20000)  # one exact draw per chain
+    assert _chi2_pvalue(independent, lam) > 1e-3
+    chain = gibbs_sample(lam, 3000, rng=2, n_chains=1, thin=5)  # the thesis' single chain, thinned
+    assert _chi2_pvalue(chain, lam) > 1e-3
+    # the test has power: the same anchors are rejected against a shifted landscape
+    assert stats.chisquare(*_counts(independent, np.roll(lam, 4, axis=1))).pvalue < 1e-6
+
+
+def _counts(samples, lam, block=4):
+    H, W = lam.shape
+    cells = (samples[:, 1] // block) * (W // block) + samples[:, 0] // block
+    obs = np.bincount(cells, minlength=(H // block) * (W // block)).astype(float)
+    exp = (lam / lam.sum()).reshape(H // block, block, W // block, block).sum((1, 3)).ravel() * len(samples)
+    exp = np.maximum(exp, 1e-3)
+    return obs, exp * obs.sum() / exp.sum()
+
+
+def test_gibbs_exact_on_a_small_pmf_with_holes():
+    lam = np.array([[0.0, 1.0, 2.0, 0.0], [3.0, 0.0, 0.5, 1.5], [0.0, 0.0, 0.0, 0.0], [1.0, 2.0, 0.0, 4.0]])
+    s = gibbs_sample(lam, 40000, rng=3, n_chains=40000)
+    counts = np.zeros_like(lam)
+    np.add.at(counts, (s[:, 1], s[:, 0]), 1)
+    assert counts[lam == 0].sum() == 0
+    p = stats.chisquare(counts[lam > 0], lam[lam > 0] / lam.sum() * len(s)).pvalue
+    assert p > 1e-3
+
+
+def test_gibbs_single_chain_marginals_ks():
+    """The motor-plans landscape (triangular kernels along a path): KS test of each marginal of a thinned chain
+    against the landscape's marginal CDF (discrete: compare at the integer support)."""
+    t = torch.linspace(0, 1, 40)[:, None]
+    pts = torch.cat([60 + 180 * t, 200 - 120 * t + 30 * torch.sin(6 * t)], 1)  # (40, 2)
+    lam = kernel_landscape(pts, (240, 320), (15.0, 15.0)).double().numpy()
+    s = gibbs_sample(lam, 2000, rng=4, n_chains=4, thin=10, burn_in=5)
+    for axis, marg in ((0, lam.sum(0)), (1, lam.sum(1))):
+        cdf = np.cumsum(marg) / marg.sum()
+        emp = np.searchsorted(np.sort(s[:, axis]), np.arange(len(cdf)), side="right") / len(s)
+        d = np.abs(emp - cdf).max()
+        assert d < 1.63 / np.sqrt(len(s)) * 1.5  # ~ KS 1 % critical value, with slack for the thinned correlation
+
+
+def test_gibbs_is_seeded_and_checks_its_input():
+    lam = _two_blobs()
+    np.testing.assert_array_equal(gibbs_sample(lam, 50, rng=7), gibbs_sample(lam, 50, rng=7))
+    assert not np.array_equal(gibbs_sample(lam, 50, rng=7), gibbs_sample(lam, 50, rng=8))
+    s = gibbs_sample(torch.as_tensor(lam), 50, rng=7, n_chains=5)
+    assert s.shape == (50, 2) and s.dtype == np.int64
+    with pytest.raises(EmptyAttentionError, match="zero everywhere"):
+        gibbs_sample(np.zeros((20, 30)), 50)
+    with pytest.raises(EmptyAttentionError, match="zero windows"):
+        gibbs_sample(lam, 0)
+    with pytest.raises(ValueError, match="n_chains"):
+        gibbs_sample(lam, 10, n_chains=0)

@@ -1,0 +1,201 @@
+"""Attention-driven visual processing (thesis 5.3.1): thresholding by a pixel budget, and Gibbs sampling of
+scanning-window anchors from an attentional landscape.
+
+* :class:`ProcessingBudget` -- the cost of one unit of processing (a pixel, a window) measured at start-up by
+  timing a detector on a full image (or on a set of windows); converts a time budget into a number of units.
+* :func:`threshold_by_budget` -- the threshold ``d_i`` on the landscape that admits the ``n_pixels`` most salient
+  pixels, found by *selection* (``np.partition``, O(N)) instead of a full sort, and the mask ``Lambda >= d_i``.
+* :func:`gibbs_sample` -- ``M`` anchors ``(u, v)`` from the landscape seen as a bivariate pmf, by Gibbs sampling
+  with inverse-transform sampling of the two conditionals ``Lambda(u | v)``, ``Lambda(v | u)`` (5.3.1 steps 1-6).
+  Chains advance together (vectorised); only the rows / columns they visit are cumulated.
+
+Landscapes are (H, W) arrays (numpy or torch, CPU) indexed ``[v, u]``, non-negative and finite. A landscape that
+is zero everywhere (nothing to attend, e.g. the peripersonal ellipse outside the image) and a budget of zero
+raise :class:`EmptyAttentionError`; the caller's documented fallback is full-image processing.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = [
+    "EmptyAttentionError",
+    "ProcessingBudget",
+    "ThresholdResult",
+    "threshold_by_budget",
+    "gibbs_sample",
+    "check_landscape",
+]
+
+
+class EmptyAttentionError(ValueError):
+    """Nothing can be attended: the landscape is zero everywhere or the budget admits no pixel / window.
+    Fall back to full-image processing."""
+
+
+def check_landscape(landscape: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Validate a landscape (2-D, finite, >= 0, optionally of image ``shape`` (H, W)); return it as a numpy array.
+
+    Raises ``ValueError`` naming the problem, :class:`EmptyAttentionError` if it is zero everywhere.
+    """
+    if hasattr(landscape, "detach"):
+        landscape = landscape.detach().cpu().numpy()
+    a = np.asarray(landscape)
+    if a.ndim != 2 or a.size == 0:
+        raise ValueError(f"a landscape must be a non-empty 2-D array (H, W), got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.floating):
+        raise ValueError(f"a landscape must hold floats, got dtype {a.dtype}")
+    if shape is not None and a.shape != tuple(shape):
+        raise ValueError(f"landscape shape {a.shape} does not match the image (H, W) = {tuple(shape)}")
+    if not np.isfinite(a).all():
+        raise ValueError("the landscape holds NaN or inf")
+    if (a < 0).any():
+        raise ValueError(f"the landscape has negative values (min {a.min():.3g}); it must be >= 0")
+    if not (a > 0).any():
+        raise EmptyAttentionError("the landscape is zero everywhere: nothing to attend (use full-image processing)")
+    return a
+
+
+@dataclass(frozen=True)
+class ProcessingBudget:
+    """Cost per unit of processing, measured at start-up (thesis 5.3.1: "estimate cost per pixel").
+
+    Attributes:
+        unit_cost_s: seconds per unit (pixel or window); measured_s: median time of the measured call;
+        n_units: units processed by that call.
+    """
+
+    unit_cost_s: float
+    measured_s: float
+    n_units: int
+
+    @classmethod
+    def measure(cls, process: Callable[..., Any], *args: Any, n_units: int, repeats: int = 5, warmup: int = 1
+                ) -> "ProcessingBudget":  # fmt: skip
+        """Time ``process(*args)`` (median of ``repeats`` after ``warmup`` calls) and divide by ``n_units``, e.g.
+        a detector on a full image with ``n_units = H * W``."""
+        if int(n_units) < 1:
+            raise ValueError(f"n_units must be >= 1, got {n_units}")
+        if int(repeats) < 1:
+            raise ValueError(f"repeats must be >= 1, got {repeats}")
+        for _ in range(int(warmup)):
+            process(*args)
+        ts = []
+        for _ in range(int(repeats)):
+            t0 = time.perf_counter()
+            process(*args)
+            ts.append(time.perf_counter() - t0)
+        med = float(np.median(ts))
+        if not med > 0:
+            raise ValueError("the measured processing time is zero: timer resolution too coarse, measure more units")
+        return cls(unit_cost_s=med / int(n_units), measured_s=med, n_units=int(n_units))
+
+    def units(self, budget_s: float) -> int:
+        """How many units fit into ``budget_s`` seconds (floor)."""
+        if not (budget_s >= 0 and np.isfinite(budget_s)):
+            raise ValueError(f"budget_s must be a finite number >= 0, got {budget_s}")
+        return int(budget_s // self.unit_cost_s)
+
+
+@dataclass
+class ThresholdResult:
+    """threshold: ``d_i``; mask: (H, W) bool, ``Lambda >= d_i``; n_selected: ``mask.sum()``; limited_by_support:
+    True when the budget exceeded the pixels with non-zero saliency (then all of those are selected)."""
+
+    threshold: float
+    mask: np.ndarray
+    n_selected: int
+    limited_by_support: bool
+
+
+def threshold_by_budget(landscape: Any, n_pixels: int, subsample: int = 1) -> ThresholdResult:
+    """Threshold ``d_i`` admitting the ``n_pixels`` most salient pixels of a landscape, and the mask (5.3.1).
+
+    The threshold is the ``n_pixels``-th largest value, found by selection (``np.partition``, linear time) -- the
+    thesis sorted 4800 subsampled pixels with Quick Sort. ``subsample = s > 1`` estimates it on the ``[::s, ::s]``
+    grid with ``n_pixels / s^2`` pixels (faster, approximate count). Pixels of zero saliency are never selected:
+    if the budget is larger than the support, the whole support is selected (``limited_by_support``). Ties at the
+    threshold are all kept, so ``n_selected`` can exceed ``n_pixels`` by the number of tied values.
+
+    Raises:
+        EmptyAttentionError: ``n_pixels < 1`` (zero budget) or a landscape that is zero everywhere.
+        ValueError: bad landscape (see :func:`check_landscape`) or ``subsample < 1``.
+    """
+    a = check_landscape(landscape)
+    n_pixels = int(n_pixels)
+    if n_pixels < 1:
+        raise EmptyAttentionError(f"a budget of {n_pixels} pixels admits nothing (use full-image processing)")
+    s = int(subsample)
+    if s < 1:
+        raise ValueError(f"subsample must be >= 1, got {subsample}")
+    grid = a[::s, ::s] if s > 1 else a
+    flat = grid.ravel()
+    k = max(1, int(round(n_pixels / (s * s))))
+    n_pos = int(np.count_nonzero(flat))
+    if n_pos == 0:  # the subsampling grid missed a small support
+        raise EmptyAttentionError(f"the landscape is zero on the subsample={s} grid; use a finer subsample")
+    limited = k >= n_pos
+    if limited:
+        d = float(flat[flat > 0].min())
+    else:
+        d = float(np.partition(flat, flat.size - k)[flat.size - k])  # k-th largest value, O(N) selection
+    mask = a >= d
+    return ThresholdResult(threshold=d, mask=mask, n_selected=int(mask.sum()), limited_by_support=limited)
+
+
+def _inverse_cdf(rows: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Inverse-transform draws from C discrete distributions: ``rows`` (C, K) non-negative weights (each with
+    mass), ``r`` (C,) uniforms in [0, 1) -> (C,) indices ``i`` with ``F(i - 1) <= r F(K - 1) < F(i)``.
+
+    ``(F <= x).sum()`` is ``searchsorted(F, x, side="right")`` row by row, vectorised; zero-weight entries are
+    never chosen (their CDF equals the previous one, which is <= x)."""
+    F = np.cumsum(rows, axis=1, dtype=np.float64)  # (C, K)
+    x = r * F[:, -1]  # (C,)
+    return np.minimum((F <= x[:, None]).sum(1), rows.shape[1] - 1)  # guard for r -> 1 rounding only
+
+
+def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int = 0, n_chains: int = 1,
+                 burn_in: int = 0, thin: int = 1) -> np.ndarray:  # fmt: skip
+    """Scanning-window anchors from a landscape by Gibbs sampling, thesis 5.3.1 (steps 1-6).
+
+    Each chain starts from ``v_0`` drawn from the marginal of v (step 1), then alternates ``u_j ~ Lambda(u |
+    v_{j-1})`` (step 3) and ``v_j ~ Lambda(v | u_j)`` (step 4) by inverse-transform sampling of the conditional
+    CDFs. Since ``(u_1, v_0)`` is then an exact draw from the landscape, the chain is stationary from its first
+    state; successive states of one chain are correlated (``thin`` keeps every thin-th state, ``burn_in`` discards
+    the first ones). ``n_chains`` chains advance together, vectorised: each step gathers the C needed rows
+    (columns) and inverts their cumulative sums at once. Only the rows and columns the chains visit are summed,
+    O(M (H + W)) per call instead of the O(H W) of full look-up tables (which cost more than 50 samples).
+
+    Args:
+        landscape: (H, W) non-negative landscape ``[v, u]`` (need not be normalised).
+        n_samples: M anchors; rng: numpy Generator or a seed.
+    Returns:
+        (M, 2) int64 anchors ``(u, v)`` [px], gathered chain by chain.
+    Raises:
+        EmptyAttentionError: M < 1 or a landscape that is zero everywhere; ValueError: bad landscape or settings.
+    """
+    M, C = int(n_samples), int(n_chains)
+    if M < 1:
+        raise EmptyAttentionError(f"n_samples = {n_samples}: a budget of zero windows admits nothing")
+    if C < 1 or int(thin) < 1 or int(burn_in) < 0:
+        raise ValueError(f"need n_chains >= 1, thin >= 1, burn_in >= 0; got {n_chains}, {thin}, {burn_in}")
+    a = check_landscape(landscape)
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(int(rng))
+    per_chain = -(-M // C)  # ceil
+    n_steps = int(burn_in) + per_chain * int(thin)
+    R = rng.random((n_steps, 2, C))  # all uniforms at once
+    marg_v = a.sum(1, dtype=np.float64)  # (H,) marginal of v (unnormalised)
+    v = _inverse_cdf(np.broadcast_to(marg_v, (C, marg_v.size)), rng.random(C))  # step 1: v_0 ~ p(v), (C,)
+    out = np.empty((per_chain, C, 2), dtype=np.int64)
+    k = 0
+    for j in range(n_steps):
+        u = _inverse_cdf(a[v], R[j, 0])  # step 3: (C,) from the rows v, (C, W)
+        v = _inverse_cdf(a[:, u].T, R[j, 1])  # step 4: (C,) from the columns u, (C, H)
+        if j >= burn_in and (j - burn_in) % thin == thin - 1:
+            out[k, :, 0], out[k, :, 1] = u, v  # step 5
+            k += 1
+    return out.transpose(1, 0, 2).reshape(-1, 2)[:M]  # (M, 2), chain-major
