@@ -59,21 +59,30 @@ def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
 
     ``D[i, j] = |a_i - b_j| + min(D[i-1, j], D[i, j-1], D[i-1, j-1])``; returns ``D[n, m]`` (sum of Euclidean
     distances along the optimal warping path). No DTW library is installed in the project environment
-    (dtw-python/fastdtw are not dependencies), so this is an exact DP vectorised with numpy over
-    anti-diagonals (every cell of diagonal ``i + j = k`` depends only on diagonals ``k-1`` and ``k-2``).
+    (dtw-python/fastdtw are not dependencies), so this is the exact DP vectorised with numpy over
+    anti-diagonals: every cell of diagonal ``i + j = k`` depends only on diagonals ``k-1`` and ``k-2``, which
+    are kept as arrays indexed by ``i``; the cost entries of a diagonal are a strided slice of the flattened
+    cost matrix (stride ``m - 1``), so each diagonal costs a few slice operations.
     """
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or len(a) == 0 or len(b) == 0:
         raise ValueError(f"dtw_distance needs two non-empty paths (n, d), (m, d); got {a.shape}, {b.shape}")
     n, m = len(a), len(b)
     C = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)  # (n, m)
-    D = np.full((n + 1, m + 1), np.inf)
-    D[0, 0] = 0.0
+    if n == 1 or m == 1:  # a single warping path visits every cell
+        return float(C.sum())
+    Cf = C.ravel()
+    prev2 = np.full(n + 1, np.inf)  # diagonal k-2, indexed by i
+    prev2[0] = 0.0  # D[0, 0]
+    prev = np.full(n + 1, np.inf)  # diagonal k-1 (k = 1: D[0, 1], D[1, 0] are outside the table)
     for k in range(2, n + m + 1):
-        i = np.arange(max(1, k - m), min(n, k - 1) + 1)
-        j = k - i
-        D[i, j] = C[i - 1, j - 1] + np.minimum(np.minimum(D[i - 1, j], D[i, j - 1]), D[i - 1, j - 1])
-    return float(D[n, m])
+        lo, hi = max(1, k - m), min(n, k - 1)  # rows of diagonal k; column j = k - i
+        first = (lo - 1) * m + (k - lo - 1)  # flat index of C[lo - 1, k - lo - 1]
+        c = Cf[first : first + (m - 1) * (hi - lo) + 1 : m - 1]  # C[i - 1, k - i - 1], i = lo..hi
+        cur = np.full(n + 1, np.inf)
+        cur[lo : hi + 1] = c + np.minimum(np.minimum(prev[lo - 1 : hi], prev[lo : hi + 1]), prev2[lo - 1 : hi])
+        prev2, prev = prev, cur
+    return float(prev[n])
 
 
 def swept_error_area(demo: np.ndarray, repro: np.ndarray) -> float:

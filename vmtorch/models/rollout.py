@@ -112,10 +112,16 @@ def rollout(
         if idx.numel() == 0:
             traj[:, t:] = x.unsqueeze(1)
             break
-        xa = _step(ds, x[idx], dt, method)
+        if idx.numel() == B:  # nobody finished yet: no gather/scatter
+            xa = _step(ds, x, dt, method)
+        else:
+            xa = _step(ds, x[idx], dt, method)
         if not torch.isfinite(xa).all():
             raise FloatingPointError(f"the dynamical system returned NaN/inf at step {t}")
-        x[idx] = xa
+        if idx.numel() == B:
+            x = xa
+        else:
+            x[idx] = xa
         traj[:, t] = x
         if tol is not None:
             hit = (xa - center).norm(dim=-1) <= tol
