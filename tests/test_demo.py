@@ -74,6 +74,24 @@ def test_stereo_eval_on_robot_is_accurate_and_restores_the_world(robot):
     np.testing.assert_allclose(robot.joints("head"), q_head0, atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    "override, error",
+    [
+        ({"n_placements": 0}, ValueError),
+        ({"object_radius_m": 0.0}, ValueError),
+        ({"distance_range_m": [0.5, 0.2]}, ValueError),
+        ({"distance_range_m": [2.0, 3.0], "max_draws": 64}, RuntimeError),  # nothing in the box is that far
+    ],
+    ids=["no_placements", "zero_radius", "reversed_range", "unreachable"],
+)
+def test_stereo_eval_bad_config_raises(robot, override, error):
+    specs = color_specs_from_config(vision_cfg()["colors"])
+    n_bodies = p.getNumBodies(physicsClientId=robot.client)
+    with pytest.raises(error):
+        run_stereo_eval(robot, dict(EVAL_CFG, **override), LogPolarSegmenter(), specs["ball"], seed=0, progress=False)
+    assert p.getNumBodies(physicsClientId=robot.client) == n_bodies  # the eval sphere is cleaned up
+
+
 def test_point_eyes_fixates_with_both_eyes(robot):
     """Independent reference: the fixation point of the optical axes (ICubKinematics) is the aimed point."""
     from vmtorch.sim.kinematics import ICubKinematics

@@ -166,3 +166,15 @@ def test_bad_spec_raises():
         build_segmenter({"method": "sift"})
     with pytest.raises(ValueError):
         FullImageSegmenter().segment(disc_image([], []), "red")
+
+
+def test_segment_all_equals_segment_per_object():
+    green = ColorSpec("green", (((48, 120, 40), (76, 255, 255)),))
+    img = disc_image([np.array([100.3, 80.2])], [9])
+    cv2.circle(img, (230, 170), 12, (20, 200, 20), -1)
+    for seg in (LogPolarSegmenter(), FullImageSegmenter()):
+        both = seg.segment_all(img, {"red": RED, "green": green})
+        for name, spec in (("red", RED), ("green", green)):
+            one = seg.segment(img, spec)
+            assert both[name].found and (both[name].u, both[name].v, both[name].area_px) == (one.u, one.v, one.area_px)
+        assert np.linalg.norm(both["green"].uv - [230, 170]) < 1.5

@@ -184,8 +184,12 @@ def color_mask(image_rgb: np.ndarray, spec: ColorSpec) -> np.ndarray:
     """
     _check_image(image_rgb)
     _check_spec(spec)
-    hsv = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV)
-    mask = np.zeros(image_rgb.shape[:2], np.uint8)
+    return _hsv_mask(cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV), spec)
+
+
+def _hsv_mask(hsv: np.ndarray, spec: ColorSpec) -> np.ndarray:
+    """``(H, W, 3)`` uint8 HSV -> ``(H, W)`` uint8 mask of ``spec``."""
+    mask = np.zeros(hsv.shape[:2], np.uint8)
     for lo, hi in spec.hsv_ranges:
         mask |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8))
     return mask
@@ -216,14 +220,26 @@ class _SegmenterBase:
         self._close_k = _kernel(self.close_kernel_px)
         self.min_area_px = float(min_area_px)
 
-    def segment(self, image_rgb: np.ndarray, spec: ColorSpec) -> Blob:  # pragma: no cover - abstract
+    def _prepare(self, image_rgb: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        """Checked RGB image -> HSV image in the processing domain."""
         raise NotImplementedError
 
+    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec) -> Blob:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def segment(self, image_rgb: np.ndarray, spec: ColorSpec) -> Blob:
+        """Biggest blob of colour ``spec`` in ``image_rgb`` ``(H, W, 3)`` uint8 RGB."""
+        _check_spec(spec)
+        return self._segment_hsv(self._prepare(image_rgb), spec)
+
     def segment_all(self, image_rgb: np.ndarray, specs: Mapping[str, ColorSpec]) -> dict[str, Blob]:
-        """Segment several objects in one image: ``{name: Blob}``."""
+        """Segment several objects in one image, ``{name: Blob}`` (the image is mapped and converted once)."""
         if not specs:
             raise ValueError("no colour specs given")
-        return {name: self.segment(image_rgb, spec) for name, spec in specs.items()}
+        for spec in specs.values():
+            _check_spec(spec)
+        hsv = self._prepare(image_rgb)
+        return {name: self._segment_hsv(hsv, spec) for name, spec in specs.items()}
 
 
 class FullImageSegmenter(_SegmenterBase):
@@ -236,9 +252,12 @@ class FullImageSegmenter(_SegmenterBase):
     def __init__(self, open_kernel_px: int = 3, close_kernel_px: int = 3, min_area_px: float = 4.0) -> None:
         super().__init__(open_kernel_px, close_kernel_px, min_area_px)
 
-    def segment(self, image_rgb: np.ndarray, spec: ColorSpec) -> Blob:
-        """Biggest blob of colour ``spec`` in ``image_rgb`` ``(H, W, 3)`` uint8 RGB."""
-        mask = _morphology(color_mask(image_rgb, spec), self._open_k, self._close_k)
+    def _prepare(self, image_rgb: np.ndarray) -> np.ndarray:
+        _check_image(image_rgb)
+        return cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV)
+
+    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec) -> Blob:
+        mask = _morphology(_hsv_mask(hsv, spec), self._open_k, self._close_k)
         n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n <= 1:
             return Blob(False, float("nan"), float("nan"), 0.0, 0)
@@ -376,12 +395,12 @@ class LogPolarSegmenter(_SegmenterBase):
         roots = np.array([find(i) for i in range(n)])
         return roots[labels]
 
-    def segment(self, image_rgb: np.ndarray, spec: ColorSpec) -> Blob:
-        """Biggest blob of colour ``spec`` in ``image_rgb`` ``(H, W, 3)`` uint8 RGB, processed in log-polar."""
+    def _prepare(self, image_rgb: np.ndarray) -> np.ndarray:
         _check_image(image_rgb, self.image_size)
-        lp = self.to_logpolar(image_rgb)  # (H_lp, W_lp, 3)
-        mask = color_mask(lp, spec)
-        mask &= self._valid_u8
+        return cv2.cvtColor(self.to_logpolar(image_rgb), cv2.COLOR_RGB2HSV)  # (H_lp, W_lp, 3)
+
+    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec) -> Blob:
+        mask = _hsv_mask(hsv, spec) & self._valid_u8
         mask = _morphology(mask, self._open_k, self._close_k)
         n, labels = cv2.connectedComponents(mask, connectivity=8)
         if n <= 1:
