@@ -15,6 +15,7 @@ overwrite: false         # true: delete an existing babbling folder in out_dir f
 max_new_shards: null     # stop after writing this many new shards (babble in chunks; the folder stays resumable)
 max_draws_per_sample: 500  # a sample that finds no valid draw in this many attempts is an error (bad config)
 progress: true           # tqdm progress bar
+plot: true               # quick-look figure babbling_<dataset>.png in the Hydra run dir
 
 hydra:
   run:

@@ -78,8 +78,10 @@ def test_bad_inputs_give_clear_errors(reference, tmp_path):
     with pytest.raises(BabblingError, match="unknown babbling dataset 'nope'"):
         babble(_cfg(tmp_path / "x", name="nope"))
     assert not (tmp_path / "x").exists()
-    with pytest.raises(BabblingError, match="another configuration"):
+    with pytest.raises(BabblingError, match="another configuration.*differing: seed"):
         babble(_cfg(out, seed=5))  # same folder, other seed
+    with pytest.raises(BabblingError, match="differing: setup.generator.torso"):
+        babble(_cfg(out, dataset={"torso": "uniform"}))
     with pytest.raises(BabblingError, match="n_samples=60, now n_samples=80"):
         babble(_cfg(out, n=80))
     with pytest.raises(BabblingError, match="n_samples must be a positive integer"):

@@ -19,9 +19,10 @@ Five data sets, each a :class:`BabblingGenerator` registered under its name (``c
     Arm joints uniform within limits -> palm position read from the simulator.
 ``attention`` (thesis 5.2.2, Eq. 5.2-5.3, Fig. 5.5)
     Head joints (6, torso fixed or random) -> the peripersonal cloud (the first ``cloud_size`` samples of the
-    ``peripersonal`` data set with seed ``cloud_seed``) projected into each camera, summarised by its mean and
-    the lower Cholesky factor of its 2D covariance, ``lambda = [mu_u, mu_v, L11, L21, L22]`` (Eq. 5.3).
-    The uniform arm babbling also reaches behind the eyes, so the summary uses the cloud points at least
+    ``peripersonal`` data set with seed ``cloud_seed``, in front of the body: x <= ``cloud_x_max_m``) projected
+    into each camera, summarised by its mean and the lower Cholesky factor of its 2D covariance,
+    ``lambda = [mu_u, mu_v, L11, L21, L22]`` (Eq. 5.3).
+    The uniform arm babbling also reaches beside the head, so the summary uses the cloud points at least
     ``min_depth_m`` in front of the camera; postures with less than ``min_in_front`` of the cloud in front, or
     less than ``min_in_image`` of it inside the image, are redrawn (and counted).
 
@@ -276,7 +277,8 @@ class GazeGenerator(BabblingGenerator):
 
     name = "gaze"
     fields = {
-        "xi": Field((4,), "px", "biretinal error p_c - p_t (Eq. 4.3): left u, left v, right u, right v"),
+        "xi": Field((4,), "px", "biretinal error p_c - p_t (Eq. 4.3): left u, left v, right u, right v (Eq. 4.3 "
+                    "stacks right first; vmtorch orders every stereo field left, right)"),  # fmt: skip
         "dq": Field((6,), "rad", f"head joint displacement q_c - q_t (Eq. 4.6) that fixates the target: {_HEAD}"),
         "q_c": Field((6,), "rad", f"head joints before the saccade: {_HEAD}"),
         "q_t": Field((6,), "rad", f"head joints fixating the target (neck roll 0): {_HEAD}"),
@@ -599,7 +601,8 @@ class AttentionGenerator(BabblingGenerator):
         "torso": "zero",
         "cloud_size": 2000,
         "cloud_seed": 0,
-        "min_depth_m": 0.05,
+        "cloud_x_max_m": 0.0,
+        "min_depth_m": 0.1,
         "min_in_front": 0.5,
         "min_in_image": 0.05,
     }
@@ -613,9 +616,14 @@ class AttentionGenerator(BabblingGenerator):
         # torso at zero: same per-sample streams and the same draw as PeripersonalGenerator.propose.
         lo, hi = limits("arm")
         seed = int(self.cfg["cloud_seed"])
-        self.cloud = np.stack(
+        cloud = np.stack(
             [_palm_samples(self.world, np.zeros(3), sample_rng(seed, i).uniform(lo, hi)) for i in range(n)]
         )  # (N, 3)
+        # Peripersonal space = the reachable points in front of the body (the uniform arm babbling also reaches
+        # beside and behind the torso, x > 0, where nothing is looked at).
+        self.cloud = cloud[cloud[:, 0] <= float(self.cfg["cloud_x_max_m"])]
+        if len(self.cloud) < 3:
+            raise BabblingError(f"attention: only {len(self.cloud)} cloud points with x <= cloud_x_max_m")
 
     def propose(self, rng):
         q_torso = self._torso(rng)
@@ -643,5 +651,8 @@ class AttentionGenerator(BabblingGenerator):
     def describe(cls, cfg, camera_cfg):
         d = super().describe(cfg, camera_cfg)
         c = cls.resolve(cfg)
-        d["cloud"] = f"palm positions of samples [0, {c['cloud_size']}) of dataset=peripersonal seed={c['cloud_seed']}"
+        d["cloud"] = (
+            f"palm positions of samples [0, {c['cloud_size']}) of dataset=peripersonal seed={c['cloud_seed']} "
+            f"with x <= {c['cloud_x_max_m']} m"
+        )
         return d

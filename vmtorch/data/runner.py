@@ -232,7 +232,7 @@ def babble(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     folder = Path(cfg["out_dir"]).expanduser().resolve()
     ranges = shard_ranges(n, shard_size)
 
-    _prepare_folder(folder, name, fp, n, bool(cfg["overwrite"]))
+    _prepare_folder(folder, name, fp, n, bool(cfg["overwrite"]), desc)
     base = {
         **desc,
         "fingerprint": fp,
@@ -308,7 +308,18 @@ def babble(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     return metrics, {"manifest": manifest, "out_dir": folder}
 
 
-def _prepare_folder(folder: Path, name: str, fp: str, n: int, overwrite: bool) -> None:
+def _differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between an old manifest and a new run description (first 8)."""
+    out: list[str] = []
+    for k, v in new.items():
+        if isinstance(v, Mapping) and isinstance(old.get(k), Mapping):
+            out += _differences(old[k], v, f"{prefix}{k}.")
+        elif _plain(old.get(k)) != _plain(v):
+            out.append(f"{prefix}{k}")
+    return out[:8]
+
+
+def _prepare_folder(folder: Path, name: str, fp: str, n: int, overwrite: bool, desc: Mapping[str, Any]) -> None:
     """Create ``folder`` or check that it holds the same data set (resumption); delete stray ``*.tmp`` files."""
     if folder.exists() and not folder.is_dir():
         raise BabblingError(f"out_dir {folder} exists and is not a folder")
@@ -326,9 +337,10 @@ def _prepare_folder(folder: Path, name: str, fp: str, n: int, overwrite: bool) -
         except ManifestError as err:
             raise BabblingError(f"out_dir {folder} holds an unreadable manifest ({err}); use overwrite=true") from err
         if old.get("dataset") != name or old.get("fingerprint") != fp:
+            diff = _differences(old, desc)
             raise BabblingError(
                 f"out_dir {folder} holds babbling data of another configuration (dataset {old.get('dataset')!r}, "
-                f"seed {old.get('seed')}, fingerprint {old.get('fingerprint')} vs {name!r}, fingerprint {fp}); "
+                f"seed {old.get('seed')} vs {name!r}, seed {desc['seed']}; differing: {', '.join(diff) or '?'}); "
                 "choose another out_dir or pass overwrite=true"
             )
         if int(old.get("n_samples", -1)) != n:
