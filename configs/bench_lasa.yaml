@@ -22,6 +22,7 @@ bbox_margin: 0.2
 reach_tol_frac: 0.01   # reached = within 1% of the workspace size (largest bounding-box side) of the target
 plot: true
 progress: true
+threads: 1             # torch intra-op threads (tiny tensors: 1 is fastest on a shared 2-core machine)
 
 hydra:
   run:

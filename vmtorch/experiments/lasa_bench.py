@@ -306,7 +306,7 @@ DEFAULTS: dict[str, Any] = {
     "shapes": "all", "n_components": 6, "objective": "mse", "optimizer": "lbfgs", "seed": 0,
     "subsample": 10, "max_steps": 100, "lr": 1.0, "tol": 1e-6, "patience": 10, "eps": 1e-2,
     "em_max_iter": 200, "em_n_init": 3, "gmr_n_iter": 100, "method": "euler", "t_max_factor": 5.0,
-    "n_random": 100, "bbox_margin": 0.2, "reach_tol_frac": 0.01, "plot": True, "progress": True,
+    "n_random": 100, "bbox_margin": 0.2, "reach_tol_frac": 0.01, "plot": True, "progress": True, "threads": 1,
 }
 
 
@@ -343,6 +343,8 @@ def run_lasa_bench(cfg: Any = None, out_dir: str | Path | None = None) -> tuple[
     if unknown or not shapes:
         raise ValueError(f"unknown LASA shape(s) {unknown} (or none given); available: {', '.join(available)}")
 
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg["threads"]))
     t_start = time.perf_counter()
     results: dict[str, dict] = {}
     per_shape: dict[str, dict] = {}

@@ -372,7 +372,8 @@ def fit_seds(
             the best objective seen (validation if given, else training; the projected EM initialisation
             included) are returned; ``objective_curve`` lists every step.
         eps: stability margin of :class:`SEDS`.
-        em_*: EM initialisation (``GaussianMixture.fit`` on ``[xi, xi_dot]``), seeded by ``seed``.
+        em_*, seed: EM initialisation (``GaussianMixture.fit`` on ``[xi, xi_dot]``, k-means++ draws seeded by
+            ``seed``); the optimisation itself is deterministic.
         normalise: train on ``xi / s`` with ``s`` the largest extent of ``X`` (conditioning of the Cholesky
             parameters), then :meth:`SEDS.rescale_` back; the returned model works in the input units.
         target, shift_to_target: SEDS puts the attractor at the origin. If ``target`` (d,) is given and is
@@ -383,7 +384,6 @@ def fit_seds(
     Returns:
         (model, SEDSFitResult). The model passes :func:`stability_certificate` for every parameter value.
     """
-    torch.manual_seed(seed)
     X = _as_tensor("X", X, None, dtype)
     d = X.shape[1]
     Xdot = _as_tensor("Xdot", Xdot, d, dtype)
