@@ -198,8 +198,9 @@ def gaussian_landscape(mu: torch.Tensor, L: torch.Tensor, shape: tuple[int, int]
         (H, W) landscape, indexed ``[v, u]``; all zero if the ellipse misses the image.
     """
     H, W = _check_shape(shape)
-    mu = torch.as_tensor(mu)
-    L = torch.as_tensor(L, dtype=mu.dtype if mu.is_floating_point() else torch.float32)
+    mu, L = torch.as_tensor(mu), torch.as_tensor(L)
+    dtype = torch.promote_types(torch.promote_types(mu.dtype, L.dtype), torch.float32)
+    mu, L = mu.to(dtype), L.to(dtype)
     if mu.shape != (2,) or L.shape != (2, 2):
         raise ValueError(f"mu must be (2,) and L (2, 2), got {tuple(mu.shape)} and {tuple(L.shape)}")
     if not (torch.isfinite(mu).all() and torch.isfinite(L).all()):
@@ -211,7 +212,6 @@ def gaussian_landscape(mu: torch.Tensor, L: torch.Tensor, shape: tuple[int, int]
         raise ValueError(f"sigma must be > 0, got {sigma}")
     if mix is not None and not 0.0 <= float(mix) <= 1.0:
         raise ValueError(f"mix (pi of Eq. 5.10) must be in [0, 1], got {mix}")
-    dtype = L.dtype
     out = torch.zeros(H, W, dtype=dtype)
     mu_u, mu_v = float(mu[0]), float(mu[1])
     a_u, a_v = sigma * l11, sigma * math.hypot(l21, l22)  # half extents of the ellipse along u and v
