@@ -1,0 +1,682 @@
+"""Infinite mixture of linear experts (IMLE), online EM, forward and multi-valued inverse predictions.
+
+Thesis 4.3.2 (Eqs. 4.1-4.2) and the algorithm it cites (Damas & Santos-Victor, "Online learning of single- and
+multivalued functions with an infinite mixture of linear experts", Neural Computation 2013). Inputs ``z`` (d),
+outputs ``x`` (D). Expert ``j`` is a Gaussian input region and a linear output model::
+
+    p(z | j)    = N(z; nu_j, Sigma_j)                                          (Eq. 4.2)
+    p(x | z, j) = N(x; mu_j + Lambda_j (z - nu_j), Psi_j),  Psi_j diagonal    (Eq. 4.1)
+
+with mixing weights ``pi_j`` proportional to the experts' effective sample counts ``S_h,j`` and MAP estimates under priors shared by all experts (in normalised units, below):
+``Sigma_j`` shrinks to ``sigma0^2 I`` with weight ``w_sigma`` (inverse-Wishart-like), ``Psi_j`` to ``psi0`` with
+weight ``w_psi`` (inverse-gamma-like, per output), ``Lambda_j`` to the slope ``Lambda0_j`` inherited at creation
+from the most responsible expert, with weight ``w_lambda`` (Gaussian prior worth ``w_lambda`` pseudo-samples spread
+like ``sigma0^2 I`` on the line of slope ``Lambda0_j``: a ridge ``w_lambda sigma0^2 I`` towards ``Lambda0_j``).
+
+Online EM with forgetting (one sample at a time, or a mini-batch)
+------------------------------------------------------------------
+E-step: responsibilities ``h_ij = p(z_i, x_i | j) / sum_k p(z_i, x_i | k)`` (log domain, softmax).
+Sufficient statistics of expert ``j`` (``S_h``, ``S_z``, ``S_zz``, ``S_x``, ``S_xz``, ``S_xx`` = diag) decay by
+``alpha ** h_ij`` and gain ``h_ij`` times the sample's moments, so an expert forgets only in proportion to how
+much it is used (unvisited regions keep their models). M-step: the MAP parameters from the statistics.
+The output likelihood used by the E-step is the *predictive* one of Bayesian linear regression: residual
+``r = x - mu - Lambda (z - nu)`` with variance ``Psi_j s_j(z)``, ``s_j(z) = 1 + (z - nu)^T V_j (z - nu)``,
+``V_j = (C_zz,j + w_lambda sigma0^2 I)^-1`` (the slope's posterior scale). A young expert, whose slope is still
+unknown, thus explains samples around it instead of rejecting them all (which would create one expert per sample).
+A sample is an *outlier* to expert ``j`` when the p-value of its squared Mahalanobis distance
+``(z - nu)^T Sigma^-1 (z - nu) + sum_k r_k^2 / (Psi_k s_j(z))`` under chi^2(d + D) is below ``p0``; a sample that is an
+outlier to every expert creates a new one centred on it (``nu = z``, ``mu = x``, ``Sigma`` and ``Psi`` at their
+priors, ``Lambda0`` = slope of the expert with the highest p-value). This is what makes the mixture "infinite".
+
+A mini-batch ``update(Z, X)`` runs one E-step for the whole batch with the current parameters, accumulates the
+statistics with exactly the decay a sequential pass with those responsibilities would apply (reverse cumulative
+sums of ``h log alpha``), creates experts for the batch's outliers in order (an outlier explained by an expert
+created earlier in the same batch joins it) and runs one M-step. With batch size 1 it *is* the sequential
+algorithm; larger batches trade a stale E-step for speed (``tests/test_imle.py`` compares the two).
+
+Predictions (batched over queries)
+----------------------------------
+* :meth:`IMLE.predict` (forward): ``w_j(z) ~ pi_j N(z; nu_j, Sigma_j)``; mean ``sum_j w_j xhat_j``, variance (mixture
+  variance, per output), the exact Jacobian ``d mean / d z`` (expert slopes plus the derivative of the weights),
+  and the *support*: the largest p-value of ``z`` under the experts' input Gaussians (chi^2(d)). A query with
+  support below ``support_min`` lies outside the learned domain and is flagged (``in_domain`` False): its mean is
+  an extrapolation, not a confident estimate.
+* :meth:`IMLE.predict_inverse`: every expert's inverse estimate, the mode of ``p(z | x*, j)``::
+
+      R_j = (Sigma_j^-1 + Lambda_j^T Psi_j^-1 Lambda_j)^-1,   zhat_j = nu_j + R_j Lambda_j^T Psi_j^-1 (x* - mu_j)
+
+  weighted by ``pi_j p(x* | j) = pi_j N(x*; mu_j, Psi_j + Lambda_j Sigma_j Lambda_j^T)``; the estimates are grouped greedily,
+  best weight first: an estimate joins a solution when its Mahalanobis distance ``(zhat - s)^T Sigma_s^-1 (zhat - s)``
+  to the solution's seed ``s`` (under the seed expert's input covariance ``Sigma_s``) is below the chi^2(d) quantile
+  ``significance``, else it opens a new one (up to ``max_solutions``); a solution is the weight-averaged estimate of
+  its members. (The posterior covariance ``R_j`` would be the paper's statistical yardstick, but it only holds the
+  output noise: two experts' estimates of one branch differ by their model error, which is far larger, so
+  ``R_j`` splits one branch into many. Estimates inside one expert's input region are one solution.) Solutions come back best first
+  with their normalised weights and a support (the largest p-value of ``x*`` under the members' output
+  marginals). Optional ``context``: the last ``c`` inputs are known (e.g. the current posture); every expert is
+  first conditioned on them (Gaussian conditioning of ``Sigma_j``, and ``mu_j`` shifted by ``Lambda_j,c``), so the
+  inverse solves only for the free inputs. Optional ``refine_steps``: Gauss-Newton steps on the forward mixture
+  ``zhat <- zhat + J^+ (x* - f(zhat))`` (minimum-norm, the free inputs only) polish each solution.
+
+Normalisation: inputs and outputs are standardised with buffers (``set_normalization``, from data); priors
+(``sigma0``, ``psi0``) are in those normalised units. All state is float64 buffers, ``state_dict()`` carries it
+and the expert count; :meth:`IMLE.load_state_dict` resizes the expert buffers to the stored count.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["IMLE", "ForwardPrediction", "InversePrediction", "CHECKPOINT_KIND", "CHECKPOINT_VERSION"]
+
+CHECKPOINT_KIND = "imle"
+CHECKPOINT_VERSION = 1
+_LOG_2PI = math.log(2.0 * math.pi)
+_STATS = ("S_h", "S_z", "S_zz", "S_x", "S_xz", "S_xx", "Lambda0")
+_PARAMS = ("nu", "Sigma", "mu", "Lambda", "Psi", "V")
+
+
+@dataclass
+class ForwardPrediction:
+    """Result of :meth:`IMLE.predict` (original units).
+
+    mean (B, D), var (B, D), jacobian (B, D, d), support (B,) in [0, 1], in_domain (B,) bool.
+    """
+
+    mean: Tensor
+    var: Tensor
+    jacobian: Tensor
+    support: Tensor
+    in_domain: Tensor
+
+
+@dataclass
+class InversePrediction:
+    """Result of :meth:`IMLE.predict_inverse` (original units), solutions best first.
+
+    solutions (B, S, d_free); weights (B, S) summing to 1 over the valid ones, 0 for padding;
+    valid (B, S) bool; n_solutions (B,); support (B, S) p-value of ``x*`` under the solution's experts;
+    in_domain (B,) bool (best solution's support >= support_min); residual (B, S, D) = f(solution) - x*
+    from the forward model (original units).
+    """
+
+    solutions: Tensor
+    weights: Tensor
+    valid: Tensor
+    n_solutions: Tensor
+    support: Tensor
+    in_domain: Tensor
+    residual: Tensor
+
+    @property
+    def best(self) -> Tensor:
+        """(B, d_free) best solution of every query."""
+        return self.solutions[:, 0]
+
+
+def _chi2_sf(x: Tensor, dof: int) -> Tensor:
+    """Survival function of chi^2(dof) at x (regularised upper incomplete gamma)."""
+    return torch.special.gammaincc(torch.full_like(x, 0.5 * dof), (0.5 * x).clamp_min(0.0))
+
+
+def _chi2_ppf(p: float, dof: int) -> float:
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(p, dof))
+
+
+class IMLE(nn.Module):
+    """Infinite mixture of linear experts (see the module docstring for the model and the algorithm).
+
+    Args:
+        d: input dimension (``z``), D: output dimension (``x``).
+        alpha: forgetting factor in (0, 1] (1 = no forgetting).
+        sigma0: prior input width of an expert (normalised units); w_sigma: its weight (pseudo-samples).
+        psi0: prior output noise variance (normalised units, scalar or (D,)); w_psi: its weight.
+        w_lambda: weight of the slope prior (ridge towards the inherited slope).
+        p0: outlier p-value threshold that creates experts.
+        significance: chi^2 quantile that groups inverse estimates into one solution.
+        max_solutions: cap on the inverse solutions returned per query.
+        support_min: p-value below which a query is flagged as outside the learned domain.
+        max_experts: hard cap on the number of experts (creation beyond it raises).
+    """
+
+    def __init__(
+        self,
+        d: int,
+        D: int,
+        alpha: float = 0.999,
+        sigma0: float = 0.1,
+        w_sigma: float = 4.0,
+        psi0: float | list[float] = 1e-3,
+        w_psi: float = 10.0,
+        w_lambda: float = 0.01,
+        p0: float = 0.01,
+        significance: float = 0.99,
+        max_solutions: int = 8,
+        support_min: float = 1e-3,
+        max_experts: int = 5000,
+    ) -> None:
+        super().__init__()
+        if int(d) < 1 or int(D) < 1:
+            raise ValueError(f"IMLE needs d >= 1 and D >= 1, got d={d}, D={D}")
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+        if not 0.0 <= p0 < 1.0 or not 0.0 < significance < 1.0:
+            raise ValueError(f"p0 must be in [0, 1) and significance in (0, 1), got {p0}, {significance}")
+        if sigma0 <= 0 or w_sigma <= 0 or w_psi <= 0 or w_lambda <= 0 or int(max_solutions) < 1:
+            raise ValueError("sigma0, w_sigma, w_psi, w_lambda must be > 0 and max_solutions >= 1")
+        self.d, self.D = int(d), int(D)
+        psi0_t = torch.as_tensor(psi0, dtype=torch.float64).flatten()
+        if psi0_t.numel() == 1:
+            psi0_t = psi0_t.expand(self.D).clone()
+        if psi0_t.shape != (self.D,) or not bool((psi0_t > 0).all()):
+            raise ValueError(f"psi0 must be a positive scalar or a list of {self.D} positive values, got {psi0}")
+        self.hparams: dict[str, Any] = dict(
+            d=self.d, D=self.D, alpha=float(alpha), sigma0=float(sigma0), w_sigma=float(w_sigma),
+            psi0=psi0_t.tolist(), w_psi=float(w_psi), w_lambda=float(w_lambda), p0=float(p0),
+            significance=float(significance), max_solutions=int(max_solutions), support_min=float(support_min),
+            max_experts=int(max_experts),
+        )  # fmt: skip
+        self.alpha, self.sigma0, self.w_sigma = float(alpha), float(sigma0), float(w_sigma)
+        self.w_psi, self.w_lambda, self.p0 = float(w_psi), float(w_lambda), float(p0)
+        self.significance, self.max_solutions = float(significance), int(max_solutions)
+        self.support_min, self.max_experts = float(support_min), int(max_experts)
+        f64 = dict(dtype=torch.float64)
+        self.register_buffer("psi0", psi0_t)
+        self.register_buffer("z_mean", torch.zeros(self.d, **f64))
+        self.register_buffer("z_std", torch.ones(self.d, **f64))
+        self.register_buffer("x_mean", torch.zeros(self.D, **f64))
+        self.register_buffer("x_std", torch.ones(self.D, **f64))
+        self.register_buffer("normalized", torch.zeros((), dtype=torch.bool))
+        self.register_buffer("n_experts", torch.zeros((), dtype=torch.int64))
+        self.register_buffer("n_seen", torch.zeros((), dtype=torch.int64))
+        d_, D_ = self.d, self.D
+        shapes = {
+            "S_h": (0,), "S_z": (0, d_), "S_zz": (0, d_, d_), "S_x": (0, D_), "S_xz": (0, D_, d_), "S_xx": (0, D_),
+            "Lambda0": (0, D_, d_), "nu": (0, d_), "Sigma": (0, d_, d_), "mu": (0, D_), "Lambda": (0, D_, d_),
+            "Psi": (0, D_), "V": (0, d_, d_),
+        }  # fmt: skip
+        for name, shape in shapes.items():
+            self.register_buffer(name, torch.zeros(shape, **f64))
+        self._cache: dict[str, Tensor] = {}
+
+    # ------------------------------------------------------------------------------------------------------
+    # checks, normalisation, state
+    # ------------------------------------------------------------------------------------------------------
+    @property
+    def K(self) -> int:
+        """Number of experts."""
+        return int(self.S_h.shape[0])
+
+    def _check(self, name: str, t: Tensor, dim: int) -> Tensor:
+        t = torch.as_tensor(t)
+        if not torch.is_floating_point(t):
+            t = t.to(torch.float64)
+        if t.ndim == 1:
+            t = t[None]
+        if t.ndim != 2 or t.shape[-1] != dim:
+            raise ValueError(f"{name} must have shape ({dim},) or (B, {dim}), got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            rows = torch.nonzero(~torch.isfinite(t).all(1)).flatten()[:5].tolist()
+            raise ValueError(f"{name} contains NaN/inf values (rows {rows})")
+        return t.to(torch.float64)
+
+    def _require_experts(self, what: str) -> None:
+        if self.K == 0:
+            raise RuntimeError(f"IMLE.{what}: the model has no experts yet; train it with update()/fit() first")
+
+    def set_normalization(self, Z: Tensor, X: Tensor) -> None:
+        """Standardise inputs/outputs with the mean and std of data (N, d), (N, D); only before any update."""
+        if int(self.n_seen) > 0:
+            raise RuntimeError("set_normalization must be called before the first update (experts exist)")
+        Z, X = self._check("Z", Z, self.d), self._check("X", X, self.D)
+        if Z.shape[0] != X.shape[0] or Z.shape[0] < 2:
+            raise ValueError(f"Z and X need the same number (>= 2) of rows, got {Z.shape[0]} and {X.shape[0]}")
+        for name, A in (("input", Z), ("output", X)):
+            std = A.std(0)
+            if bool((std < 1e-12).any()):
+                dims = torch.nonzero(std < 1e-12).flatten().tolist()
+                raise ValueError(f"{name} dimension(s) {dims} are constant in the data; drop them from the map")
+        self.z_mean.copy_(Z.mean(0))
+        self.z_std.copy_(Z.std(0))
+        self.x_mean.copy_(X.mean(0))
+        self.x_std.copy_(X.std(0))
+        self.normalized.fill_(True)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Experts grow: resize the expert buffers to the stored count before the default copy.
+        key = prefix + "S_h"
+        if key in state_dict:
+            k = int(state_dict[key].shape[0])
+            nk = state_dict.get(prefix + "n_experts")
+            if nk is not None and int(nk) != k:
+                raise RuntimeError(f"IMLE state_dict is inconsistent: n_experts={int(nk)} but S_h holds {k} experts")
+            for name in _STATS + _PARAMS:
+                src = state_dict.get(prefix + name)
+                if src is None:
+                    continue
+                if src.shape[0] != k:
+                    raise RuntimeError(f"IMLE state_dict: {name} holds {src.shape[0]} experts, S_h holds {k}")
+                setattr(self, name, torch.zeros_like(src, dtype=torch.float64))
+        self._cache = {}
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, payload: Mapping[str, Any], key: str = "model") -> "IMLE":
+        """Build from a loaded checkpoint dict: ``payload["config"][key]`` holds ``hparams``, the state dict
+        is ``payload["state_dict"]`` (keys prefixed ``f"{key}."``)."""
+        hp = payload["config"][key]
+        model = cls(**hp)
+        pre = f"{key}."
+        sd = {k[len(pre):]: v for k, v in payload["state_dict"].items() if k.startswith(pre)}
+        if not sd:
+            raise KeyError(f"checkpoint state_dict has no entries for {key!r}")
+        model.load_state_dict(sd)
+        return model
+
+    # ------------------------------------------------------------------------------------------------------
+    # learning
+    # ------------------------------------------------------------------------------------------------------
+    def _norm_z(self, Z: Tensor) -> Tensor:
+        return (Z - self.z_mean) / self.z_std
+
+    def _norm_x(self, X: Tensor) -> Tensor:
+        return (X - self.x_mean) / self.x_std
+
+    def _joint_log_lik(self, z: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
+        """log p(z, x | j) (B, K) and the squared Mahalanobis distance (B, K), normalised units."""
+        c = self._factors()
+        dz = z[:, None, :] - self.nu[None]  # (B, K, d)
+        wz = torch.linalg.solve_triangular(c["L_sigma"][None], dz[..., None], upper=False)[..., 0]  # (B, K, d)
+        mz = (wz**2).sum(-1)  # (B, K)
+        r = x[:, None, :] - self.mu[None] - torch.einsum("kDd,bkd->bkD", self.Lambda, dz)  # (B, K, D)
+        s = 1.0 + torch.einsum("bki,kij,bkj->bk", dz, self.V, dz)  # (B, K) slope uncertainty (predictive)
+        mx = (r**2 / self.Psi[None]).sum(-1) / s  # (B, K)
+        logdet = c["logdet_sigma"] + torch.log(self.Psi).sum(-1)  # (K,)
+        ll = -0.5 * (mz + mx + logdet[None] + self.D * torch.log(s) + (self.d + self.D) * _LOG_2PI)
+        return ll + self._log_pi()[None], mz + mx
+
+    def _log_pi(self) -> Tensor:
+        """(K,) log mixing weights pi_j = S_h,j / sum_k S_h,k (the experts' effective sample counts)."""
+        n = self.S_h.clamp_min(1e-12)
+        return torch.log(n) - torch.log(n.sum())
+
+    def _factors(self) -> dict[str, Tensor]:
+        """Cholesky factor of Sigma_j (K, d, d) and its log-determinant (K,), cached until the next M-step."""
+        if "L_sigma" not in self._cache:
+            L = torch.linalg.cholesky(self.Sigma)
+            self._cache["L_sigma"] = L
+            self._cache["logdet_sigma"] = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+        return self._cache
+
+    def _new_expert(self, z: Tensor, x: Tensor, lambda0: Tensor) -> None:
+        """Append one expert centred on (z, x) (normalised, (d,), (D,)) with inherited slope ``lambda0``."""
+        if self.K >= self.max_experts:
+            raise RuntimeError(f"IMLE reached max_experts={self.max_experts}; raise it or increase sigma0/p0")
+        new = {
+            "S_h": torch.zeros(1, dtype=torch.float64), "S_z": torch.zeros(1, self.d, dtype=torch.float64),
+            "S_zz": torch.zeros(1, self.d, self.d, dtype=torch.float64),
+            "S_x": torch.zeros(1, self.D, dtype=torch.float64),
+            "S_xz": torch.zeros(1, self.D, self.d, dtype=torch.float64),
+            "S_xx": torch.zeros(1, self.D, dtype=torch.float64), "Lambda0": lambda0[None].to(torch.float64),
+            "nu": z[None], "Sigma": (self.sigma0**2 * torch.eye(self.d, dtype=torch.float64))[None],
+            "mu": x[None], "Lambda": lambda0[None].to(torch.float64), "Psi": self.psi0[None].clone(),
+            "V": (torch.eye(self.d, dtype=torch.float64) / (self.w_lambda * self.sigma0**2))[None],
+        }  # fmt: skip
+        for name, t in new.items():
+            setattr(self, name, torch.cat([getattr(self, name), t], 0))
+        self.n_experts.fill_(self.K)
+        self._cache = {}
+
+    def _accumulate(self, z: Tensor, x: Tensor, h: Tensor) -> None:
+        """Add samples (B, d), (B, D) with responsibilities h (B, K) in order, forgetting by alpha ** h."""
+        la = math.log(self.alpha)
+        # decay of sample i's contribution = alpha ** (sum of h over the later samples), per expert
+        cum = torch.flip(torch.cumsum(torch.flip(h, [0]), 0), [0])  # (B, K) sum_{i' >= i} h_i'j
+        later = cum - h  # (B, K)
+        g = h * torch.exp(la * later)  # (B, K) effective weights
+        decay = torch.exp(la * cum[0])  # (K,) decay of the old statistics
+        self.S_h.mul_(decay).add_(g.sum(0))
+        self.S_z.mul_(decay[:, None]).add_(g.T @ z)
+        self.S_zz.mul_(decay[:, None, None]).add_(torch.einsum("bk,bi,bj->kij", g, z, z))
+        self.S_x.mul_(decay[:, None]).add_(g.T @ x)
+        self.S_xz.mul_(decay[:, None, None]).add_(torch.einsum("bk,bi,bj->kij", g, x, z))
+        self.S_xx.mul_(decay[:, None]).add_(g.T @ (x**2))
+
+    def _m_step(self) -> None:
+        """MAP parameters from the statistics (module docstring)."""
+        n = self.S_h  # (K,)
+        ns = n.clamp_min(1e-300)
+        nu = self.S_z / ns[:, None]
+        mu = self.S_x / ns[:, None]
+        eye = torch.eye(self.d, dtype=torch.float64)
+        Czz = self.S_zz - n[:, None, None] * nu[:, :, None] * nu[:, None, :]  # (K, d, d) centred scatter
+        Cxz = self.S_xz - n[:, None, None] * mu[:, :, None] * nu[:, None, :]  # (K, D, d)
+        Cxx = self.S_xx - n[:, None] * mu**2  # (K, D)
+        self.Sigma = (Czz + self.w_sigma * self.sigma0**2 * eye) / (n + self.w_sigma)[:, None, None]
+        # slope prior = w_lambda pseudo-samples spread like the input prior, sigma0^2 I, on the line Lambda0
+        r0 = self.w_lambda * self.sigma0**2
+        A = Czz + r0 * eye  # (K, d, d) ridge towards Lambda0
+        rhs = Cxz + r0 * self.Lambda0  # (K, D, d)
+        Lam = torch.linalg.solve(A, rhs.transpose(1, 2)).transpose(1, 2)  # Lam A = rhs (A symmetric)
+        rss = Cxx - 2.0 * torch.einsum("kDd,kDd->kD", Lam, Cxz) + torch.einsum("kDi,kij,kDj->kD", Lam, Czz, Lam)
+        self.Psi = (rss.clamp_min(0.0) + self.w_psi * self.psi0) / (n + self.w_psi)[:, None]
+        self.V = torch.linalg.inv(A)  # (K, d, d) slope posterior scale: Var[Lambda row k] = Psi_k V
+        self.V = 0.5 * (self.V + self.V.transpose(1, 2))
+        self.nu, self.mu, self.Lambda = nu, mu, Lam
+        self._cache = {}
+
+    @torch.no_grad()
+    def update(self, Z: Tensor, X: Tensor) -> dict[str, int]:
+        """One online EM step on a sample (d,), (D,) or a mini-batch (B, d), (B, D), in order.
+
+        Returns ``{"n_new_experts": ..., "n_experts": ...}``.
+        """
+        Z, X = self._check("z", Z, self.d), self._check("x", X, self.D)
+        if Z.shape[0] != X.shape[0]:
+            raise ValueError(f"z and x have different batch sizes: {Z.shape[0]} vs {X.shape[0]}")
+        if Z.shape[0] == 0:
+            return {"n_new_experts": 0, "n_experts": self.K}
+        z, x = self._norm_z(Z), self._norm_x(X)
+        K_old = self.K
+        if K_old > 0:
+            ll, m2 = self._joint_log_lik(z, x)  # (B, K)
+            pval = _chi2_sf(m2, self.d + self.D)  # (B, K)
+            outlier = pval.max(1).values < self.p0  # (B,)
+            h = torch.softmax(ll, dim=1) * (~outlier)[:, None]
+            best = pval.argmax(1)  # (B,)
+        else:
+            outlier = torch.ones(z.shape[0], dtype=torch.bool)
+            h = torch.zeros(z.shape[0], 0, dtype=torch.float64)
+            best = torch.zeros(z.shape[0], dtype=torch.int64)
+        # outliers in order: create an expert, or join the experts created earlier in this batch
+        idx_out = torch.nonzero(outlier).flatten().tolist()
+        h_new: list[tuple[int, Tensor]] = []
+        for i in idx_out:
+            if self.K > K_old:
+                ll_n, m2_n = self._joint_log_lik_subset(z[i : i + 1], x[i : i + 1], K_old)
+                p_n = _chi2_sf(m2_n, self.d + self.D)[0]
+                if bool(p_n.max() >= self.p0):
+                    h_new.append((i, torch.softmax(ll_n[0], 0)))
+                    continue
+            lam0 = self.Lambda[best[i]] if K_old > 0 else torch.zeros(self.D, self.d, dtype=torch.float64)
+            self._new_expert(z[i], x[i], lam0)
+            h_new.append((i, None))
+        K = self.K
+        H = torch.zeros(z.shape[0], K, dtype=torch.float64)
+        H[:, :K_old] = h
+        for i, hn in h_new:
+            if hn is None:  # created by sample i: fully responsible
+                k = self._owner_of(i, h_new, K_old)
+                H[i, k] = 1.0
+            else:
+                H[i, K_old : K_old + hn.shape[0]] = hn
+        self._accumulate(z, x, H)
+        self._m_step()
+        self.n_seen.add_(z.shape[0])
+        return {"n_new_experts": K - K_old, "n_experts": K}
+
+    @staticmethod
+    def _owner_of(i: int, h_new: list, K_old: int) -> int:
+        k = K_old
+        for j, hn in h_new:
+            if hn is None:
+                if j == i:
+                    return k
+                k += 1
+        raise AssertionError("unreachable")
+
+    def _joint_log_lik_subset(self, z: Tensor, x: Tensor, start: int) -> tuple[Tensor, Tensor]:
+        """Joint log-likelihood against the experts [start:], which still sit at their priors."""
+        nu, mu, Lam, Psi, Sig = self.nu[start:], self.mu[start:], self.Lambda[start:], self.Psi[start:], self.Sigma[start:]
+        L = torch.linalg.cholesky(Sig)
+        dz = z[:, None] - nu[None]
+        wz = torch.linalg.solve_triangular(L[None], dz[..., None], upper=False)[..., 0]
+        mz = (wz**2).sum(-1)
+        r = x[:, None] - mu[None] - torch.einsum("kDd,bkd->bkD", Lam, dz)
+        s = 1.0 + torch.einsum("bki,kij,bkj->bk", dz, self.V[start:], dz)
+        mx = (r**2 / Psi[None]).sum(-1) / s
+        logdet = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1) + torch.log(Psi).sum(-1)
+        return -0.5 * (mz + mx + logdet[None] + self.D * torch.log(s) + (self.d + self.D) * _LOG_2PI), mz + mx
+
+    def fit(
+        self, Z: Tensor, X: Tensor, batch_size: int = 1, epochs: int = 1, progress: bool = False,
+        callback=None, callback_every: int = 0,
+    ) -> "IMLE":  # fmt: skip
+        """Batch training from a data set (N, d), (N, D): ``epochs`` ordered passes of ``update`` in mini-batches.
+
+        Sets the normalisation from the data first if it was not set. ``callback(n_seen)`` is called every
+        ``callback_every`` samples (learning curves).
+        """
+        from tqdm.auto import tqdm
+
+        Z, X = self._check("Z", Z, self.d), self._check("X", X, self.D)
+        if Z.shape[0] != X.shape[0]:
+            raise ValueError(f"Z and X have different numbers of rows: {Z.shape[0]} vs {X.shape[0]}")
+        if not bool(self.normalized) and int(self.n_seen) == 0:
+            self.set_normalization(Z, X)
+        N, bs = Z.shape[0], int(batch_size)
+        next_cb = callback_every if callback_every else None
+        with tqdm(total=N * epochs, desc="imle fit", unit="sample", disable=not progress) as bar:
+            for _ in range(int(epochs)):
+                for s in range(0, N, bs):
+                    self.update(Z[s : s + bs], X[s : s + bs])
+                    bar.update(min(bs, N - s))
+                    if next_cb is not None and int(self.n_seen) >= next_cb and callback is not None:
+                        callback(int(self.n_seen))
+                        next_cb += callback_every
+        return self
+
+    # ------------------------------------------------------------------------------------------------------
+    # forward prediction
+    # ------------------------------------------------------------------------------------------------------
+    def predict(self, Z: Tensor) -> ForwardPrediction:
+        """Forward prediction for queries (B, d) or (d,): mean, variance, Jacobian, support (module docstring)."""
+        self._require_experts("predict")
+        Zq = self._check("z", Z, self.d)
+        z = self._norm_z(Zq)
+        c = self._factors()
+        dz = z[:, None, :] - self.nu[None]  # (B, K, d)
+        wz = torch.linalg.solve_triangular(c["L_sigma"][None], dz[..., None], upper=False)[..., 0]  # (B, K, d)
+        m2 = (wz**2).sum(-1)  # (B, K)
+        logw = -0.5 * (m2 + c["logdet_sigma"][None]) + self._log_pi()[None]
+        w = torch.softmax(logw, dim=1)  # (B, K)
+        xhat = self.mu[None] + torch.einsum("kDd,bkd->bkD", self.Lambda, dz)  # (B, K, D)
+        mean = (w[..., None] * xhat).sum(1)  # (B, D)
+        dev = xhat - mean[:, None]
+        s_pred = 1.0 + torch.einsum("bki,kij,bkj->bk", dz, self.V, dz)  # (B, K) slope uncertainty
+        var = (w[..., None] * (self.Psi[None] * s_pred[..., None] + dev**2)).sum(1)  # (B, D)
+        # d w_j / d z = w_j (g_j - sum_k w_k g_k), g_j = -Sigma_j^-1 (z - nu_j)
+        gj = -torch.cholesky_solve(dz[..., None], c["L_sigma"][None])[..., 0]  # (B, K, d)
+        gbar = (w[..., None] * gj).sum(1, keepdim=True)
+        dw = w[..., None] * (gj - gbar)  # (B, K, d)
+        J = torch.einsum("bk,kDd->bDd", w, self.Lambda) + torch.einsum("bkD,bkd->bDd", dev, dw)
+        support = _chi2_sf(m2, self.d).max(1).values  # (B,)
+        sx, sz = self.x_std, self.z_std
+        return ForwardPrediction(
+            mean=mean * sx + self.x_mean,
+            var=var * sx**2,
+            jacobian=J * sx[None, :, None] / sz[None, None, :],
+            support=support,
+            in_domain=support >= self.support_min,
+        )
+
+    # ------------------------------------------------------------------------------------------------------
+    # inverse prediction
+    # ------------------------------------------------------------------------------------------------------
+    def _conditioned_experts(self, c: Tensor | None):
+        """Experts conditioned on the known last inputs c (B, n_c) (normalised): prior mean of the free inputs
+        nu_f (B, K, f), their covariance Sigma_f (K, f, f), output offset mu_f (B, K, D), slope Lambda_f (K, D, f),
+        log p(c | j) (B, K) and the context's squared Mahalanobis distance (B, K)."""
+        if c is None:
+            B = 1
+            zero = torch.zeros(B, self.K, dtype=torch.float64)
+            return self.nu[None], self.Sigma, self.mu[None], self.Lambda, zero, zero
+        n_c = c.shape[1]
+        f = self.d - n_c
+        S = self.Sigma
+        S_ff, S_fc, S_cc = S[:, :f, :f], S[:, :f, f:], S[:, f:, f:]
+        L_cc = torch.linalg.cholesky(S_cc)  # (K, n_c, n_c)
+        dc = c[:, None, :] - self.nu[None, :, f:]  # (B, K, n_c)
+        A = torch.cholesky_solve(S_fc.transpose(1, 2), L_cc).transpose(1, 2)  # (K, f, n_c) = S_fc S_cc^-1
+        nu_f = self.nu[None, :, :f] + torch.einsum("kfc,bkc->bkf", A, dc)  # (B, K, f)
+        Sig_f = S_ff - A @ S_fc.transpose(1, 2)  # (K, f, f)
+        Lam_f, Lam_c = self.Lambda[:, :, :f], self.Lambda[:, :, f:]
+        mu_f = (
+            self.mu[None]
+            + torch.einsum("kDf,bkf->bkD", Lam_f, nu_f - self.nu[None, :, :f])
+            + torch.einsum("kDc,bkc->bkD", Lam_c, dc)
+        )  # (B, K, D): output expected at the conditioned input centre
+        wc = torch.linalg.solve_triangular(L_cc[None], dc[..., None], upper=False)[..., 0]
+        logdet_c = 2.0 * torch.log(torch.diagonal(L_cc, dim1=-2, dim2=-1)).sum(-1)
+        m2c = (wc**2).sum(-1)  # (B, K) squared Mahalanobis distance of the context
+        log_pc = -0.5 * (m2c + logdet_c[None] + n_c * _LOG_2PI)  # (B, K)
+        return nu_f, Sig_f, mu_f, Lam_f, log_pc, m2c
+
+    def predict_inverse(
+        self,
+        X: Tensor,
+        context: Tensor | None = None,
+        max_solutions: int | None = None,
+        refine_steps: int = 0,
+        n_candidates: int = 32,
+    ) -> InversePrediction:
+        """Inverse prediction: all input solutions z (the free inputs) that produce the outputs X (B, D).
+
+        Args:
+            X: desired outputs (B, D) or (D,).
+            context: known values of the LAST ``n_c`` inputs (B, n_c) or (n_c,), or None (all inputs free).
+            max_solutions: cap on the solutions per query (default: the model's ``max_solutions``).
+            refine_steps: Gauss-Newton steps of each solution on the forward mixture (module docstring).
+            n_candidates: the best-weighted experts considered per query (the rest carry negligible weight).
+        """
+        self._require_experts("predict_inverse")
+        Xq = self._check("x", X, self.D)
+        B = Xq.shape[0]
+        C = None
+        if context is not None:
+            Cq = torch.as_tensor(context, dtype=torch.float64)
+            if Cq.ndim == 1:
+                Cq = Cq[None]
+            n_c = Cq.shape[-1]
+            if not 0 < n_c < self.d:
+                raise ValueError(f"context must give 1..{self.d - 1} of the last inputs, got {n_c} values")
+            Cq = self._check("context", Cq, n_c)
+            if Cq.shape[0] == 1 and B > 1:
+                Cq = Cq.expand(B, n_c)
+            if Cq.shape[0] != B:
+                raise ValueError(f"context batch {Cq.shape[0]} does not match x batch {B}")
+            C = (Cq - self.z_mean[self.d - n_c :]) / self.z_std[self.d - n_c :]
+        S_max = int(max_solutions or self.max_solutions)
+        x = self._norm_x(Xq)  # (B, D)
+        nu_f, Sig_f, mu_f, Lam_f, log_pc, m2c = self._conditioned_experts(C)
+        f = nu_f.shape[-1]
+        Pinv = 1.0 / self.Psi  # (K, D)
+        # posterior of the free inputs given x, per expert: precision Sig_f^-1 + Lam^T Psi^-1 Lam
+        eye = torch.eye(f, dtype=torch.float64)
+        L_sf = torch.linalg.cholesky(Sig_f)
+        Sig_inv = torch.cholesky_solve(eye.expand(self.K, f, f), L_sf)  # (K, f, f)
+        LtP = Lam_f.transpose(1, 2) * Pinv[:, None, :]  # (K, f, D)
+        R = torch.linalg.inv(Sig_inv + LtP @ Lam_f)  # (K, f, f)
+        R = 0.5 * (R + R.transpose(1, 2))
+        r = x[:, None, :] - mu_f  # (B, K, D)
+        zhat = nu_f + torch.einsum("kfg,kgD,bkD->bkf", R, LtP, r)  # (B, K, f)
+        # weights: p(x | c, j) p(c | j), output marginal N(mu_f, Psi + Lam Sig Lam^T)
+        M = Lam_f @ Sig_f @ Lam_f.transpose(1, 2) + torch.diag_embed(self.Psi)  # (K, D, D)
+        L_m = torch.linalg.cholesky(M)
+        wr = torch.linalg.solve_triangular(L_m[None], r[..., None], upper=False)[..., 0]  # (B, K, D)
+        m2 = (wr**2).sum(-1)  # (B, K)
+        logdet_m = 2.0 * torch.log(torch.diagonal(L_m, dim1=-2, dim2=-1)).sum(-1)
+        logw = -0.5 * (m2 + logdet_m[None]) + log_pc + self._log_pi()[None]  # (B, K)
+        n_c = 0 if C is None else C.shape[1]
+        pval = _chi2_sf(m2 + m2c, self.D + n_c)  # (B, K) support of (x*, context) under each expert
+        w = torch.softmax(logw, dim=1)
+        # greedy grouping, best weight first, vectorised over queries
+        M_c = min(int(n_candidates), self.K)
+        w_top, idx = torch.topk(w, M_c, dim=1)  # (B, M)
+        z_top = torch.gather(zhat, 1, idx[..., None].expand(B, M_c, f))  # (B, M, f)
+        p_top = torch.gather(pval, 1, idx)
+        L_R = L_sf  # (K, f, f) grouping metric: the seed expert's (conditioned) input region, see the docstring
+        thr = _chi2_ppf(self.significance, f)
+        sol_sum = torch.zeros(B, S_max, f, dtype=torch.float64)
+        sol_w = torch.zeros(B, S_max, dtype=torch.float64)
+        sol_seed = torch.zeros(B, S_max, f, dtype=torch.float64)
+        sol_L = torch.zeros(B, S_max, f, f, dtype=torch.float64)
+        sol_p = torch.zeros(B, S_max, dtype=torch.float64)
+        n_sol = torch.zeros(B, dtype=torch.int64)
+        ar = torch.arange(B)
+        active = torch.ones(B, S_max, dtype=torch.bool)
+        for m in range(M_c):
+            zc, wc, pc = z_top[:, m], w_top[:, m], p_top[:, m]  # (B, f), (B,), (B,)
+            used = torch.arange(S_max)[None] < n_sol[:, None]  # (B, S)
+            dd = zc[:, None, :] - sol_seed  # (B, S, f)
+            wd = torch.linalg.solve_triangular(sol_L, dd[..., None], upper=False)[..., 0]
+            dist = torch.where(used & active, (wd**2).sum(-1), torch.full_like(dd[..., 0], float("inf")))
+            dmin, smin = dist.min(1)
+            join = dmin < thr
+            opens = ~join & (n_sol < S_max) & (wc > 1e-12)
+            tgt = torch.where(join, smin, n_sol.clamp_max(S_max - 1))
+            take = join | opens
+            wt = torch.where(take, wc, torch.zeros_like(wc))
+            sol_sum[ar, tgt] += wt[:, None] * zc
+            sol_w[ar, tgt] += wt
+            sol_p[ar, tgt] = torch.where(take, torch.maximum(sol_p[ar, tgt], pc), sol_p[ar, tgt])
+            Lk = L_R[idx[:, m]]  # (B, f, f)
+            sol_seed[ar, tgt] = torch.where(opens[:, None], zc, sol_seed[ar, tgt])
+            sol_L[ar, tgt] = torch.where(opens[:, None, None], Lk, sol_L[ar, tgt])
+            n_sol = n_sol + opens.to(torch.int64)
+        valid = torch.arange(S_max)[None] < n_sol[:, None]
+        sols = sol_sum / sol_w.clamp_min(1e-300)[..., None]  # (B, S, f) normalised
+        # order best first (weights), padding last
+        key = torch.where(valid, sol_w, torch.full_like(sol_w, -1.0))
+        order = torch.argsort(key, dim=1, descending=True)
+        sols = torch.gather(sols, 1, order[..., None].expand_as(sols))
+        sol_w = torch.gather(sol_w, 1, order)
+        sol_p = torch.gather(sol_p, 1, order)
+        valid = torch.gather(valid, 1, order)
+        sol_w = torch.where(valid, sol_w, torch.zeros_like(sol_w))
+        sol_w = sol_w / sol_w.sum(1, keepdim=True).clamp_min(1e-300)
+        # back to original units (free inputs = the first f inputs)
+        Zs = sols * self.z_std[:f] + self.z_mean[:f]  # (B, S, f)
+        Cfull = None if context is None else Cq
+        for _ in range(int(refine_steps)):
+            Zs = self._refine(Zs, Xq, Cfull, valid)
+        res = self._residual(Zs, Xq, Cfull)
+        Zs = torch.where(valid[..., None], Zs, torch.full_like(Zs, float("nan")))
+        res = torch.where(valid[..., None], res, torch.full_like(res, float("nan")))
+        return InversePrediction(
+            solutions=Zs, weights=sol_w, valid=valid, n_solutions=n_sol, support=sol_p,
+            in_domain=sol_p[:, 0] >= self.support_min, residual=res,
+        )  # fmt: skip
+
+    def _full_inputs(self, Zs: Tensor, C: Tensor | None) -> Tensor:
+        B, S, f = Zs.shape
+        if C is None:
+            return Zs.reshape(B * S, f)
+        return torch.cat([Zs, C[:, None, :].expand(B, S, C.shape[1])], -1).reshape(B * S, self.d)
+
+    def _residual(self, Zs: Tensor, X: Tensor, C: Tensor | None) -> Tensor:
+        """f(solution) - x* (B, S, D) from the forward mixture (NaN solutions give NaN rows)."""
+        B, S, f = Zs.shape
+        Zf = torch.nan_to_num(self._full_inputs(Zs, C))
+        pred = self.predict(Zf)
+        return pred.mean.reshape(B, S, self.D) - X[:, None, :]
+
+    def _refine(self, Zs: Tensor, X: Tensor, C: Tensor | None, valid: Tensor) -> Tensor:
+        """One minimum-norm Gauss-Newton step on the forward mixture, free inputs only (original units)."""
+        B, S, f = Zs.shape
+        Zf = torch.nan_to_num(self._full_inputs(Zs, C))
+        pred = self.predict(Zf)
+        r = (X[:, None, :] - pred.mean.reshape(B, S, self.D)).reshape(B * S, self.D, 1)
+        J = pred.jacobian[:, :, :f]  # (BS, D, f)
+        # scale inputs to normalised units so the minimum-norm step is not dominated by units
+        Js = J * self.z_std[None, None, :f]
+        step = (torch.linalg.pinv(Js) @ r)[..., 0] * self.z_std[None, :f]  # (BS, f)
+        step = step.reshape(B, S, f)
+        return torch.where(valid[..., None], Zs + step, Zs)
