@@ -168,6 +168,13 @@ def test_gaze_exactly_n_valid_samples_and_rejections_counted(tmp_path, kin):
         assert bool((z > 0).all())
         assert np.abs(uv_t[:, 0].numpy() - [160.0, 120.0]).max() < 0.5
     assert np.all(a["check_px"] < 0.5)
+    # determinism of the batched fixation: regenerating shard 0 alone (fresh generator) gives the same arrays
+    shard_path(tmp_path / "gaze", 0).unlink()
+    m2, _ = babble(_cfg(tmp_path / "gaze", name="gaze", n=12, shard_size=6))
+    assert m2["n_samples_new"] == 6
+    b, _ = load_arrays(tmp_path / "gaze")
+    for k in a:
+        np.testing.assert_array_equal(b[k], a[k], err_msg=k)
 
 
 def test_gaze_arm_head_fixates_the_palm(tmp_path, kin):
@@ -241,17 +248,21 @@ def test_attention_summarises_the_peripersonal_cloud(tmp_path, kin):
     from vmtorch.sim.camera import project
 
     babble(_cfg(tmp_path / "cloud", name="peripersonal", n=300, shard_size=300, seed=3))
-    cloud = torch.as_tensor(load_arrays(tmp_path / "cloud")[0]["palm"], dtype=torch.float64)  # (300, 3)
+    palms = load_arrays(tmp_path / "cloud")[0]["palm"].astype(np.float64)  # (300, 3)
     babble(_cfg(tmp_path / "att", name="attention", n=5, shard_size=5, dataset={"cloud_size": 300, "cloud_seed": 3}))
     a, man = load_arrays(tmp_path / "att")
     assert "peripersonal seed=3" in man["setup"]["cloud"]
+    gen = man["setup"]["generator"]
+    cloud = torch.as_tensor(palms[palms[:, 0] <= gen["cloud_x_max_m"]])  # the reachable points in front of the body
+    N = len(cloud)
+    assert 100 < N < 300
     for j, side in enumerate(("left", "right")):
         lam = a[f"lambda_{side}"].astype(np.float64)  # (5, 5)
         T = kin.camera(torch.as_tensor(a["q_torso"], dtype=torch.float64),
                        torch.as_tensor(a["q_head"], dtype=torch.float64), side)  # fmt: skip
-        uv, z = project(cloud[None].expand(5, -1, -1), T[:, None])  # (5, 300, 2)
+        uv, z = project(cloud[None].expand(5, -1, -1), T[:, None])  # (5, N, 2)
         for b in range(5):
-            ok = z[b].numpy() >= 0.05
+            ok = z[b].numpy() >= gen["min_depth_m"]
             np.testing.assert_allclose(ok.mean(), a["in_front"][b, j], atol=0.01)
             pts = uv[b].numpy()[ok]
             np.testing.assert_allclose(lam[b, :2], pts.mean(0), rtol=1e-3, atol=0.5)

@@ -435,7 +435,9 @@ class ProjectionGenerator(BabblingGenerator):
         "px": Field((4,), "px", "ball pixel (left u, v, right u, v) from pixels_from; NaN where not visible",
                     allow_nan=True),  # fmt: skip
         "visible": Field((2,), "1", "ball seen by the left, right camera (1) or not (0)"),
-        "px_exact": Field((4,), "px", "exact pinhole projection of the ball centre (left u, v, right u, v)"),
+        "px_exact": Field((4,), "px", "exact pinhole projection of the ball centre (left u, v, right u, v); the "
+                          "segmented centroid is the centre of the ball's elliptical image, off by the perspective "
+                          "offset (sub-pixel far from the eyes, a few px for a ball ~10 cm from an eye)"),
     }
     default_io = (("q_proj", "ball"), ("px",))
     defaults = {
@@ -443,6 +445,7 @@ class ProjectionGenerator(BabblingGenerator):
         "require_visible": "both",
         "ball_box_m": [[-0.45, -0.1], [-0.1, 0.4], [-0.03, 0.45]],
         "ball_object": "ball",
+        "min_eye_distance_m": 0.1,
         "ball_hsv_ranges": None,
         "arm_deg": [-30.0, 30.0, 0.0, 45.0, 0.0, 0.0, 0.0],
         "segmentation": {"method": "full", "open_kernel_px": 0, "close_kernel_px": 0, "min_area_px": 4.0},
@@ -527,6 +530,8 @@ class ProjectionGenerator(BabblingGenerator):
         vis = np.zeros(2)
         in_view = np.zeros(2, dtype=bool)
         for j, side in enumerate(("left", "right")):
+            if np.linalg.norm(ball - self.world.camera(side)[:3, 3]) < float(self.cfg["min_eye_distance_m"]):
+                raise Rejected("ball_too_close")
             uv, z = self._project(ball, side)
             exact[j] = uv
             in_view[j] = self._visible_exact(uv, z, self.intr[j])
