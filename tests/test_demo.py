@@ -68,7 +68,7 @@ def test_stereo_eval_on_robot_is_accurate_and_restores_the_world(robot):
                                specs["ball"], seed=3, progress=False)  # fmt: skip
     np.testing.assert_allclose(res2["lp"].placements[0].point_root, res.placements[0].point_root)
     np.testing.assert_allclose(res2["lp"].error_m[0], res.error_m[0])
-    assert m2["full_triangulation_error_m_median"] < 0.005 and "full_n_placements" in m2
+    assert m2["full_triangulation_error_m_median"] < 0.005 and "full_detection_rate" in m2
     # The evaluation sphere is removed and the head is put back.
     assert p.getNumBodies(physicsClientId=robot.client) == n_bodies
     np.testing.assert_allclose(robot.joints("head"), q_head0, atol=1e-6)

@@ -428,7 +428,9 @@ def run_stereo_eval(
             p.resetBasePositionAndOrientation(b, pos, orn, physicsClientId=client)
         robot.reset_joints("head", q_head0)
     metrics: dict[str, float] = {}
+    shared = ("n_placements", "n_occluded", "render_ms_median")  # same renders for every segmenter
     for k, (lab, res) in enumerate(results.items()):
-        metrics.update(stereo_metrics(res, prefix="" if k == 0 else f"{lab}_"))
+        m = stereo_metrics(res)
+        metrics.update(m if k == 0 else {f"{lab}_{key}": v for key, v in m.items() if key not in shared})
     metrics.update({f"placement_{k}": int(v) for k, v in counts.items()})
     return metrics, results
