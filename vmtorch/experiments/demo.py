@@ -308,7 +308,8 @@ def _write_report(path: Path, cfg: Mapping[str, Any], estimates: Mapping[str, An
         "|---|---|",
     ]
     for k in sorted(m):
-        if k.startswith(("triangulation", "stereo", "render", "detection", "n_", "centroid", "full_image", "reprojection")):
+        if k.startswith(("triangulation", "stereo", "render", "detection", "n_", "centroid", "full_image", "reprojection",
+                         "foveal", "peripheral")):  # fmt: skip
             v = m[k]
             lines.append(f"| `{k}` | {v:.4g} |" if isinstance(v, float) else f"| `{k}` | {v} |")
     lines += ["", "Figures: " + ", ".join(f"[{k}]({Path(v).name})" for k, v in figs.items()), ""]

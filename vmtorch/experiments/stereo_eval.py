@@ -348,6 +348,14 @@ def stereo_metrics(res: StereoEvalResult, prefix: str = "") -> dict[str, float]:
                 f"{prefix}reprojection_error_px_median": float(np.nanmedian(res.reprojection_error_px)),
             }
         )
+        # Log-polar acuity falls with eccentricity: the error near the fovea (< 5 deg from the gaze) and in the
+        # periphery (>= 10 deg), where there are placements.
+        ecc = np.degrees([pl.eccentricity_rad for pl in res.placements])
+        for name, sel in (("foveal", ecc < 5.0), ("peripheral", ecc >= 10.0)):
+            sel = sel & res.found
+            if sel.any():
+                m[f"{prefix}{name}_triangulation_error_m_median"] = float(np.median(res.error_m[sel]))
+                m[f"{prefix}{name}_n_placements"] = int(sel.sum())
     return m
 
 
