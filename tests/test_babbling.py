@@ -270,3 +270,37 @@ def test_attention_summarises_the_peripersonal_cloud(tmp_path, kin):
             assert lam[b, 2] > 0 and lam[b, 4] > 0
             np.testing.assert_allclose(L @ L.T, np.cov(pts.T), rtol=5e-3, atol=1.0)
     assert np.all(a["in_image"] >= 0.05)
+
+
+# ----------------------------------------------------------------------------------------------- the script
+
+
+def _run_script(tmp_path, *overrides):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, str(root / "scripts/babble.py"), *overrides, f"hydra.run.dir={tmp_path / 'run'}",
+         "progress=false"],
+        cwd=root, capture_output=True, text=True, timeout=1200,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads((tmp_path / "run" / "metrics.json").read_text())
+
+
+def test_script_writes_data_metrics_and_figure(tmp_path):
+    m = _run_script(tmp_path, "dataset=peripersonal", "n_samples=30", "shard_size=10", f"out_dir={tmp_path / 'd'}")
+    assert m["n_samples_written"] == 30 and m["complete"] is True and m["samples_per_s_rate"] > 0
+    assert (tmp_path / "run" / "babbling_peripersonal.png").is_file()
+    assert read_manifest(tmp_path / "d")["n_samples"] == 30
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dataset", ["gaze", "gaze_arm", "projection", "peripersonal", "attention"])
+def test_script_200_valid_samples(tmp_path, dataset):
+    """Issue 2 "done when": 200 samples of each data set, seed 0, with a manifest of exactly that many."""
+    m = _run_script(tmp_path, f"dataset={dataset}", "n_samples=200", "seed=0", f"out_dir={tmp_path / 'd'}")
+    a, man = load_arrays(tmp_path / "d")
+    assert man["n_samples"] == 200 and len(a["sample_index"]) == 200
+    assert man["draws"] == 200 + sum(man["rejected"].values()) == m["n_draws"]

@@ -87,7 +87,7 @@ def _intrinsics(camera_cfg: Mapping[str, Any] | None) -> tuple[CameraIntrinsics,
     return CameraIntrinsics.from_config(camera_cfg.get("left")), CameraIntrinsics.from_config(camera_cfg.get("right"))
 
 
-def _deg_box(values: Any, name: str) -> np.ndarray:
+def _box(values: Any, name: str) -> np.ndarray:
     a = np.asarray(values, dtype=np.float64)
     if a.shape != (3, 2) or not np.isfinite(a).all() or (a[:, 0] > a[:, 1]).any():
         raise BabblingError(f"{name} must be [[x_lo, x_hi], [y_lo, y_hi], [z_lo, z_hi]] (m), got {values}")
@@ -222,7 +222,10 @@ class BabblingGenerator:
         from vmtorch.sim.kinematics import ICubKinematics
 
         fc = dict(self.cfg["fixation"])
-        return Fixator(ICubKinematics(dtype=torch.float64), intrinsics=self.intr, **fc)
+        unknown = set(fc) - set(_FIX_DEFAULTS)
+        if unknown:
+            raise BabblingError(f"{self.name}: unknown fixation keys {sorted(unknown)}; known: {sorted(_FIX_DEFAULTS)}")
+        return Fixator(ICubKinematics(dtype=torch.float64), intrinsics=self.intr, **{**_FIX_DEFAULTS, **fc})
 
     def _check_fixation(self, q_torso: np.ndarray, q_head: np.ndarray, point: np.ndarray) -> float:
         """Largest distance (px) of the point's projections from the principal points in the *simulator*, an
@@ -470,7 +473,7 @@ class ProjectionGenerator(BabblingGenerator):
         if self.ball.shape != "sphere":
             raise BabblingError(f"projection: scene object {c['ball_object']!r} is a {self.ball.shape}, not a sphere")
         self.radius = float(self.ball.size[0])
-        self.box = _deg_box(c["ball_box_m"], "projection.ball_box_m")
+        self.box = _box(c["ball_box_m"], "projection.ball_box_m")
         self.world.set("arm", np.radians(np.asarray(c["arm_deg"], dtype=float)))
         hsv = c["ball_hsv_ranges"] if c["ball_hsv_ranges"] is not None else _hsv_ranges_from_rgba(self.ball.rgba)
         self.spec = ColorSpec.from_config("ball", {"hsv_ranges": hsv})
