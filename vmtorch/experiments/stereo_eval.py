@@ -43,7 +43,7 @@ class Placement:
 
     point_root: np.ndarray  # (3,) object centre, root frame [m]
     q_head: np.ndarray  # (6,) head joints [rad]
-    eccentricity_rad: float  # angle between the gaze direction and the object, seen from the eyes' midpoint
+    eccentricity_rad: float  # gaze offset drawn: angle object-vs-fixation point seen from the eyes' midpoint
     distance_m: float  # distance of the object from the midpoint of the eyes
 
 
