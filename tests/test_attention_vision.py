@@ -149,3 +149,62 @@ def test_gibbs_is_seeded_and_checks_its_input():
         gibbs_sample(lam, 0)
     with pytest.raises(ValueError, match="n_chains"):
         gibbs_sample(lam, 10, n_chains=0)
+
+
+# ------------------------------------------------------------------------------------------------ detectors
+
+
+def _scene(seed=0):
+    """A 240x320 noisy grey image with a red disc at (230, 60) and a textured patch at rows 140-180, cols 40-80."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = rng.integers(90, 140, (240, 320, 3), dtype=np.uint8)
+    cv2.circle(img, (230, 60), 12, (220, 30, 30), -1)
+    tex = (rng.random((40, 40)) > 0.5).astype(np.uint8) * 200 + 20
+    tex = cv2.resize(cv2.resize(tex, (10, 10), interpolation=cv2.INTER_AREA), (40, 40), interpolation=cv2.INTER_NEAREST)
+    img[140:180, 40:80] = tex[..., None]
+    return img, img[140:180, 40:80].copy()
+
+
+def test_histogram_detector_full_and_attended():
+    from vmtorch.vision.detectors import HistogramDetector
+
+    img, _ = _scene()
+    patch = np.zeros((20, 20, 3), np.uint8)
+    patch[:] = (220, 30, 30)
+    det = HistogramDetector.from_template(patch, window=20, stride=4, threshold=0.5)
+    full = det.detect(img)
+    assert full.found and np.linalg.norm(full.uv - [230, 60]) < 3.0
+    assert full.n_evaluated == len(det.grid((240, 320)))
+    near = det.detect(img, anchors=np.array([[228, 58], [233, 63], [20, 20]]))
+    assert near.found and near.n_evaluated == 3 and np.linalg.norm(near.uv - [230, 60]) < 5.0
+    far = det.detect(img, anchors=np.array([[60, 200], [300, 220]]))  # attention elsewhere: not seen
+    assert not far.found and np.isnan(far.uv).all()
+    with pytest.raises(ValueError, match="uint8"):
+        det.detect(img.astype(np.float32))
+    with pytest.raises(ValueError, match="inside"):
+        det.detect(img, anchors=np.array([[400, 10]]))
+
+
+def test_keypoint_detector_restricted_by_the_mask():
+    from vmtorch.vision.detectors import KeypointDetector
+
+    img, tpl = _scene()
+    det = KeypointDetector(tpl, method="sift")
+    full = det.detect(img)
+    assert full.found and np.linalg.norm(full.uv - [59.5, 159.5]) < 6.0
+    mask = np.zeros((240, 320), bool)
+    mask[120:200, 20:100] = True
+    masked = det.detect(img, mask)
+    assert masked.found and masked.n_evaluated < full.n_evaluated
+    assert np.linalg.norm(masked.uv - [59.5, 159.5]) < 6.0
+    assert (masked.positives[:, 0] >= 20).all() and (masked.positives[:, 1] < 200).all()
+    away = np.zeros((240, 320), bool)
+    away[:80, 200:] = True
+    assert not det.detect(img, away).found
+    with pytest.raises(ValueError, match="selects no pixel"):
+        det.detect(img, np.zeros((240, 320), bool))
+    with pytest.raises(ValueError, match="method"):
+        KeypointDetector(tpl, method="surf")
+    assert KeypointDetector(tpl, method="orb", edgeThreshold=7, patchSize=15).detect(img).n_evaluated > 0

@@ -1,0 +1,183 @@
+"""Object detectors driven by attention (thesis 5.4): a hue-saturation histogram sliding-window detector and a
+keypoint (SIFT, ORB option) detector whose keypoints are restricted by a mask.
+
+Both run in full-image mode (the baseline: every window of a dense grid, every keypoint of the image) or in
+attended mode: the histogram detector evaluates only windows anchored at given pixels (Gibbs samples of the
+landscape, :func:`vmtorch.vision.attention.gibbs_sample`); the keypoint detector only the region of a mask
+(:func:`vmtorch.vision.attention.threshold_by_budget`), cropped to the mask's bounding box so that the scale
+space is not built for the ignored part of the image. The thesis used SURF, which free OpenCV builds do not
+ship; SIFT is the default here.
+
+Images are RGB ``uint8`` (H, W, 3); pixels ``(u, v)`` = (column, row).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+__all__ = ["HistogramDetector", "KeypointDetector", "Detection", "check_image"]
+
+
+def check_image(image: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Validate an RGB ``uint8`` image (H, W, 3), optionally of size ``shape`` (H, W); raise ``ValueError``."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array (H, W, 3) uint8, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8, got {image.dtype}")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image must have shape (H, W, 3), got {image.shape}")
+    if shape is not None and image.shape[:2] != tuple(shape):
+        raise ValueError(f"image size {image.shape[:2]} does not match the expected (H, W) = {tuple(shape)}")
+    return image
+
+
+@dataclass
+class Detection:
+    """found: whether the object was detected; uv: (2,) pixel estimate (NaN if not found); score: best score;
+    positives: (K, 2) centres of the windows / matched keypoints that voted; n_evaluated: windows or keypoints
+    processed (the work done)."""
+
+    found: bool
+    uv: np.ndarray
+    score: float
+    positives: np.ndarray
+    n_evaluated: int
+
+
+class HistogramDetector:
+    """Sliding-window detector comparing hue-saturation histograms (OpenCV ``calcHist`` / ``compareHist``).
+
+    Args:
+        model_hist: (h_bins, s_bins) float32 model histogram (from :meth:`from_template`).
+        window: window side [px] (thesis: 20); stride: grid step of the full-image mode [px].
+        threshold: minimal histogram correlation (``cv2.HISTCMP_CORREL``, 1 = identical) of a positive window.
+    """
+
+    ranges = [0, 180, 0, 256]
+
+    def __init__(self, model_hist: np.ndarray, window: int = 20, stride: int = 4, threshold: float = 0.5):
+        model_hist = np.asarray(model_hist, dtype=np.float32)
+        if model_hist.ndim != 2 or not np.isfinite(model_hist).all() or model_hist.sum() <= 0:
+            raise ValueError("model_hist must be a finite, non-empty 2-D hue-saturation histogram")
+        if int(window) < 2 or int(stride) < 1:
+            raise ValueError(f"need window >= 2 and stride >= 1, got {window}, {stride}")
+        self.model = model_hist / model_hist.sum()
+        self.bins = list(model_hist.shape)
+        self.window, self.stride, self.threshold = int(window), int(stride), float(threshold)
+
+    @classmethod
+    def from_template(cls, patch_rgb: np.ndarray, bins: tuple[int, int] = (30, 32), mask: np.ndarray | None = None,
+                      **kw: Any) -> "HistogramDetector":  # fmt: skip
+        """Model histogram of an RGB template patch (optionally only its ``mask`` pixels)."""
+        hsv = cv2.cvtColor(check_image(patch_rgb), cv2.COLOR_RGB2HSV)
+        m = None if mask is None else np.asarray(mask, dtype=np.uint8)
+        hist = cv2.calcHist([hsv], [0, 1], m, list(bins), cls.ranges)
+        return cls(hist, **kw)
+
+    def grid(self, shape: tuple[int, int]) -> np.ndarray:
+        """Top-left corners (K, 2) ``(u, v)`` of the full-image window grid."""
+        H, W = shape
+        us = np.arange(0, W - self.window + 1, self.stride)
+        vs = np.arange(0, H - self.window + 1, self.stride)
+        return np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2)
+
+    def corners(self, anchors: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Top-left corners (M, 2) of windows centred on ``anchors`` (M, 2) ``(u, v)``, shifted to lie inside the
+        image (a window never hangs over the border; its anchor stays inside it)."""
+        a = np.asarray(anchors)
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise ValueError(f"anchors must be (M, 2) pixels (u, v), got shape {a.shape}")
+        H, W = shape
+        if (a[:, 0] < 0).any() or (a[:, 0] >= W).any() or (a[:, 1] < 0).any() or (a[:, 1] >= H).any():
+            raise ValueError(f"anchors must lie inside the {W}x{H} image")
+        c = a.astype(np.int64) - self.window // 2
+        return np.stack([np.clip(c[:, 0], 0, W - self.window), np.clip(c[:, 1], 0, H - self.window)], 1)
+
+    def scores(self, hsv: np.ndarray, corners: np.ndarray) -> np.ndarray:
+        """Histogram correlation with the model of each window (K,) at ``corners`` (K, 2) of an HSV image."""
+        w = self.window
+        out = np.empty(len(corners))
+        for i, (u, v) in enumerate(corners):
+            h = cv2.calcHist([hsv[v : v + w, u : u + w]], [0, 1], None, self.bins, self.ranges)
+            out[i] = cv2.compareHist(self.model, h, cv2.HISTCMP_CORREL)
+        return out
+
+    def detect(self, image_rgb: np.ndarray, anchors: np.ndarray | None = None) -> Detection:
+        """Full-image mode (``anchors=None``: the dense grid) or attended mode (windows at ``anchors`` (M, 2)).
+
+        The estimate is the score-weighted mean centre of the positive windows (score >= threshold)."""
+        image_rgb = check_image(image_rgb)
+        hsv = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV)
+        shape = image_rgb.shape[:2]
+        corners = self.grid(shape) if anchors is None else self.corners(anchors, shape)
+        if len(corners) == 0:
+            raise ValueError(f"no {self.window}x{self.window} window fits the {shape[1]}x{shape[0]} image")
+        s = self.scores(hsv, corners)
+        pos = s >= self.threshold
+        centres = corners[pos] + (self.window - 1) / 2.0
+        if not pos.any():
+            return Detection(False, np.full(2, np.nan), float(s.max()), centres, len(corners))
+        w = s[pos]
+        return Detection(True, (centres * w[:, None]).sum(0) / w.sum(), float(s.max()), centres, len(corners))
+
+
+class KeypointDetector:
+    """Keypoint detector + descriptor matcher (SIFT default, ``method="orb"`` option), optionally restricted by a
+    mask (thesis 5.3.1: thresholded attention for interest-point detectors).
+
+    Args:
+        template_rgb: RGB patch of the object; its keypoint descriptors are the model.
+        method: ``sift`` | ``orb``; ratio: Lowe's ratio test; min_matches: matches needed to report a detection.
+        crop: in masked mode run the detector on the bounding box of the mask only (the work saving).
+    """
+
+    def __init__(self, template_rgb: np.ndarray, method: str = "sift", ratio: float = 0.75, min_matches: int = 4,
+                 crop: bool = True, **detector_kw: Any):  # fmt: skip
+        if method == "sift":
+            self.detector = cv2.SIFT_create(**detector_kw)
+            norm = cv2.NORM_L2
+        elif method == "orb":
+            self.detector = cv2.ORB_create(**detector_kw)
+            norm = cv2.NORM_HAMMING
+        else:
+            raise ValueError(f"method must be 'sift' or 'orb', got {method!r}")
+        self.method, self.ratio, self.min_matches, self.crop = method, float(ratio), int(min_matches), bool(crop)
+        gray = cv2.cvtColor(check_image(template_rgb), cv2.COLOR_RGB2GRAY)
+        _, self.model = self.detector.detectAndCompute(gray, None)
+        if self.model is None or len(self.model) < 2:
+            raise ValueError(f"the template gives {0 if self.model is None else len(self.model)} {method} "
+                             "keypoints; a textured template of at least 2 keypoints is needed")  # fmt: skip
+        self.matcher = cv2.BFMatcher(norm)
+
+    def detect(self, image_rgb: np.ndarray, mask: np.ndarray | None = None) -> Detection:
+        """Full image (``mask=None``) or only the ``mask`` (H, W) bool pixels; the estimate is the median of the
+        matched keypoints."""
+        image_rgb = check_image(image_rgb)
+        gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
+        off = np.zeros(2)
+        m8 = None
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != gray.shape:
+                raise ValueError(f"mask shape {mask.shape} does not match the image {gray.shape}")
+            if not mask.any():
+                raise ValueError("the mask selects no pixel (zero budget): use full-image processing")
+            m8 = mask.astype(np.uint8) * 255
+            if self.crop:
+                vs, us = np.nonzero(mask)
+                v0, v1, u0, u1 = vs.min(), vs.max() + 1, us.min(), us.max() + 1
+                gray, m8, off = gray[v0:v1, u0:u1], m8[v0:v1, u0:u1], np.array([u0, v0], dtype=float)
+        kps, desc = self.detector.detectAndCompute(gray, m8)
+        n = len(kps)
+        if desc is None or n < 2:
+            return Detection(False, np.full(2, np.nan), 0.0, np.zeros((0, 2)), n)
+        pairs = self.matcher.knnMatch(desc, self.model, k=2)
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
+        pts = np.array([kps[g.queryIdx].pt for g in good], dtype=float).reshape(-1, 2) + off
+        found = len(good) >= self.min_matches
+        uv = np.median(pts, 0) if found else np.full(2, np.nan)
+        return Detection(found, uv, float(len(good)), pts, n)
