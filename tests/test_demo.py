@@ -183,3 +183,16 @@ def test_demo_writes_the_report(tmp_path):
     assert on_disk["scene_target_detected_both"] and on_disk["scene_target_error_m"] < 0.03
     assert objects["motion"]["settled_step"] is not None  # head and arm reached their targets
     assert "| target | Y/Y |" in (tmp_path / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_stereo_accuracy_target_over_many_placements(robot):
+    """Issue 2, section 3: median 3D error below 1 cm at 0.2-0.5 m from the eyes (measured ~1 mm)."""
+    from vmtorch.vision.segmentation import FullImageSegmenter
+
+    specs = color_specs_from_config(vision_cfg()["colors"])
+    m, _ = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=60), {"lp": LogPolarSegmenter(), "full": FullImageSegmenter()},
+                           specs["ball"], seed=11, progress=False)  # fmt: skip
+    assert m["detection_rate"] > 0.95 and m["full_detection_rate"] > 0.95
+    assert m["triangulation_error_m_median"] < 0.01 and m["triangulation_error_m_p90"] < 0.01
+    assert m["full_triangulation_error_m_median"] < m["triangulation_error_m_median"] * 1.5  # full image: finer
