@@ -262,6 +262,10 @@ def babble(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     workers = min(int(cfg["workers"]), max(len(todo), 1))
     try:
         if todo and workers == 1:
+            import torch
+
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)  # small batched ops: intra-op threads only add overhead (as in the workers)
             gen = make_generator(name, cfg["dataset"], cfg["camera"])
             try:
                 for k, s, c in todo:
@@ -271,6 +275,7 @@ def babble(cfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
                     _write_progress(folder, base, ranges, metas, status="incomplete")
             finally:
                 gen.close()
+                torch.set_num_threads(threads)
         elif todo:
             job = {"folder": str(folder), "seed": int(cfg["seed"]), "fingerprint": fp,
                    "max_draws": int(cfg["max_draws_per_sample"])}  # fmt: skip
