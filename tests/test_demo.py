@@ -64,8 +64,8 @@ def test_stereo_eval_on_robot_is_accurate_and_restores_the_world(robot):
     # Same seed -> same placements; both segmenters scored on the same renders.
     from vmtorch.vision.segmentation import FullImageSegmenter
 
-    m2, res2 = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=2), {"lp": LogPolarSegmenter(), "full": FullImageSegmenter()},
-                               specs["ball"], seed=3, progress=False)  # fmt: skip
+    both = {"lp": LogPolarSegmenter(), "full": FullImageSegmenter()}
+    m2, res2 = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=2), both, specs["ball"], seed=3, progress=False)
     np.testing.assert_allclose(res2["lp"].placements[0].point_root, res.placements[0].point_root)
     np.testing.assert_allclose(res2["lp"].error_m[0], res.error_m[0])
     assert m2["full_triangulation_error_m_median"] < 0.005 and "full_detection_rate" in m2
@@ -123,7 +123,8 @@ def test_robot_body_is_not_segmented_as_a_scene_object(robot):
     q_arm = np.radians([-50.0, 20.0, 10.0, 70.0, 0.0, 0.0, 0.0])
     robot.reset_joints("arm", q_arm)
     palm = robot.palm_pose()[0]
-    q, ok, _ = point_eyes(eye_poses(robot), palm, np.radians([-25.0, 0.0, -10.0]), (robot.intrinsics["left"], robot.intrinsics["right"]))
+    intr = (robot.intrinsics["left"], robot.intrinsics["right"])
+    q, ok, _ = point_eyes(eye_poses(robot), palm, np.radians([-25.0, 0.0, -10.0]), intr)
     assert ok
     robot.reset_joints("head", q)
     specs = color_specs_from_config(vision_cfg()["colors"])
@@ -152,7 +153,9 @@ def test_scene_colours_fall_in_their_own_colour_class_only():
             # Shading darkens a surface: check the lit colour and a half-dark version of it.
             for scale in (1.0, 0.5):
                 px = hsv.astype(int) * [1, 1, scale]
-                inside = {n for n, s in specs.items() if any(np.all(px >= lo) and np.all(px <= hi) for lo, hi in s.hsv_ranges)}
+                inside = {
+                    n for n, s in specs.items() if any(np.all(px >= lo) and np.all(px <= hi) for lo, hi in s.hsv_ranges)
+                }
                 assert inside == {name}, f"{path.name}:{name} hsv {px} falls in {inside}"
             seen += 1
     assert seen >= 3
@@ -191,8 +194,8 @@ def test_stereo_accuracy_target_over_many_placements(robot):
     from vmtorch.vision.segmentation import FullImageSegmenter
 
     specs = color_specs_from_config(vision_cfg()["colors"])
-    m, _ = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=60), {"lp": LogPolarSegmenter(), "full": FullImageSegmenter()},
-                           specs["ball"], seed=11, progress=False)  # fmt: skip
+    both = {"lp": LogPolarSegmenter(), "full": FullImageSegmenter()}
+    m, _ = run_stereo_eval(robot, dict(EVAL_CFG, n_placements=60), both, specs["ball"], seed=11, progress=False)
     assert m["detection_rate"] > 0.95 and m["full_detection_rate"] > 0.95
     assert m["triangulation_error_m_median"] < 0.01 and m["triangulation_error_m_p90"] < 0.01
     assert m["full_triangulation_error_m_median"] < m["triangulation_error_m_median"] * 1.5  # full image: finer

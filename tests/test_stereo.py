@@ -98,7 +98,7 @@ def test_batched_points_and_torch_match_cv2():
     uv_r = np.stack([s[4] for s in scenes]) + rng.normal(0, 0.7, (16, 2))
     T_l, T_r = np.stack([s[1] for s in scenes]), np.stack([s[2] for s in scenes])
     loop = np.stack([triangulate(uv_l[i], uv_r[i], T_l[i], T_r[i], INTR).point_root for i in range(16)])
-    X_t = triangulate_torch(torch.tensor(uv_l), torch.tensor(uv_r), torch.tensor(T_l), torch.tensor(T_r), INTR.K_torch())
+    X_t = triangulate_torch(*(torch.tensor(a) for a in (uv_l, uv_r, T_l, T_r)), INTR.K_torch())
     np.testing.assert_allclose(X_t.numpy(), loop, atol=1e-8)
     # Many points with one camera pair (cv2 batch) equals the per-point calls.
     batch = triangulate(uv_l, uv_r, T_l[0], T_r[0], INTR)
@@ -123,7 +123,7 @@ def test_parallel_rays_raise():
     with pytest.raises(DegenerateStereoError, match="parallel"):
         triangulate(same, same, T_l, T_r, INTR)
     with pytest.raises(DegenerateStereoError, match="parallel"):
-        triangulate_torch(torch.tensor(same[None]), torch.tensor(same[None]), torch.tensor(T_l), torch.tensor(T_r), INTR.K_torch())
+        triangulate_torch(*(torch.tensor(a) for a in (same[None], same[None], T_l, T_r)), INTR.K_torch())
     with pytest.raises(DegenerateStereoError, match="coincide"):
         triangulate(same, same + 5, T_l, T_l, INTR)
 

@@ -165,7 +165,8 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
                 f"(eye joints out of range; error {err_px:.1f} px): change motion.neck_deg"
             )
         q_arm = _deg(mcfg["arm_target_deg"])
-        log.info("moving: torso %s, head %s, arm %s deg", *(np.round(np.degrees(q), 1).tolist() for q in (q_torso, q_head, q_arm)))
+        deg = [np.round(np.degrees(q), 1).tolist() for q in (q_torso, q_head, q_arm)]
+        log.info("moving: torso %s, head %s, arm %s deg", *deg)
         motion = _move(robot, mcfg, {"torso": q_torso, "head": q_head, "arm": q_arm}, cfg["external_view"])
         objects["motion"] = motion
 
@@ -187,7 +188,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
             row: dict[str, Any] = {"found_left": b_l.found, "found_right": b_r.found, "truth": truth.get(name)}
             if b_l.found and b_r.found:
                 try:
-                    st = triangulate(b_l.uv, b_r.uv, T_l, T_r, robot.intrinsics["left"], robot.intrinsics["right"], min_angle)
+                    st = triangulate(b_l.uv, b_r.uv, T_l, T_r, intr[0], intr[1], min_angle)
                     row.update(estimate=st.point_root, reprojection_px=float(st.reprojection_error_px))
                     if row["truth"] is not None:
                         row["error_m"] = float(np.linalg.norm(st.point_root - row["truth"]))
@@ -212,7 +213,8 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
             log.info("%s: estimate %s, truth %s, error %s", n_, _fmt_vec(r_.get("estimate")), _fmt_vec(r_["truth"]),
                      f"{1e3 * r_['error_m']:.1f} mm" if "error_m" in r_ else "-")  # fmt: skip
         err_txt = ", ".join(
-            f"{n}: {1e3 * r['error_m']:.1f} mm" if "error_m" in r else f"{n}: not triangulated" for n, r in estimates.items()
+            f"{n}: {1e3 * r['error_m']:.1f} mm" if "error_m" in r else f"{n}: not triangulated"
+            for n, r in estimates.items()
         )
         figs = {
             "eyes": plot_stereo_views(
@@ -308,8 +310,9 @@ def _write_report(path: Path, cfg: Mapping[str, Any], estimates: Mapping[str, An
         "|---|---|",
     ]
     for k in sorted(m):
-        if k.startswith(("triangulation", "stereo", "render", "detection", "n_", "centroid", "full_image", "reprojection",
-                         "foveal", "peripheral")):  # fmt: skip
+        shown = ("triangulation", "stereo", "render", "detection", "n_", "centroid", "full_image", "reprojection",
+                 "foveal", "peripheral")  # fmt: skip
+        if k.startswith(shown):
             v = m[k]
             lines.append(f"| `{k}` | {v:.4g} |" if isinstance(v, float) else f"| `{k}` | {v} |")
     lines += ["", "Figures: " + ", ".join(f"[{k}]({Path(v).name})" for k, v in figs.items()), ""]

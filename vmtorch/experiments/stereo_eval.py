@@ -34,7 +34,15 @@ from tqdm import tqdm
 from vmtorch.vision.segmentation import Blob, ColorSpec
 from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
-__all__ = ["Placement", "StereoEvalResult", "sample_placements", "evaluate_stereo", "stereo_metrics", "run_stereo_eval", "point_eyes"]
+__all__ = [
+    "Placement",
+    "StereoEvalResult",
+    "point_eyes",
+    "sample_placements",
+    "evaluate_stereo",
+    "stereo_metrics",
+    "run_stereo_eval",
+]
 
 
 @dataclass

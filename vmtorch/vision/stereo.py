@@ -110,7 +110,9 @@ def _rays(uv: np.ndarray, T: np.ndarray, K: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def ray_angle(uv_left: Any, uv_right: Any, T_left: Any, T_right: Any, K_left: Any, K_right: Any | None = None) -> np.ndarray:
+def ray_angle(
+    uv_left: Any, uv_right: Any, T_left: Any, T_right: Any, K_left: Any, K_right: Any | None = None
+) -> np.ndarray:
     """Angle ``(N,)`` (radians) between the viewing rays of corresponding pixels ``(N, 2)``."""
     K_l = camera_matrix(K_left)
     K_r = K_l if K_right is None else camera_matrix(K_right)
@@ -214,7 +216,8 @@ def triangulate_torch(
     """
     if uv_left.ndim != 2 or uv_left.shape[-1] != 2 or uv_right.shape != uv_left.shape:
         raise ValueError(f"uv_left/uv_right must both be (B, 2), got {tuple(uv_left.shape)}, {tuple(uv_right.shape)}")
-    for name, t in (("uv_left", uv_left), ("uv_right", uv_right), ("T_left", T_root_cam_left), ("T_right", T_root_cam_right)):
+    named = (("uv_left", uv_left), ("uv_right", uv_right), ("T_left", T_root_cam_left), ("T_right", T_root_cam_right))
+    for name, t in named:
         if not torch.isfinite(t).all():
             raise ValueError(f"{name} contains non-finite values")
     B = uv_left.shape[0]
