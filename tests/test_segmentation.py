@@ -178,3 +178,17 @@ def test_segment_all_equals_segment_per_object():
             one = seg.segment(img, spec)
             assert both[name].found and (both[name].u, both[name].v, both[name].area_px) == (one.u, one.v, one.area_px)
         assert np.linalg.norm(both["green"].uv - [230, 170]) < 1.5
+
+
+def test_jacobian_centroid_agrees_with_inverse_warped_mask():
+    """Independent reference: inverse-warp the log-polar blob mask (cv2.WARP_INVERSE_MAP) to camera pixels and
+    take its Cartesian moments; the area-weighted log-polar centroid must agree."""
+    seg = LogPolarSegmenter()
+    rng = np.random.default_rng(5)
+    for c in random_centres(rng, 10, 10, 110, 10):
+        blob = seg.segment(disc_image([c], [10]), RED)
+        back = seg.to_cartesian(blob.mask.astype(np.uint8) * 255)
+        m = cv2.moments(back, binaryImage=True)
+        ref = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+        assert np.linalg.norm(blob.uv - ref) < 1.0
+        assert blob.area_px == pytest.approx(m["m00"], rel=0.2)
