@@ -190,5 +190,5 @@ def test_jacobian_centroid_agrees_with_inverse_warped_mask():
         back = seg.to_cartesian(blob.mask.astype(np.uint8) * 255)
         m = cv2.moments(back, binaryImage=True)
         ref = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
-        assert np.linalg.norm(blob.uv - ref) < 1.0
-        assert blob.area_px == pytest.approx(m["m00"], rel=0.2)
+        assert np.linalg.norm(blob.uv - ref) < 0.3  # measured <= 0.14 px
+        assert blob.area_px == pytest.approx(m["m00"], rel=0.05)  # measured within 2 %
