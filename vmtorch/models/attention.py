@@ -221,15 +221,16 @@ def gaussian_landscape(mu: torch.Tensor, L: torch.Tensor, shape: tuple[int, int]
         return out
     z1 = (torch.arange(u0, u1 + 1, dtype=dtype) - mu_u) / l11  # (w,)
     dv = torch.arange(v0, v1 + 1, dtype=dtype) - mu_v  # (h,)
-    z2 = (dv[:, None] - l21 * z1[None, :]) / l22  # (h, w)
-    m = z1[None, :] ** 2 + z2**2  # (h, w) squared Mahalanobis distance
-    inside = m <= sigma**2
-    val = torch.exp(-0.5 * m) / (2.0 * math.pi * l11 * l22)
+    # in-place chain on one (h, w) buffer: z2 = (dv - L21 z1) / L22, m = z1^2 + z2^2 (squared Mahalanobis distance)
+    m = (dv[:, None] - l21 * z1[None, :]).div_(l22).square_().add_(z1.square()[None, :])  # (h, w)
+    outside = m > sigma**2
+    val = m.mul_(-0.5).exp_().mul_(1.0 / (2.0 * math.pi * l11 * l22))  # Eq. 5.4, C = 2 pi |L|
     if mix is not None:
-        n = int(inside.sum())
+        n = int(outside.numel() - outside.sum())
         if n:
-            val = float(mix) * val + (1.0 - float(mix)) / n
-    out[v0 : v1 + 1, u0 : u1 + 1] = torch.where(inside, val, torch.zeros((), dtype=dtype))
+            val.mul_(float(mix)).add_((1.0 - float(mix)) / n)  # Eq. 5.10, uniform on the ellipse
+    val.masked_fill_(outside, 0.0)  # Eq. 5.5 cut-off
+    out[v0 : v1 + 1, u0 : u1 + 1] = val
     return out
 
 

@@ -191,6 +191,18 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
     marg_v = a.sum(1, dtype=np.float64)  # (H,) marginal of v (unnormalised)
     v = _inverse_cdf(np.broadcast_to(marg_v, (C, marg_v.size)), rng.random(C))  # step 1: v_0 ~ p(v), (C,)
     out = np.empty((per_chain, C, 2), dtype=np.int64)
+    if C == 1:  # the thesis' single chain: scalar searchsorted on one row / column CDF per step (fewer numpy calls)
+        Wm, Hm = a.shape[1] - 1, a.shape[0] - 1
+        vi, k = int(v[0]), 0
+        for j in range(n_steps):
+            F = np.cumsum(a[vi], dtype=np.float64)  # (W,) step 3: u ~ Lambda(u | v)
+            ui = min(int(F.searchsorted(R[j, 0, 0] * F[-1], "right")), Wm)
+            F = np.cumsum(a[:, ui], dtype=np.float64)  # (H,) step 4: v ~ Lambda(v | u)
+            vi = min(int(F.searchsorted(R[j, 1, 0] * F[-1], "right")), Hm)
+            if j >= burn_in and (j - burn_in) % thin == thin - 1:
+                out[k, 0] = ui, vi  # step 5
+                k += 1
+        return out[:M, 0]
     k = 0
     for j in range(n_steps):
         u = _inverse_cdf(a[v], R[j, 0])  # step 3: (C,) from the rows v, (C, W)
@@ -199,3 +211,65 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
             out[k, :, 0], out[k, :, 1] = u, v  # step 5
             k += 1
     return out.transpose(1, 0, 2).reshape(-1, 2)[:M]  # (M, 2), chain-major
+
+
+def _median_ms(fn: Callable[[], Any], repeats: int, warmup: int = 5) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(int(repeats)):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts) * 1e3)
+
+
+# A reach seen by a head looking down at the table (neck pitch -0.5, eyes tilt -0.4, version 0.2, vergence 0.1 rad):
+# a straight 50-point palm path from (-0.22, 0.12, 0.03) to (-0.32, -0.02, 0.10) m projects inside both images.
+_BENCH_Q = (0.0, 0.0, 0.0, -0.5, 0.0, 0.0, -0.4, 0.2, 0.1)
+_BENCH_PATH = ((-0.22, 0.12, 0.03), (-0.32, -0.02, 0.10))
+
+
+def benchmark_attention(attention_ckpt: str = "checkpoints/attention.pt",
+                        projection_ckpt: str = "checkpoints/projection.pt", repeats: int = 200, n_windows: int = 50,
+                        pixel_fraction: float = 0.3, seed: int = 0) -> dict[str, float]:  # fmt: skip
+    """Median times [ms] of the attention stages for ONE 320x240 image (thesis Tables 5.1-5.4 report both cameras):
+    inferring the peripersonal parameters (both cameras), the peripersonal landscape (Eq. 5.4-5.5) and its balanced
+    mixture (Eq. 5.10, pi = 0.2), projecting a 50-point palm path through both cameras, the motor-plans landscape
+    (Eq. 5.7-5.9), 50 Gibbs anchors (one chain as in the thesis, and 10 parallel chains), and thresholding at 30 %
+    of the pixels (full selection and the thesis' 4800-pixel subsample).
+
+    ``python -c "from vmtorch.vision.attention import benchmark_attention as b; print(b())"``
+    """
+    import torch
+
+    from vmtorch.models.attention import gaussian_landscape, kernel_landscape, load_attention
+    from vmtorch.models.projection import load_projection
+
+    torch.set_num_threads(1)
+    att, proj = load_attention(attention_ckpt), load_projection(projection_ckpt)
+    rng = np.random.default_rng(int(seed))
+    lo, hi = att.q_min.numpy(), att.q_max.numpy()
+    q_head = torch.as_tensor(lo + (hi - lo) * rng.random(6), dtype=torch.float32)[None]  # (1, 6)
+    q = torch.tensor(_BENCH_Q)
+    a, b = (torch.tensor(p) for p in _BENCH_PATH)
+    path = a + (b - a) * torch.linspace(0, 1, 50)[:, None]  # (50, 3)
+    out: dict[str, float] = {}
+    with torch.no_grad():
+        mu, L = att(q_head)
+        out["infer_peripersonal_stereo_ms"] = _median_ms(lambda: att(q_head), repeats)
+        out["landscape_peripersonal_ms"] = _median_ms(lambda: gaussian_landscape(mu[0, 0], L[0, 0]), repeats)
+        out["landscape_balanced_ms"] = _median_ms(lambda: gaussian_landscape(mu[0, 0], L[0, 0], mix=0.2), repeats)
+        out["project_path_stereo_ms"] = _median_ms(lambda: proj.project(path, q), repeats)
+        uv = proj.project(path, q)[:, 0]  # (50, 2) left camera
+        out["landscape_motor_ms"] = _median_ms(lambda: kernel_landscape(uv), repeats)
+    lam_p = gaussian_landscape(mu[0, 0], L[0, 0], mix=0.2).numpy()
+    lam_m = kernel_landscape(uv).numpy()
+    for name, lam in (("peripersonal", lam_p), ("motor", lam_m)):
+        out[f"gibbs_{n_windows}_{name}_ms"] = _median_ms(lambda: gibbs_sample(lam, n_windows, rng), repeats)
+        out[f"gibbs_{n_windows}_{name}_10chains_ms"] = _median_ms(
+            lambda: gibbs_sample(lam, n_windows, rng, n_chains=10), repeats)  # fmt: skip
+        k = int(pixel_fraction * lam.size)
+        out[f"threshold_{name}_ms"] = _median_ms(lambda: threshold_by_budget(lam, k), repeats)
+        out[f"threshold_{name}_subsample4_ms"] = _median_ms(lambda: threshold_by_budget(lam, k, 4), repeats)
+    return out
