@@ -137,7 +137,7 @@ def test_projection_task_round_trip(projection_folder):
 
     out = projection_folder
     cfg = _compose(["task=projection", f"data={out / 'data'}", f"ckpt_dir={out / 'ckpt'}", f"out_dir={out / 'run'}",
-                    "task.trainer.max_epochs=80", "task.hidden=[10]", "task.batch_size=32",
+                    "task.trainer.max_epochs=15", "task.trainer.optimizer.max_iter=10", "task.hidden=[10]",
                     "task.timing.repeats=20"])  # fmt: skip
     metrics, objects = train(cfg)
     saved = json.loads((out / "run" / "metrics.json").read_text())

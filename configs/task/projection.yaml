@@ -10,15 +10,17 @@ hidden: [25, 25]          # thesis 5.2.1 best: two hidden layers of 25 tanh unit
 activation: tanh
 splits: [0.7, 0.15, 0.15] # train / val / test (thesis 5.2.1)
 split_seed: 0             # the partition is fixed across init seeds (cfg.seed seeds the initial weights)
-batch_size: 128
+batch_size: 100000        # full batch: L-BFGS (a quasi-Newton stand-in for the thesis' Levenberg-Marquardt)
 trainer:
-  optimizer:
-    _target_: torch.optim.Adam
+  optimizer:              # Adam alternative: {_target_: torch.optim.Adam, _partial_: true, lr: 0.01} + batch_size: 128
+    _target_: torch.optim.LBFGS
     _partial_: true
-    lr: 0.01
-  plateau: {factor: 0.5, patience: 15}   # ReduceLROnPlateau on val_loss
-  max_epochs: 600
-  patience: 40            # early stopping on val_loss (thesis: LM with early stopping)
+    lr: 1.0
+    max_iter: 20          # L-BFGS iterations per epoch (one full-batch step)
+    line_search_fn: strong_wolfe
+  plateau: null           # e.g. {factor: 0.5, patience: 15}: ReduceLROnPlateau on val_loss (for Adam)
+  max_epochs: 300
+  patience: 30            # early stopping on val_loss (thesis: LM with early stopping)
   min_delta: 0.0
   progress: false         # Lightning's tqdm bar
 timing: {n_points: 50, repeats: 200}
