@@ -1,0 +1,112 @@
+"""Gaze / gaze-arm maps (thesis 4.3.2): the kinematic sampler against pybullet, train -> checkpoint -> evaluate round
+trips on tiny configs, bad inputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from vmtorch.models.imle_training import (
+    GAZE_KIND,
+    gaze_inverse,
+    gaze_io,
+    load_map,
+    sample_gaze_kinematic,
+)
+from vmtorch.sim.camera import CameraIntrinsics, project_np
+from vmtorch.utils import CheckpointError
+
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_kinematic_gaze_samples_match_pybullet():
+    """q_t fixates the target and xi is the target's retinal error at q_c, both measured in pybullet."""
+    from vmtorch.sim.robot import ICub
+
+    d = sample_gaze_kinematic(30, seed=3, chunk=500)
+    assert d["xi"].shape == (30, 4) and d["dq"].shape == (30, 6)
+    assert np.allclose(d["dq"], d["q_c"] - d["q_t"]) and np.all(d["dq"][:, 1] == 0)
+    intr = CameraIntrinsics()
+    c = np.array([intr.cx, intr.cy])
+    with ICub() as robot:
+        for b in range(30):
+            robot.reset_joints("head", d["q_t"][b])
+            for side in ("left", "right"):
+                uv, z, _ = project_np(d["target"][b], robot.camera_pose(side), intr)
+                assert z > 0 and np.linalg.norm(uv - c) < 0.06
+            robot.reset_joints("head", d["q_c"][b])
+            px = [project_np(d["target"][b], robot.camera_pose(s), intr)[0] for s in ("left", "right")]
+            assert np.allclose(d["xi"][b], (c[None] - np.stack(px)).reshape(4), atol=1e-3)  # pybullet: float32
+    # seeded
+    assert np.array_equal(sample_gaze_kinematic(5, seed=3, chunk=500)["xi"], d["xi"][:5])
+
+
+def _compose(config_name: str, overrides: list[str]):
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        return compose(config_name=config_name, overrides=overrides)
+
+
+def test_gaze_train_checkpoint_evaluate_round_trip(tmp_path):
+    from vmtorch.experiments.evaluate import evaluate
+    from vmtorch.models.training import train
+
+    cfg = _compose("train", [
+        "task=imle_gaze", "data=kinematic", f"ckpt_dir={tmp_path}", f"out_dir={tmp_path / 'train'}",
+        "task.kinematic.n_samples=1700", "task.n_test=100", "task.n_curve_eval=40", "task.curve_every=500",
+        "task.progress=false", "seed=1",
+    ])  # fmt: skip
+    metrics, objects = train(cfg)
+    assert (tmp_path / "imle_gaze.pt").is_file() and (tmp_path / "train" / "learning_curve.png").is_file()
+    curve = objects["curve"]
+    assert [c["n_seen"] for c in curve] == [500, 1000, 1500, 1600]
+    # the map learns: error after one saccade shrinks with samples seen and is far below the initial error
+    assert curve[-1]["fixation_error_px_median"] < curve[0]["fixation_error_px_median"]
+    assert metrics["test_fixation_error_px_median"] < 25.0
+    model, payload = load_map(tmp_path / "imle_gaze.pt", GAZE_KIND)
+    assert model.K == metrics["n_experts"] and payload["config"]["task"]["name"] == "imle_gaze"
+    with pytest.raises(CheckpointError, match="imle_gaze_arm"):
+        load_map(tmp_path / "imle_gaze.pt", "imle_gaze_arm")
+    # evaluate in pybullet: same model, kinematic targets of another seed
+    ecfg = _compose("evaluate", [
+        "suite=gaze", f"ckpt={tmp_path / 'imle_gaze.pt'}", f"out_dir={tmp_path / 'eval'}", "suite.n_targets=30",
+        "seed=7", "suite.plot=false",
+    ])  # fmt: skip
+    em, eo = evaluate(ecfg)
+    assert (tmp_path / "eval" / "metrics.json").is_file()
+    assert em["n_targets"] == 30 and em["fixation_error_px_median"] < 25.0
+    assert em["initial_error_px_median"] > 4 * em["fixation_error_px_median"]
+    # pybullet measurement vs the map applied directly (torch kinematics): same saccade targets
+    r = eo["result"]
+    _, q_t, _ = gaze_inverse(model, torch.as_tensor(r["xi"]), torch.as_tensor(r["q_c"]))
+    assert np.allclose(q_t.numpy(), r["q_t"], atol=1e-9)
+
+
+def test_gaze_map_bad_inputs(tmp_path):
+    from vmtorch.models.imle import IMLE
+
+    d = sample_gaze_kinematic(300, seed=0, chunk=2000)
+    Z, X = gaze_io(d["dq"], d["q_c"], d["xi"])
+    assert Z.shape == (300, 10) and X.shape == (300, 4)
+    m = IMLE(10, 4, sigma0=0.5).fit(Z, X, batch_size=50)
+    q_c = torch.as_tensor(d["q_c"][:2])
+    with pytest.raises(ValueError, match="neck roll"):
+        gaze_inverse(m, torch.zeros(2, 4), q_c + torch.tensor([0, 0.1, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match="NaN"):
+        gaze_inverse(m, torch.tensor([[float("nan"), 0, 0, 0]] * 2), q_c)
+    with pytest.raises(ValueError, match="gaze_io"):
+        gaze_io(d["dq"][:, :5], d["q_c"], d["xi"])
+    # a retinal error no babbling sample ever had (10 image widths) is flagged, not answered confidently
+    _, _, inv = gaze_inverse(m, torch.tensor([[3000.0, 0, 3000.0, 0], list(d["xi"][0])]), q_c)
+    assert not bool(inv.in_domain[0]) and bool(inv.in_domain[1])

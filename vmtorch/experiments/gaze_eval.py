@@ -1,0 +1,208 @@
+"""Evaluation suites ``gaze`` and ``gaze_arm`` of the IMLE reference-frame maps (thesis 4.3.2), in the simulator.
+
+``suite=gaze``: for every target (a ``gaze`` babbling folder: posture ``q_c``, target position; or targets drawn by
+:func:`vmtorch.models.imle_training.sample_gaze_kinematic`), the biretinal error ``xi`` is measured in pybullet
+(camera poses of :class:`vmtorch.sim.robot.ICub`, exact pinhole projection with the robot's intrinsics), the map
+gives ``q_t = q_c - f_g^-1(xi; q_c)`` (Eqs. 4.5-4.6), the head is set to ``q_t`` in ONE open-loop move (no visual
+feedback; joints outside the limits saturate at the limit, counted in ``out_of_limits_rate``), and the residual
+retinal error is the distance of the target's projection from the principal point in each eye (px).
+``fixation_error_px_median`` is the median over targets and eyes.
+
+``suite=gaze_arm``: for every target (a ``gaze_arm`` babbling folder: head joints ``q_t`` fixating a palm position
+that the arm can reach), the map gives the arm joints ``x_t = f_ga(q_t)`` (Eq. 4.7, best branch), the arm is set
+to them in pybullet and ``reach_error_m`` is the distance of the palm centre (``r_palm``) from the fixated target.
+
+Both suites check nothing with the torch kinematics the maps were trained or sampled with: pybullet is the
+reference.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from vmtorch.sim.camera import CameraIntrinsics, project_np
+from vmtorch.sim.joints import limits
+
+__all__ = ["evaluate_gaze", "evaluate_gaze_arm", "saccade_errors_px", "load_gaze_targets"]
+
+
+def _intr_pair(camera_cfg: Any | None) -> tuple[CameraIntrinsics, CameraIntrinsics]:
+    c = {} if camera_cfg is None else (OmegaConf.to_container(camera_cfg, resolve=True)
+                                       if isinstance(camera_cfg, DictConfig) else dict(camera_cfg))  # fmt: skip
+    return CameraIntrinsics.from_config(c.get("left")), CameraIntrinsics.from_config(c.get("right"))
+
+
+def _output_dir(cfg: DictConfig) -> Path:
+    if cfg.get("out_dir"):
+        return Path(cfg.out_dir)
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return Path(HydraConfig.get().runtime.output_dir)
+    except ValueError:
+        return Path("outputs") / "evaluate"
+
+
+def load_gaze_targets(source: str, n: int, seed: int, intr=None) -> dict[str, np.ndarray]:
+    """``q_c`` (n, 6) and ``target`` (n, 3) from a ``gaze`` babbling folder (first n) or ``kinematic`` (seeded)."""
+    if str(source) == "kinematic":
+        from vmtorch.models.imle_training import sample_gaze_kinematic
+
+        d = sample_gaze_kinematic(n, seed, intr=intr)
+        return {"q_c": d["q_c"], "target": d["target"]}
+    from vmtorch.data.shards import load_arrays
+
+    arrays, manifest = load_arrays(source, names=["q_c", "target", "q_torso"])
+    if manifest["dataset"] != "gaze":
+        raise ValueError(f"{source} holds the {manifest['dataset']!r} data set, expected 'gaze'")
+    if np.abs(arrays["q_torso"]).max() > 0:
+        raise ValueError(f"{source}: the gaze map is evaluated with the torso at zero")
+    if arrays["q_c"].shape[0] < n:
+        raise ValueError(f"{source} holds {arrays['q_c'].shape[0]} targets, the suite asks for n_targets={n}")
+    return {"q_c": arrays["q_c"][:n], "target": arrays["target"][:n]}
+
+
+def _pixels(robot, target: np.ndarray, intr) -> tuple[np.ndarray, np.ndarray]:
+    """(2, 2) pixels of the target in the left, right camera of the pybullet robot, and (2,) depths."""
+    uv, z = np.zeros((2, 2)), np.zeros(2)
+    for k, side in enumerate(("left", "right")):
+        u, d, _ = project_np(target, robot.camera_pose(side), intr[k])
+        uv[k], z[k] = u, d
+    return uv, z
+
+
+def saccade_errors_px(
+    model, q_c: np.ndarray, target: np.ndarray, intr, refine_steps: int = 0, robot=None, context=(0, 2, 3, 4, 5)
+) -> dict:
+    """One open-loop saccade per target (module docstring). Returns arrays ``err_px (n, 2)``, ``xi (n, 4)``,
+    ``q_t (n, 6)``, ``out_of_limits (n,)``, ``in_domain (n,)``, ``visible (n,)`` (target in front of both eyes at q_c)."""
+    from vmtorch.models.imle_training import gaze_inverse
+    from vmtorch.sim.robot import ICub
+
+    own = robot is None
+    robot = robot or ICub()
+    try:
+        n = q_c.shape[0]
+        c = np.array([[i.cx, i.cy] for i in intr])  # (2, 2) principal points
+        xi = np.zeros((n, 4))
+        for b in range(n):
+            robot.reset_joints("head", q_c[b])
+            uv, _ = _pixels(robot, target[b], intr)
+            xi[b] = (c - uv).reshape(4)  # Eq. 4.3 (left u, v, right u, v)
+        with torch.no_grad():
+            _, q_t, inv = gaze_inverse(model, torch.as_tensor(xi), torch.as_tensor(q_c), refine_steps, context)
+        q_t = q_t.numpy()
+        lo, hi = limits("head")
+        oob = ((q_t < lo) | (q_t > hi)).any(1)
+        q_cmd = np.clip(q_t, lo, hi)  # the position controller saturates at the joint limits (counted)
+        q_cmd[:, 1] = 0.0
+        err = np.zeros((n, 2))
+        for b in range(n):
+            robot.reset_joints("head", q_cmd[b])
+            uv, z = _pixels(robot, target[b], intr)
+            e = np.linalg.norm(uv - c, axis=1)
+            err[b] = np.where(z > 0, e, np.inf)
+        return {"err_px": err, "xi": xi, "q_c": q_c, "q_t": q_t, "out_of_limits": oob,
+                "in_domain": inv.in_domain.numpy()}  # fmt: skip
+    finally:
+        if own:
+            robot.close()
+
+
+def evaluate_gaze(cfg: DictConfig) -> tuple[dict, dict]:
+    """Suite ``gaze`` (module docstring): ``cfg.ckpt`` an ``imle_gaze`` checkpoint, ``cfg.suite`` the settings."""
+    from vmtorch.models.imle_training import GAZE_KIND, load_map
+
+    s = cfg.suite
+    model, payload = load_map(cfg.ckpt, GAZE_KIND)
+    intr = _intr_pair(s.get("camera"))
+    tg = load_gaze_targets(str(s.targets), int(s.n_targets), int(cfg.seed), intr)
+    ctx = [int(c) for c in payload["config"]["task"]["context_joints"]]
+    r = saccade_errors_px(model, tg["q_c"], tg["target"], intr, int(s.refine_steps), context=ctx)
+    e = r["err_px"]
+    finite = np.isfinite(e)
+    metrics = {
+        "fixation_error_px_median": float(np.median(e)),
+        "fixation_error_px_mean": float(np.mean(np.where(finite, e, np.nan)[finite])),
+        "fixation_error_px_p90": float(np.quantile(e, 0.9)),
+        "fixation_error_left_px_median": float(np.median(e[:, 0])),
+        "fixation_error_right_px_median": float(np.median(e[:, 1])),
+        "fixation_under_2px_rate": float((e.max(1) < 2.0).mean()),
+        "initial_error_px_median": float(np.median(np.linalg.norm(r["xi"].reshape(-1, 2, 2), axis=2))),
+        "out_of_limits_rate": float(r["out_of_limits"].mean()),
+        "in_domain_rate": float(r["in_domain"].mean()),
+        "behind_camera_rate": float((~finite).any(1).mean()),
+        "n_targets": int(e.shape[0]),
+        "n_experts": model.K,
+    }
+    out = _output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    if s.get("plot", True):
+        _hist(out / "gaze_errors.png", e, "residual retinal error after one saccade [px]", 2.0)
+    return metrics, {"model": model, "result": r}
+
+
+def evaluate_gaze_arm(cfg: DictConfig) -> tuple[dict, dict]:
+    """Suite ``gaze_arm`` (module docstring): ``cfg.ckpt`` an ``imle_gaze_arm`` checkpoint."""
+    from vmtorch.data.shards import load_arrays
+    from vmtorch.models.imle_training import GAZE_ARM_KIND, gaze_arm_inverse, load_map
+    from vmtorch.sim.robot import ICub
+
+    s = cfg.suite
+    model, payload = load_map(cfg.ckpt, GAZE_ARM_KIND)
+    arrays, manifest = load_arrays(str(s.targets), names=["q_head", "palm", "q_torso"])
+    if manifest["dataset"] != "gaze_arm":
+        raise ValueError(f"{s.targets} holds the {manifest['dataset']!r} data set, expected 'gaze_arm'")
+    n = int(s.n_targets)
+    if arrays["q_head"].shape[0] < n:
+        raise ValueError(f"{s.targets} holds {arrays['q_head'].shape[0]} targets, the suite asks for n_targets={n}")
+    q_t, palm = arrays["q_head"][:n], arrays["palm"][:n]
+    with torch.no_grad():
+        x_t, inv = gaze_arm_inverse(model, torch.as_tensor(q_t), int(s.refine_steps))
+    x_t = x_t.numpy()
+    lo, hi = limits("arm")
+    oob = ((x_t < lo) | (x_t > hi)).any(1)
+    x_cmd = np.clip(x_t, lo, hi)
+    err = np.zeros(n)
+    with ICub() as robot:
+        for b in range(n):
+            robot.reset_joints("arm", x_cmd[b])
+            err[b] = np.linalg.norm(robot.palm_pose()[0] - palm[b])
+    metrics = {
+        "reach_error_m_median": float(np.median(err)),
+        "reach_error_m_mean": float(err.mean()),
+        "reach_error_m_p90": float(np.quantile(err, 0.9)),
+        "reach_under_1p5cm_rate": float((err < 0.015).mean()),
+        "out_of_limits_rate": float(oob.mean()),
+        "in_domain_rate": float(inv.in_domain.double().mean()),
+        "n_solutions_mean": float(inv.n_solutions.double().mean()),
+        "n_targets": n,
+        "n_experts": model.K,
+    }
+    out = _output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    if s.get("plot", True):
+        _hist(out / "gaze_arm_errors.png", err[:, None] * 100.0, "palm error [cm]", 1.5)
+    return metrics, {"model": model, "err_m": err, "x_t": x_t}
+
+
+def _hist(path: Path, e: np.ndarray, xlabel: str, goal: float) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    v = e[np.isfinite(e)].flatten()
+    ax.hist(v, bins=np.logspace(np.log10(max(v.min(), 1e-3)), np.log10(v.max() + 1e-9), 40))
+    ax.axvline(goal, color="k", ls=":", label=f"goal {goal}")
+    ax.axvline(np.median(v), color="r", label=f"median {np.median(v):.3g}")
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("count")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
