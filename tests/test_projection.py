@@ -181,3 +181,25 @@ def test_projection_search_config_composes_as_a_multirun():
     assert len(str(params["task.hidden"]).split("],")) == 10 and params.seed == "range(0,10)"
     assert cfg.task.save_checkpoint is False and cfg.task.run._target_.endswith("train_projection")
     assert np.isclose(sum(cfg.task.splits), 1.0) and list(cfg.task.splits) == [0.7, 0.15, 0.15]
+
+
+def test_projection_task_fine_tunes_from_a_checkpoint_on_few_samples(projection_folder):
+    from vmtorch.models.training import train
+
+    out = projection_folder
+    common = [f"data={out / 'data'}", "task=projection", "task.trainer.max_epochs=5",
+              "task.trainer.optimizer.max_iter=10", "task.hidden=[6]", "task.timing.repeats=5", "task.plot=false"]
+    train(_compose([*common, f"ckpt_dir={out / 'a'}", f"out_dir={out / 'ra'}"]))
+    start = load_projection(out / "a" / "projection.pt")
+    metrics, objects = train(_compose([*common, f"ckpt_dir={out / 'b'}", f"out_dir={out / 'rb'}",
+                                       f"task.init_from={out / 'a' / 'projection.pt'}", "task.n_train_max=20"]))
+    assert metrics["n_train"] == 20
+    dm = objects["datamodule"]
+    idx = torch.as_tensor(dm.test_set.indices)
+    with torch.no_grad():
+        e0 = torch.linalg.vector_norm(start["left"](dm.data.X[idx]) - dm.data.Y[idx, :2], dim=1).mean()
+    assert metrics["before_adaptation_test_error_left_px"] == pytest.approx(float(e0), rel=1e-5)
+    tuned = load_projection(out / "b" / "projection.pt")
+    torch.testing.assert_close(tuned["left"].c_mean, start["left"].c_mean)  # normalisation kept
+    with pytest.raises(ValueError, match="n_train_max"):
+        train(_compose([*common, f"ckpt_dir={out / 'c'}", f"out_dir={out / 'rc'}", "task.n_train_max=1000"]))

@@ -3,8 +3,8 @@
 # stopping; a table of the test pixel error per architecture (mean +- std over seeds) is written to
 # <sweep dir>/search_results.md and .csv at the end of the multirun (callback SearchTable).
 #   python scripts/train.py -m +experiment=projection_search data=data/babbling/projection threads=1
-# Reduced run (fewer architectures / seeds): add e.g. 'hydra.sweeper.params.seed=range(0,2)'
-#   'hydra.sweeper.params.task.hidden="[10],[25,25]"' task.trainer.max_epochs=150
+# Reduced run: sweep values on the command line replace those below, e.g.
+#   python scripts/train.py -m +experiment=projection_search data=... seed=0,1 'task.hidden=[10],[25,25]'
 defaults:
   - override /task: projection
 task:

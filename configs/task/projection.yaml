@@ -24,5 +24,7 @@ trainer:
   min_delta: 0.0
   progress: false         # Lightning's tqdm bar
 timing: {n_points: 50, repeats: 200}
+init_from: null          # a projection checkpoint to fine-tune (adaptation to another robot) instead of training anew
+n_train_max: null         # use only the first n samples of the train split (adaptation curves)
 save_checkpoint: true
 plot: true

@@ -167,12 +167,27 @@ def train_projection(cfg: DictConfig) -> tuple[dict, dict]:
     Metrics: test-split pixel errors per camera (mean, median, 95th percentile, RMSE per coordinate), the error of
     the segmented pixels against the exact pinhole projection on the same test samples (the noise floor the
     network sees in its targets), the time to project 50 points through both cameras, epochs and training time.
+
+    Adaptation (5.2.1, "adapted with the data obtained from the real robot"): ``task.init_from=<projection.pt>``
+    fine-tunes a trained model (its normalisation kept) instead of training from scratch, and
+    ``task.n_train_max=n`` trains on the first n samples of the train split only; the test split is unchanged.
     """
     from vmtorch.data.shards import load_arrays
 
+    from torch.utils.data import Subset
+
+    from vmtorch.models.projection import load_projection
+
     t = cfg.task
     dm = _datamodule(cfg, ["ball", "q_proj"], ["px"], "projection")
-    model = StereoProjectionNet(list(t.hidden), str(t.activation))
+    dm.setup()
+    if t.get("n_train_max") is not None:  # adaptation curves: the first n samples of the (seeded) train split
+        n = int(t.n_train_max)
+        if not 1 <= n <= len(dm.train_set):
+            raise ValueError(f"task.n_train_max={n} must be in [1, {len(dm.train_set)}] (the train split)")
+        dm.train_set = Subset(dm.data, dm.train_set.indices[:n])
+    init = load_projection(t.init_from) if t.get("init_from") else None
+    model = StereoProjectionNet(list(t.hidden), str(t.activation)) if init is None else init
     Xtr, Ytr = _split_tensors(dm, "train")
     Xte, Yte = _split_tensors(dm, "test")
     metrics: dict[str, Any] = {"n_train": int(len(Xtr)), "n_test": int(len(Xte))}
@@ -181,9 +196,16 @@ def train_projection(cfg: DictConfig) -> tuple[dict, dict]:
     errs = []
     for j, side in enumerate(("left", "right")):
         cols = [2 * j, 2 * j + 1]
-        torch.manual_seed(int(cfg.seed) * 2 + j)  # the initial weights of this camera's network
-        net = model.nets[side] = ProjectionNet(list(t.hidden), str(t.activation))
-        net.fit_normalization(Xtr, Ytr[:, cols])
+        if init is None:
+            torch.manual_seed(int(cfg.seed) * 2 + j)  # the initial weights of this camera's network
+            net = model.nets[side] = ProjectionNet(list(t.hidden), str(t.activation))
+            net.fit_normalization(Xtr, Ytr[:, cols])
+        else:  # fine-tuning (adaptation, 5.2.1): start from the given weights, keep their normalisation
+            net = model.nets[side]
+            with torch.no_grad():
+                e0 = _pixel_errors(net(Xte), Yte[:, cols])
+            metrics[f"before_adaptation_test_error_{side}_px"] = float(e0.mean())
+            net.train()
         fit = fit_map(net, dm, t.trainer, target_cols=cols)
         with torch.no_grad():
             pred = net(Xte)  # (N, 2)
