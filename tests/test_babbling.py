@@ -71,6 +71,14 @@ def test_interrupted_run_resumes_without_duplicates(reference, tmp_path):
         np.testing.assert_array_equal(arrays[k], ref[k], err_msg=k)
     m3, _ = babble(_cfg(out))  # a complete folder: nothing to do
     assert m3["n_samples_new"] == 0 and manifest["status"] == "complete"
+    assert not (out / ".babble.lock").exists()
+    import os
+
+    (out / ".babble.lock").write_text(str(os.getppid()))  # a live process "is writing" the folder
+    with pytest.raises(BabblingError, match="being written by another babbling run"):
+        babble(_cfg(out))
+    (out / ".babble.lock").write_text("999999999")  # a stale lock of a killed run is taken over
+    assert babble(_cfg(out))[0]["complete"]
 
 
 def test_bad_inputs_give_clear_errors(reference, tmp_path):
