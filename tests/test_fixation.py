@@ -90,7 +90,7 @@ def test_start_from_current_posture_and_torso_and_single_point(kin, fixator, wor
     # a torso rotation moves the head: make the points reachable for this torso by construction
     pts = kin.fixation_point(q_torso.expand(4, 3), q_true)
     res = fixate(pts[0], q_torso, q_head0=torch.zeros(6), fixator=fixator)  # unbatched in, unbatched out
-    assert res.q_head.shape == (6,) and bool(res.success)
+    assert res.q_head.shape == (6,) and bool(res.success) and res.reason == "ok"
     assert _pybullet_errors(world, q_torso.numpy(), res.q_head.numpy(), pts[0].numpy()) < 0.5
     batched = fixator.solve(pts, q_torso, q_true)
     assert bool(batched.success.all())

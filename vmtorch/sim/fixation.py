@@ -60,14 +60,15 @@ class FixationResult:
         q_head: (B, 6) head joints (radians, ``GROUPS["head"]`` order), inside the joint limits.
         success: (B,) bool, both projections within ``tol_px`` of the principal points.
         error_px: (B,) largest distance of the two projections from their principal points (pixels).
-        reason: B strings, ``"ok"``, ``"behind_camera"``, ``"at_joint_limit"`` or ``"not_converged"``.
+        reason: B strings (one string for an unbatched point): ``"ok"``, ``"behind_camera"``,
+            ``"at_joint_limit"`` or ``"not_converged"``.
         iterations: total LM iterations used.
     """
 
     q_head: torch.Tensor
     success: torch.Tensor
     error_px: torch.Tensor
-    reason: list[str]
+    reason: list[str] | str
     iterations: int
 
 
@@ -296,7 +297,7 @@ class Fixator:
                 reason.append("not_converged")
         q = self.to_head(x)
         if single:
-            return FixationResult(q[0], ok[0], err[0], reason, iters)
+            return FixationResult(q[0], ok[0], err[0], reason[0], iters)
         return FixationResult(q, ok, err, reason, iters)
 
     def _run(self, P, Qt, x0):
