@@ -6,7 +6,8 @@
 
 Datasets: gaze, gaze_arm, projection, peripersonal, attention (``configs/dataset/``). Writes shards and
 ``manifest.json`` into ``out_dir``, and ``metrics.json`` (counts, rejections by reason, samples_per_s_rate) and a
-quick-look figure ``babbling_<dataset>.png`` into the Hydra run dir. The work is done by :func:`vmtorch.data.runner.babble`.
+quick-look figure ``babbling_<dataset>.png`` into the Hydra run dir. The work is done by
+:func:`vmtorch.data.runner.babble`.
 """
 
 from __future__ import annotations

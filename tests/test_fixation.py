@@ -6,7 +6,6 @@ the torch kinematics the solver uses.
 """
 
 import numpy as np
-import pybullet as p
 import pytest
 import torch
 

@@ -514,8 +514,9 @@ class ProjectionGenerator(BabblingGenerator):
         over = bool(np.all(ball[:2] >= lo - self.radius) and np.all(ball[:2] <= hi + self.radius))
         if over and ball[2] - self.radius < scene.table_top_z:
             raise Rejected("ball_in_table")
-        p.resetBasePositionAndOrientation(self.ball.body_id, ball.tolist(), [0, 0, 0, 1], physicsClientId=self.world.client)
-        pts = p.getClosestPoints(robot.id, self.ball.body_id, 0.0, physicsClientId=self.world.client)
+        c = self.world.client
+        p.resetBasePositionAndOrientation(self.ball.body_id, ball.tolist(), [0, 0, 0, 1], physicsClientId=c)
+        pts = p.getClosestPoints(robot.id, self.ball.body_id, 0.0, physicsClientId=c)
         if any(pt[8] < 0.0 for pt in pts):
             raise Rejected("ball_inside_robot")
         try:

@@ -304,7 +304,8 @@ def _babble_locked(cfg, name, desc, fp, n, shard_size, folder, ranges):
             job = {"folder": str(folder), "seed": int(cfg["seed"]), "fingerprint": fp,
                    "max_draws": int(cfg["max_draws_per_sample"]), "parent": os.getpid()}  # fmt: skip
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(name, cfg["dataset"], cfg["camera"], job)) as pool:
+            init = (name, cfg["dataset"], cfg["camera"], job)
+            with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
                 for meta in pool.imap_unordered(_worker_shard, todo):
                     metas[meta["shard"]] = meta
                     bar.update(meta["count"])

@@ -26,7 +26,7 @@ import hashlib
 import json
 import os
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -317,7 +317,9 @@ def load_arrays(folder: str | Path, names: Sequence[str] | None = None) -> tuple
         if meta.get("fingerprint") != manifest["fingerprint"] or meta.get("dataset") != manifest["dataset"]:
             raise ManifestError(f"{path} belongs to another data set/configuration than {folder / MANIFEST}")
         if (meta["start"], meta["count"]) != (start, count):
-            raise ManifestError(f"{path} holds samples [{meta['start']}, +{meta['count']}), expected [{start}, +{count})")
+            raise ManifestError(
+                f"{path} holds samples [{meta['start']}, +{meta['count']}), expected [{start}, +{count})"
+            )
         idx = arrays["sample_index"]
         if idx.min() < 0 or idx.max() >= n:
             raise ShardError(f"{path}: sample_index outside [0, {n})")
