@@ -320,30 +320,37 @@ class SearchTable(_HydraCallback):
     ``<sweep dir>/search_results.csv`` and a Markdown table ``search_results.md`` (mean +- std over seeds per
     architecture, sorted by the mean test error; thesis 5.2.1 grid search)."""
 
-    def __init__(self, group_by: str = "task.hidden", score: str = "test_error_px"):
-        self.group_by = group_by
+    def __init__(self, group_by: str | Sequence[str] = "task.hidden", score: str = "test_error_px"):
+        self.group_by = group_by if isinstance(group_by, str) else list(group_by)
         self.score = score
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         collect_search(Path(config.hydra.sweep.dir), self.group_by, self.score)
 
 
-def collect_search(sweep_dir: str | Path, group_by: str = "task.hidden", score: str = "test_error_px") -> list[dict]:
-    """Rows ``{architecture, n_runs, mean, std, best}`` of a multirun folder, written as CSV + Markdown."""
+def collect_search(sweep_dir: str | Path, group_by: str | Sequence[str] = "task.hidden", score: str = "test_error_px"
+                   ) -> list[dict]:  # fmt: skip
+    """Rows ``{architecture, n_runs, mean, std, best}`` of a multirun folder, written as CSV + Markdown.
+
+    ``group_by``: the override key (or keys, e.g. ``[task.init_from, task.n_train_max]``) whose values make a row;
+    the other swept keys (the seeds) are aggregated."""
     sweep_dir = Path(sweep_dir)
+    keys = [group_by] if isinstance(group_by, str) else [str(k) for k in group_by]
+    group_by = ", ".join(keys)
     runs = []
     for mfile in sorted(sweep_dir.glob("*/metrics.json")):
         ov = OmegaConf.load(mfile.parent / ".hydra" / "overrides.yaml") if (mfile.parent / ".hydra").is_dir() else []
         ov = {o.split("=", 1)[0]: o.split("=", 1)[1] for o in ov if "=" in o}
         m = json.loads(mfile.read_text())
-        runs.append({"job": mfile.parent.name, "arch": ov.get(group_by, "?"), "seed": ov.get("seed", "?"), **m})
+        arch = ov.get(keys[0], "?") if len(keys) == 1 else " ".join(f"{k}={ov.get(k, '?')}" for k in keys)
+        runs.append({"job": mfile.parent.name, "arch": arch, "seed": ov.get("seed", "?"), **m})
     with open(sweep_dir / "search_results.csv", "w", newline="") as f:
         keys = sorted({k for r in runs for k in r})
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(runs)
     rows = []
-    for arch in sorted({r["arch"] for r in runs}):
+    for arch in sorted({r["arch"] for r in runs}):  # noqa: B007
         v = np.array([r[score] for r in runs if r["arch"] == arch and score in r], dtype=float)
         if len(v):
             rows.append({"architecture": arch, "n_runs": len(v), "mean": v.mean(), "std": v.std(), "best": v.min()})
