@@ -11,12 +11,14 @@ max_steps: 100         # optimiser steps (L-BFGS: <= 20 inner iterations each)
 lr: 1.0                # 1.0 for L-BFGS (line search); e.g. 0.01 for adam
 tol: 1.0e-6            # early-stopping relative improvement
 patience: 10           # early-stopping patience (steps without validation improvement)
-eps: 0.01              # SEDS stability margin: A_k + A_k^T <= -2 eps I (1/s)
+eps: null              # SEDS stability margin A_k + A_k^T <= -2 eps I (1/s); null: eps_rel / (longest demo duration)
+eps_rel: 0.5            # larger: faster guaranteed convergence, more constrained fit
 em_max_iter: 200
 em_n_init: 3
 gmr_n_iter: 100        # EM iterations of gmr.GMM.from_samples (kmeans++ init)
 method: euler          # rollout integrator: euler | rk4 (dt = the shape's dt)
-t_max_factor: 5.0      # rollout horizon in units of the longest demonstration
+t_max_factor: 5.0      # rollout horizon: at least this many times the longest demonstration, and at least
+lyapunov_horizon_factor: 1.1  # this factor times the SEDS Lyapunov reaching time ln(max|x0|/tol)/eps
 n_random: 100          # random starts in the demos' bounding box enlarged by bbox_margin
 bbox_margin: 0.2
 reach_tol_frac: 0.01   # reached = within 1% of the workspace size (largest bounding-box side) of the target

@@ -97,7 +97,7 @@ def test_swept_error_area_of_known_shapes():
 
 def test_bench_plain_function_on_two_shapes_writes_every_file(tmp_path):
     cfg = {"shapes": ["Line", "Multi_Models_2"], "n_components": 3, "subsample": 50, "max_steps": 8,
-           "n_random": 6, "em_n_init": 1, "progress": False, "seed": 3}
+           "n_random": 6, "em_n_init": 1, "progress": False, "seed": 3, "eps_rel": 2.0, "t_max_factor": 2.0}
     metrics, objects = run_lasa_bench(cfg, out_dir=tmp_path)
     for f in ("results.json", "results.md", "lasa_grid_seds.png", "lasa_grid_gmr.png", "reproductions.npz",
               "metrics.json", "seds_objective_curves.png"):
