@@ -25,7 +25,7 @@ Here the constraints hold BY CONSTRUCTION, for every value of the parameters (no
   (:meth:`SEDS.joint_gmm`), and whose GMR is exactly ``sum_k h_k A_k xi``.
 
 Training (:func:`fit_seds`): EM on ``[xi, xi_dot]`` (``vmtorch.models.gmm.GaussianMixture``), projection of
-the EM regression matrices onto the stable set (:meth:`SEDS.from_joint_gmm`), then L-BFGS or Adam on the
+the EM regression matrices onto the stable set (:meth:`SEDS.set_from_joint_gmm`), then L-BFGS or Adam on the
 SEDS objectives (velocity MSE or negative log-likelihood) with early stopping.
 """
 
