@@ -11,7 +11,7 @@ activation: tanh
 min_diag_px: 0.5          # floor on the diagonal of L [px]: Sigma = L L^T stays positive definite
 splits: [0.7, 0.15, 0.15]
 split_seed: 0
-batch_size: 128
+batch_size: 256
 trainer:
   optimizer:
     _target_: torch.optim.Adam
