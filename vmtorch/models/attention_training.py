@@ -26,10 +26,12 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
+from torch.utils.data import Subset
 
 from vmtorch.data.datasets import BabblingDataModule
+from vmtorch.data.shards import load_arrays
 from vmtorch.models.attention import PeripersonalAttentionNet, save_attention
-from vmtorch.models.projection import ProjectionNet, StereoProjectionNet, save_projection
+from vmtorch.models.projection import ProjectionNet, StereoProjectionNet, load_projection, save_projection
 from vmtorch.models.training import checkpoint_path, output_dir
 
 __all__ = ["MapRegression", "fit_map", "train_projection", "train_attention", "time_projection", "SearchTable"]
@@ -172,12 +174,6 @@ def train_projection(cfg: DictConfig) -> tuple[dict, dict]:
     fine-tunes a trained model (its normalisation kept) instead of training from scratch, and
     ``task.n_train_max=n`` trains on the first n samples of the train split only; the test split is unchanged.
     """
-    from vmtorch.data.shards import load_arrays
-
-    from torch.utils.data import Subset
-
-    from vmtorch.models.projection import load_projection
-
     t = cfg.task
     dm = _datamodule(cfg, ["ball", "q_proj"], ["px"], "projection")
     dm.setup()
@@ -227,8 +223,8 @@ def train_projection(cfg: DictConfig) -> tuple[dict, dict]:
     metrics["test_error_px"] = float(np.concatenate(errs).mean())
     metrics["n_params"] = int(sum(p.numel() for p in model.parameters()))
     timing = time_projection(model, n_points=int(t.timing.n_points), repeats=int(t.timing.repeats), seed=int(cfg.seed))
-    metrics["project_50_stereo_ms"] = timing["median_ms"]
-    metrics["project_50_stereo_p90_ms"] = timing["p90_ms"]
+    metrics[f"project_{int(t.timing.n_points)}_stereo_ms"] = timing["median_ms"]
+    metrics[f"project_{int(t.timing.n_points)}_stereo_p90_ms"] = timing["p90_ms"]
     out = output_dir(cfg)
     if t.save_checkpoint:
         path = checkpoint_path(cfg, "projection.pt")
