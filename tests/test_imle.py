@@ -170,6 +170,20 @@ def test_checkpoint_round_trip_with_grown_experts(tmp_path, cos_model):
         IMLE(**m.hparams).load_state_dict(sd)
 
 
+def test_compact_state_round_trip(piecewise_model):
+    """The compact (float32 parameters) state rebuilds the statistics: same predictions, same further learning."""
+    m = piecewise_model
+    m2 = IMLE(**m.hparams)
+    m2.load_compact_state_dict(m.compact_state_dict())
+    assert m2.K == m.K
+    for name in ("S_h", "S_z", "S_zz", "S_x", "S_xz", "S_xx"):
+        assert torch.allclose(getattr(m2, name), getattr(m, name), rtol=1e-4, atol=1e-4), name
+    Z = torch.rand(200, 2, dtype=F64) * 1.8 - 0.9
+    assert torch.allclose(m2.predict(Z).mean, m.predict(Z).mean, atol=1e-4)
+    nbytes = sum(v.numel() * v.element_size() for v in m.compact_state_dict().values())
+    assert nbytes < 0.5 * sum(v.numel() * v.element_size() for v in m.state_dict().values())
+
+
 def test_bad_inputs(cos_model):
     empty = IMLE(2, 1)
     with pytest.raises(RuntimeError, match="no experts"):

@@ -55,8 +55,9 @@ Predictions (batched over queries)
   with their normalised weights and a support (the largest p-value of ``x*`` under the members' output
   marginals). Optional ``context``: the last ``c`` inputs are known (e.g. the current posture); every expert is
   first conditioned on them (Gaussian conditioning of ``Sigma_j``, and ``mu_j`` shifted by ``Lambda_j,c``), so the
-  inverse solves only for the free inputs. Optional ``refine_steps``: Gauss-Newton steps on the forward mixture
-  ``zhat <- zhat + J^+ (x* - f(zhat))`` (minimum-norm, the free inputs only) polish each solution.
+  inverse solves only for the free inputs. Optional ``refine_steps``: damped Gauss-Newton steps on the forward mixture
+  ``zhat <- zhat + J^T (J J^T + l I)^-1 (x* - f(zhat))`` (standardised units, the free inputs only) polish each
+  solution.
 
 Normalisation: inputs and outputs are standardised with buffers (``set_normalization``, from data); priors
 (``sigma0``, ``psi0``) are in those normalised units. All state is float64 buffers, ``state_dict()`` carries it
@@ -90,7 +91,7 @@ class ForwardPrediction:
 
     mean: Tensor
     var: Tensor
-    jacobian: Tensor
+    jacobian: Tensor | None
     support: Tensor
     in_domain: Tensor
 
@@ -187,6 +188,7 @@ class IMLE(nn.Module):
         self.w_psi, self.w_lambda, self.p0 = float(w_psi), float(w_lambda), float(p0)
         self.significance, self.max_solutions = float(significance), int(max_solutions)
         self.support_min, self.max_experts = float(support_min), int(max_experts)
+        self.refine_damping = 1e-2  # damping of refine steps (standardised output units squared)
         f64 = dict(dtype=torch.float64)
         self.register_buffer("psi0", psi0_t)
         self.register_buffer("z_mean", torch.zeros(self.d, **f64))
@@ -266,6 +268,50 @@ class IMLE(nn.Module):
                 setattr(self, name, torch.zeros_like(src, dtype=torch.float64))
         self._cache = {}
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def compact_state_dict(self, dtype: torch.dtype = torch.float32) -> dict[str, Tensor]:
+        """A small state: the expert parameters (``S_h``, ``nu``, the lower triangle of ``Sigma``, ``mu``,
+        ``Lambda``, ``Psi``, ``Lambda0``) in ``dtype`` plus the normalisation in float64. The sufficient statistics
+        are a function of these (the M-step inverted), so :meth:`load_compact_state_dict` restores a model that
+        predicts the same (to ``dtype`` precision) and can keep learning. About 4 (d^2/2 + 2 d D) bytes per
+        expert in float32, against 8 (3 d^2 + 4 d D) for ``state_dict()``."""
+        tri = torch.tril_indices(self.d, self.d)
+        sd = {k: getattr(self, k).clone() for k in ("psi0", "z_mean", "z_std", "x_mean", "x_std", "normalized",
+                                                    "n_experts", "n_seen")}  # fmt: skip
+        sd["Sigma_tril"] = self.Sigma[:, tri[0], tri[1]].to(dtype)
+        for k in ("S_h", "nu", "mu", "Lambda", "Psi", "Lambda0"):
+            sd[k] = getattr(self, k).to(dtype)
+        return sd
+
+    def load_compact_state_dict(self, sd: Mapping[str, Tensor]) -> None:
+        """Inverse of :meth:`compact_state_dict`: parameters -> sufficient statistics -> M-step."""
+        f64 = torch.float64
+        k = int(sd["S_h"].shape[0])
+        if int(sd["n_experts"]) != k:
+            raise RuntimeError(f"IMLE compact state is inconsistent: n_experts={int(sd['n_experts'])}, S_h has {k}")
+        for name in ("psi0", "z_mean", "z_std", "x_mean", "x_std", "normalized", "n_experts", "n_seen"):
+            getattr(self, name).copy_(sd[name])
+        tri = torch.tril_indices(self.d, self.d)
+        Sig = torch.zeros(k, self.d, self.d, dtype=f64)
+        Sig[:, tri[0], tri[1]] = sd["Sigma_tril"].to(f64)
+        Sig = Sig + torch.tril(Sig, -1).transpose(1, 2)
+        n, nu, mu = sd["S_h"].to(f64), sd["nu"].to(f64), sd["mu"].to(f64)
+        Lam, Psi, Lam0 = sd["Lambda"].to(f64), sd["Psi"].to(f64), sd["Lambda0"].to(f64)
+        eye = torch.eye(self.d, dtype=f64)
+        r0 = self.w_lambda * self.sigma0**2
+        Czz = Sig * (n + self.w_sigma)[:, None, None] - self.w_sigma * self.sigma0**2 * eye
+        Cxz = Lam @ (Czz + r0 * eye) - r0 * Lam0
+        rss = Psi * (n + self.w_psi)[:, None] - self.w_psi * self.psi0
+        Cxx = rss + 2.0 * torch.einsum("kDd,kDd->kD", Lam, Cxz) - torch.einsum("kDi,kij,kDj->kD", Lam, Czz, Lam)
+        self.S_h, self.Lambda0 = n, Lam0
+        self.S_z = n[:, None] * nu
+        self.S_zz = Czz + n[:, None, None] * nu[:, :, None] * nu[:, None, :]
+        self.S_x = n[:, None] * mu
+        self.S_xz = Cxz + n[:, None, None] * mu[:, :, None] * nu[:, None, :]
+        self.S_xx = Cxx + n[:, None] * mu**2
+        for name in _PARAMS:  # right shapes before the M-step fills them
+            setattr(self, name, torch.zeros((k,) + tuple(getattr(self, name).shape[1:]), dtype=f64))
+        self._m_step()
 
     @classmethod
     def from_checkpoint(cls, payload: Mapping[str, Any], key: str = "model") -> "IMLE":
@@ -476,8 +522,9 @@ class IMLE(nn.Module):
     # ------------------------------------------------------------------------------------------------------
     # forward prediction
     # ------------------------------------------------------------------------------------------------------
-    def predict(self, Z: Tensor) -> ForwardPrediction:
-        """Forward prediction for queries (B, d) or (d,): mean, variance, Jacobian, support (module docstring)."""
+    def predict(self, Z: Tensor, jacobian: bool = True) -> ForwardPrediction:
+        """Forward prediction for queries (B, d) or (d,): mean, variance, Jacobian (None when ``jacobian`` is
+        False), support (module docstring)."""
         self._require_experts("predict")
         Zq = self._check("z", Z, self.d)
         z = self._norm_z(Zq)
@@ -492,17 +539,19 @@ class IMLE(nn.Module):
         dev = xhat - mean[:, None]
         s_pred = 1.0 + torch.einsum("bki,kij,bkj->bk", dz, self.V, dz)  # (B, K) slope uncertainty
         var = (w[..., None] * (self.Psi[None] * s_pred[..., None] + dev**2)).sum(1)  # (B, D)
-        # d w_j / d z = w_j (g_j - sum_k w_k g_k), g_j = -Sigma_j^-1 (z - nu_j)
-        gj = -torch.cholesky_solve(dz[..., None], c["L_sigma"][None])[..., 0]  # (B, K, d)
-        gbar = (w[..., None] * gj).sum(1, keepdim=True)
-        dw = w[..., None] * (gj - gbar)  # (B, K, d)
-        J = torch.einsum("bk,kDd->bDd", w, self.Lambda) + torch.einsum("bkD,bkd->bDd", dev, dw)
+        J = None
+        if jacobian:
+            # d w_j / d z = w_j (g_j - sum_k w_k g_k), g_j = -Sigma_j^-1 (z - nu_j)
+            gj = -torch.cholesky_solve(dz[..., None], c["L_sigma"][None])[..., 0]  # (B, K, d)
+            gbar = (w[..., None] * gj).sum(1, keepdim=True)
+            dw = w[..., None] * (gj - gbar)  # (B, K, d)
+            J = torch.einsum("bk,kDd->bDd", w, self.Lambda) + torch.einsum("bkD,bkd->bDd", dev, dw)
         support = _chi2_sf(m2, self.d).max(1).values  # (B,)
         sx, sz = self.x_std, self.z_std
         return ForwardPrediction(
             mean=mean * sx + self.x_mean,
             var=var * sx**2,
-            jacobian=J * sx[None, :, None] / sz[None, None, :],
+            jacobian=None if J is None else J * sx[None, :, None] / sz[None, None, :],
             support=support,
             in_domain=support >= self.support_min,
         )
@@ -510,34 +559,64 @@ class IMLE(nn.Module):
     # ------------------------------------------------------------------------------------------------------
     # inverse prediction
     # ------------------------------------------------------------------------------------------------------
-    def _conditioned_experts(self, c: Tensor | None):
-        """Experts conditioned on the known last inputs c (B, n_c) (normalised): prior mean of the free inputs
-        nu_f (B, K, f), their covariance Sigma_f (K, f, f), output offset mu_f (B, K, D), slope Lambda_f (K, D, f),
-        log p(c | j) (B, K) and the context's squared Mahalanobis distance (B, K)."""
-        if c is None:
-            B = 1
-            zero = torch.zeros(B, self.K, dtype=torch.float64)
-            return self.nu[None], self.Sigma, self.mu[None], self.Lambda, zero, zero
-        n_c = c.shape[1]
+    def _inverse_static(self, n_c: int) -> dict[str, Tensor]:
+        """Per-expert quantities of the inverse that do not depend on the query (cached until the next M-step):
+        with the last ``n_c`` inputs known, A = S_fc S_cc^-1 (K, f, n_c), Sigma_f (K, f, f) and its Cholesky factor,
+        the posterior gain G = R Lambda_f^T Psi^-1 (K, f, D), the Cholesky factor of the output marginal
+        Psi + Lambda_f Sigma_f Lambda_f^T (K, D, D), log-determinants, Cholesky factor of S_cc (K, n_c, n_c)."""
+        key = f"inv{n_c}"
+        if key in self._cache:
+            return self._cache[key]
         f = self.d - n_c
         S = self.Sigma
-        S_ff, S_fc, S_cc = S[:, :f, :f], S[:, :f, f:], S[:, f:, f:]
-        L_cc = torch.linalg.cholesky(S_cc)  # (K, n_c, n_c)
+        out: dict[str, Tensor] = {}
+        if n_c:
+            S_ff, S_fc, S_cc = S[:, :f, :f], S[:, :f, f:], S[:, f:, f:]
+            L_cc = torch.linalg.cholesky(S_cc)  # (K, n_c, n_c)
+            A = torch.cholesky_solve(S_fc.transpose(1, 2), L_cc).transpose(1, 2)  # (K, f, n_c)
+            Sig_f = S_ff - A @ S_fc.transpose(1, 2)  # (K, f, f) conditional covariance
+            eye_c = torch.eye(n_c, dtype=torch.float64).expand(self.K, n_c, n_c)
+            out.update(L_cc_inv=torch.linalg.solve_triangular(L_cc, eye_c, upper=False))
+            out.update(L_cc=L_cc, A=A, logdet_c=2.0 * torch.log(torch.diagonal(L_cc, dim1=-2, dim2=-1)).sum(-1))
+        else:
+            Sig_f = S
+        Lam_f = self.Lambda[:, :, :f]
+        L_sf = torch.linalg.cholesky(Sig_f)
+        eye = torch.eye(f, dtype=torch.float64)
+        Sig_inv = torch.cholesky_solve(eye.expand(self.K, f, f), L_sf)  # (K, f, f)
+        LtP = Lam_f.transpose(1, 2) / self.Psi[:, None, :]  # (K, f, D)
+        R = torch.linalg.inv(Sig_inv + LtP @ Lam_f)  # (K, f, f) posterior covariance of the free inputs
+        R = 0.5 * (R + R.transpose(1, 2))
+        M = Lam_f @ Sig_f @ Lam_f.transpose(1, 2) + torch.diag_embed(self.Psi)  # (K, D, D)
+        L_m = torch.linalg.cholesky(M)
+        eye_D = torch.eye(self.D, dtype=torch.float64).expand(self.K, self.D, self.D)
+        # explicit inverses of the small triangular factors: the per-query work becomes batched matmuls
+        out.update(
+            L_sf=L_sf, L_sf_inv=torch.linalg.solve_triangular(L_sf, eye.expand(self.K, f, f), upper=False),
+            L_m_inv=torch.linalg.solve_triangular(L_m, eye_D, upper=False), G=R @ LtP, L_m=L_m, logdet_m=2.0 * torch.log(torch.diagonal(L_m, dim1=-2, dim2=-1)).sum(-1),
+            Lam_f=Lam_f,
+        )  # fmt: skip
+        self._cache[key] = out
+        return out
+
+    def _conditioned_experts(self, c: Tensor | None, st: dict[str, Tensor]):
+        """Experts conditioned on the known last inputs c (B, n_c) (normalised): prior mean of the free inputs
+        nu_f (B|1, K, f), output offset mu_f (B|1, K, D), log p(c | j) (B|1, K) and the context's squared
+        Mahalanobis distance (B|1, K)."""
+        if c is None:
+            zero = torch.zeros(1, self.K, dtype=torch.float64)
+            return self.nu[None], self.mu[None], zero, zero
+        n_c = c.shape[1]
+        f = self.d - n_c
         dc = c[:, None, :] - self.nu[None, :, f:]  # (B, K, n_c)
-        A = torch.cholesky_solve(S_fc.transpose(1, 2), L_cc).transpose(1, 2)  # (K, f, n_c) = S_fc S_cc^-1
-        nu_f = self.nu[None, :, :f] + torch.einsum("kfc,bkc->bkf", A, dc)  # (B, K, f)
-        Sig_f = S_ff - A @ S_fc.transpose(1, 2)  # (K, f, f)
+        dnu = torch.einsum("kfc,bkc->bkf", st["A"], dc)  # (B, K, f)
+        nu_f = self.nu[None, :, :f] + dnu
         Lam_f, Lam_c = self.Lambda[:, :, :f], self.Lambda[:, :, f:]
-        mu_f = (
-            self.mu[None]
-            + torch.einsum("kDf,bkf->bkD", Lam_f, nu_f - self.nu[None, :, :f])
-            + torch.einsum("kDc,bkc->bkD", Lam_c, dc)
-        )  # (B, K, D): output expected at the conditioned input centre
-        wc = torch.linalg.solve_triangular(L_cc[None], dc[..., None], upper=False)[..., 0]
-        logdet_c = 2.0 * torch.log(torch.diagonal(L_cc, dim1=-2, dim2=-1)).sum(-1)
+        mu_f = self.mu[None] + torch.einsum("kDf,bkf->bkD", Lam_f, dnu) + torch.einsum("kDc,bkc->bkD", Lam_c, dc)
+        wc = torch.einsum("kij,bkj->bki", st["L_cc_inv"], dc)  # (B, K, n_c) whitened context
         m2c = (wc**2).sum(-1)  # (B, K) squared Mahalanobis distance of the context
-        log_pc = -0.5 * (m2c + logdet_c[None] + n_c * _LOG_2PI)  # (B, K)
-        return nu_f, Sig_f, mu_f, Lam_f, log_pc, m2c
+        log_pc = -0.5 * (m2c + st["logdet_c"][None] + n_c * _LOG_2PI)  # (B, K)
+        return nu_f, mu_f, log_pc, m2c
 
     def predict_inverse(
         self,
@@ -546,6 +625,7 @@ class IMLE(nn.Module):
         max_solutions: int | None = None,
         refine_steps: int = 0,
         n_candidates: int = 32,
+        with_residual: bool = True,
     ) -> InversePrediction:
         """Inverse prediction: all input solutions z (the free inputs) that produce the outputs X (B, D).
 
@@ -555,6 +635,8 @@ class IMLE(nn.Module):
             max_solutions: cap on the solutions per query (default: the model's ``max_solutions``).
             refine_steps: Gauss-Newton steps of each solution on the forward mixture (module docstring).
             n_candidates: the best-weighted experts considered per query (the rest carry negligible weight).
+            with_residual: also return the forward-model residual of every solution (costs one forward pass per
+                solution; ``residual`` is NaN when False).
         """
         self._require_experts("predict_inverse")
         Xq = self._check("x", X, self.D)
@@ -575,26 +657,19 @@ class IMLE(nn.Module):
             C = (Cq - self.z_mean[self.d - n_c :]) / self.z_std[self.d - n_c :]
         S_max = int(max_solutions or self.max_solutions)
         x = self._norm_x(Xq)  # (B, D)
-        nu_f, Sig_f, mu_f, Lam_f, log_pc, m2c = self._conditioned_experts(C)
-        f = nu_f.shape[-1]
-        Pinv = 1.0 / self.Psi  # (K, D)
-        # posterior of the free inputs given x, per expert: precision Sig_f^-1 + Lam^T Psi^-1 Lam
-        eye = torch.eye(f, dtype=torch.float64)
-        L_sf = torch.linalg.cholesky(Sig_f)
-        Sig_inv = torch.cholesky_solve(eye.expand(self.K, f, f), L_sf)  # (K, f, f)
-        LtP = Lam_f.transpose(1, 2) * Pinv[:, None, :]  # (K, f, D)
-        R = torch.linalg.inv(Sig_inv + LtP @ Lam_f)  # (K, f, f)
-        R = 0.5 * (R + R.transpose(1, 2))
-        r = x[:, None, :] - mu_f  # (B, K, D)
-        zhat = nu_f + torch.einsum("kfg,kgD,bkD->bkf", R, LtP, r)  # (B, K, f)
-        # weights: p(x | c, j) p(c | j), output marginal N(mu_f, Psi + Lam Sig Lam^T)
-        M = Lam_f @ Sig_f @ Lam_f.transpose(1, 2) + torch.diag_embed(self.Psi)  # (K, D, D)
-        L_m = torch.linalg.cholesky(M)
-        wr = torch.linalg.solve_triangular(L_m[None], r[..., None], upper=False)[..., 0]  # (B, K, D)
-        m2 = (wr**2).sum(-1)  # (B, K)
-        logdet_m = 2.0 * torch.log(torch.diagonal(L_m, dim1=-2, dim2=-1)).sum(-1)
-        logw = -0.5 * (m2 + logdet_m[None]) + log_pc + self._log_pi()[None]  # (B, K)
         n_c = 0 if C is None else C.shape[1]
+        st = self._inverse_static(n_c)
+        nu_f, mu_f, log_pc, m2c = self._conditioned_experts(C, st)
+        f = self.d - n_c
+        # posterior mode of the free inputs given x, per expert: zhat = nu_f + R Lambda_f^T Psi^-1 (x - mu_f)
+        r = x[:, None, :] - mu_f  # (B, K, D)
+        zhat = nu_f + torch.einsum("kfD,bkD->bkf", st["G"], r)  # (B, K, f)
+        # weights: p(x | c, j) p(c | j) pi_j, output marginal N(mu_f, Psi + Lam Sig Lam^T)
+        wr = torch.einsum("kij,bkj->bki", st["L_m_inv"], r)  # (B, K, D) whitened residual
+        m2 = (wr**2).sum(-1)  # (B, K)
+        logdet_m = st["logdet_m"]
+        L_sf_inv = st["L_sf_inv"]
+        logw = -0.5 * (m2 + logdet_m[None]) + log_pc + self._log_pi()[None]  # (B, K)
         pval = _chi2_sf(m2 + m2c, self.D + n_c)  # (B, K) support of (x*, context) under each expert
         w = torch.softmax(logw, dim=1)
         # greedy grouping, best weight first, vectorised over queries
@@ -602,7 +677,7 @@ class IMLE(nn.Module):
         w_top, idx = torch.topk(w, M_c, dim=1)  # (B, M)
         z_top = torch.gather(zhat, 1, idx[..., None].expand(B, M_c, f))  # (B, M, f)
         p_top = torch.gather(pval, 1, idx)
-        L_R = L_sf  # (K, f, f) grouping metric: the seed expert's (conditioned) input region, see the docstring
+        L_R = L_sf_inv  # (K, f, f) grouping metric: the seed expert's (conditioned) input region, see the docstring
         thr = _chi2_ppf(self.significance, f)
         sol_sum = torch.zeros(B, S_max, f, dtype=torch.float64)
         sol_w = torch.zeros(B, S_max, dtype=torch.float64)
@@ -616,7 +691,7 @@ class IMLE(nn.Module):
             zc, wc, pc = z_top[:, m], w_top[:, m], p_top[:, m]  # (B, f), (B,), (B,)
             used = torch.arange(S_max)[None] < n_sol[:, None]  # (B, S)
             dd = zc[:, None, :] - sol_seed  # (B, S, f)
-            wd = torch.linalg.solve_triangular(sol_L, dd[..., None], upper=False)[..., 0]
+            wd = (sol_L @ dd[..., None])[..., 0]  # (B, S, f) whitened by the seed's inverse Cholesky factor
             dist = torch.where(used & active, (wd**2).sum(-1), torch.full_like(dd[..., 0], float("inf")))
             dmin, smin = dist.min(1)
             join = dmin < thr
@@ -647,7 +722,10 @@ class IMLE(nn.Module):
         Cfull = None if context is None else Cq
         for _ in range(int(refine_steps)):
             Zs = self._refine(Zs, Xq, Cfull, valid)
-        res = self._residual(Zs, Xq, Cfull)
+        if with_residual:
+            res = self._residual(Zs, Xq, Cfull)
+        else:
+            res = torch.full((B, S_max, self.D), float("nan"), dtype=torch.float64)
         Zs = torch.where(valid[..., None], Zs, torch.full_like(Zs, float("nan")))
         res = torch.where(valid[..., None], res, torch.full_like(res, float("nan")))
         return InversePrediction(
@@ -665,7 +743,7 @@ class IMLE(nn.Module):
         """f(solution) - x* (B, S, D) from the forward mixture (NaN solutions give NaN rows)."""
         B, S, f = Zs.shape
         Zf = torch.nan_to_num(self._full_inputs(Zs, C))
-        pred = self.predict(Zf)
+        pred = self.predict(Zf, jacobian=False)
         return pred.mean.reshape(B, S, self.D) - X[:, None, :]
 
     def _refine(self, Zs: Tensor, X: Tensor, C: Tensor | None, valid: Tensor) -> Tensor:
@@ -675,8 +753,11 @@ class IMLE(nn.Module):
         pred = self.predict(Zf)
         r = (X[:, None, :] - pred.mean.reshape(B, S, self.D)).reshape(B * S, self.D, 1)
         J = pred.jacobian[:, :, :f]  # (BS, D, f)
-        # scale inputs to normalised units so the minimum-norm step is not dominated by units
-        Js = J * self.z_std[None, None, :f]
-        step = (torch.linalg.pinv(Js) @ r)[..., 0] * self.z_std[None, :f]  # (BS, f)
+        # damped least squares in standardised units: J~ = J diag(z_std) / x_std; step = J~^T (J~ J~^T + l I)^-1 r~.
+        # The damping keeps the step finite where outputs are (nearly) redundant (e.g. the two eyes' v errors).
+        Js = J * self.z_std[None, None, :f] / self.x_std[None, :, None]  # (BS, D, f)
+        rs = r / self.x_std[None, :, None]
+        G = Js @ Js.transpose(1, 2) + self.refine_damping * torch.eye(self.D, dtype=torch.float64)
+        step = (Js.transpose(1, 2) @ torch.linalg.solve(G, rs))[..., 0] * self.z_std[None, :f]  # (BS, f)
         step = step.reshape(B, S, f)
         return torch.where(valid[..., None], Zs + step, Zs)

@@ -256,7 +256,8 @@ def gaze_arm_inverse(model: IMLE, q_t, refine_steps: int = 2):
 def save_map(path: str | Path, kind: str, model: IMLE, task_cfg: dict, extra: dict | None = None) -> Path:
     from vmtorch.utils import save_checkpoint
 
-    sd = {f"model.{k}": v for k, v in model.state_dict().items()}
+    # compact form (parameters in float32, statistics rebuilt on load): shipped checkpoints stay small
+    sd = {f"model.{k}": v for k, v in model.compact_state_dict().items()}
     return save_checkpoint(path, kind, sd, config={"model": model.hparams, "task": task_cfg},
                            version=CHECKPOINT_VERSION, extra=extra)  # fmt: skip
 
@@ -266,7 +267,10 @@ def load_map(path: str | Path, kind: str) -> tuple[IMLE, dict]:
     from vmtorch.utils import load_checkpoint
 
     payload = load_checkpoint(path, kind=kind, version=CHECKPOINT_VERSION)
-    return IMLE.from_checkpoint(payload), payload
+    model = IMLE(**payload["config"]["model"])
+    sd = {k[len("model."):]: v for k, v in payload["state_dict"].items() if k.startswith("model.")}
+    model.load_compact_state_dict(sd)
+    return model, payload
 
 
 # ----------------------------------------------------------------------------------------------------------
