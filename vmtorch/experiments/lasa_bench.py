@@ -383,7 +383,9 @@ def run_lasa_bench(cfg: Any = None, out_dir: str | Path | None = None) -> tuple[
     (out / "results.md").write_text(
         f"LASA benchmark, {len(shapes)} shapes, K={cfg['n_components']}, SEDS objective={cfg['objective']}"
         f" ({cfg['optimizer']}), seed={cfg['seed']}, subsample={cfg['subsample']}, {cfg['n_random']} random "
-        f"starts, {cfg['method']} dt=dataset dt, t_max={cfg['t_max_factor']}x demo duration, total "
+        f"starts, {cfg['method']} dt=dataset dt, horizon=max({cfg['t_max_factor']}x longest demo, "
+        f"{cfg['lyapunov_horizon_factor']}x Lyapunov reaching time), SEDS eps="
+        f"{cfg['eps'] if cfg.get('eps') is not None else str(cfg['eps_rel']) + '/T'}, total "
         f"{total_s:.0f} s.\nUnits: LASA position units (vrmse: units/s, dtw: units, sea: units^2).\n\n"
         + _markdown(results, shapes))
     np.savez_compressed(out / "reproductions.npz", **arrays)
