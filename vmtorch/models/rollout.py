@@ -33,7 +33,7 @@ class Rollout:
     @property
     def times(self) -> torch.Tensor:
         """(T+1,) sample times."""
-        return torch.arange(self.traj.shape[1], dtype=self.traj.dtype) * self.dt
+        return torch.arange(self.traj.shape[1], dtype=self.traj.dtype, device=self.traj.device) * self.dt
 
     def trajectory(self, i: int) -> torch.Tensor:
         """The i-th trajectory up to (and including) its stopping state: (n_steps[i] + 1, d)."""
@@ -95,12 +95,13 @@ def rollout(
     if tol is not None and not tol > 0:
         raise ValueError(f"tol must be > 0, got {tol}")
     B, d = x0.shape
-    center = torch.zeros(d, dtype=x0.dtype) if attractor is None else attractor.to(x0.dtype).reshape(d)
+    dev = x0.device
+    center = torch.zeros(d, dtype=x0.dtype, device=dev) if attractor is None else attractor.to(x0).reshape(d)
     traj = torch.empty(B, n_steps + 1, d, dtype=x0.dtype, device=x0.device)
     traj[:, 0] = x0
-    stop = torch.full((B,), n_steps, dtype=torch.long)
-    reached = torch.zeros(B, dtype=torch.bool)
-    active = torch.ones(B, dtype=torch.bool)
+    stop = torch.full((B,), n_steps, dtype=torch.long, device=dev)
+    reached = torch.zeros(B, dtype=torch.bool, device=dev)
+    active = torch.ones(B, dtype=torch.bool, device=dev)
     if tol is not None:
         done0 = (x0 - center).norm(dim=-1) <= tol
         reached |= done0

@@ -179,7 +179,7 @@ class SEDS(nn.Module):
                 f"means {tuple(means.shape)}, covariances {tuple(covariances.shape)}"
             )
         dt = self.mu.dtype
-        log_priors, means, cov = log_priors.to(dt), means.to(dt), covariances.to(dt)
+        log_priors, means, cov = (t.to(self.mu) for t in (log_priors, means, covariances))
         Sxx, Sdx, Sdd = cov[:, :d, :d], cov[:, d:, :d], cov[:, d:, d:]
         Lx = torch.linalg.cholesky(Sxx)
         # A_em = Sdx Sxx^-1 via Cholesky solves: A_em^T = Sxx^-1 Sxd.
@@ -190,7 +190,7 @@ class SEDS(nn.Module):
         n_projected = (evals.max(-1).values > -2 * self.eps).sum()
         evals = torch.clamp(evals, max=-2 * float(self.eps))
         M_clip = evecs @ torch.diag_embed(evals) @ evecs.transpose(-1, -2)
-        eye = torch.eye(d, dtype=dt)
+        eye = torch.eye(d, dtype=dt, device=self.mu.device)
         N = -M_clip - self.eps * eye
         L = torch.linalg.cholesky(0.5 * (N + N.transpose(-1, -2)))
         S_cond = Sdd - Sdx @ torch.cholesky_solve(Sdx.transpose(-1, -2), Lx)  # Schur complement (K, d, d)
