@@ -8,7 +8,7 @@ optimizer: lbfgs       # lbfgs | adam
 seed: 0                # EM seeds (both methods) and the random start states
 subsample: 10          # train on every 10th sample of each demo; offset 5 is SEDS' validation set
 max_steps: 100         # optimiser steps (L-BFGS: <= 20 inner iterations each)
-lr: 1.0                # 1.0 for L-BFGS (line search); e.g. 0.01 for adam
+lr: 1.0                # 1.0 for L-BFGS (line search); ~1e-3 for adam
 tol: 1.0e-6            # early-stopping relative improvement
 patience: 10           # early-stopping patience (steps without validation improvement)
 eps: null              # SEDS stability margin A_k + A_k^T <= -2 eps I (1/s); null: eps_rel / (longest demo duration)

@@ -9,7 +9,7 @@ n_components: 6
 objective: mse         # mse (velocity error) | likelihood (joint negative log-likelihood)
 optimizer: lbfgs       # lbfgs | adam
 max_steps: 100         # optimiser steps (L-BFGS: <= 20 inner iterations each)
-lr: 1.0                # 1.0 for lbfgs (strong-Wolfe line search); ~0.01 for adam
+lr: 1.0                # 1.0 for lbfgs (strong-Wolfe line search); ~1e-3 for adam (tests: 3e-3 mse, 1e-3 likelihood)
 tol: 1.0e-4            # early stopping: relative improvement counted as progress
 patience: 5            # early stopping: steps without progress (on validation data when there is any)
 eps: 0.01              # stability margin: A_k + A_k^T <= -2 eps I (1/time unit)
