@@ -17,9 +17,10 @@ timing:
   duration_s: [0.9, 1.3]      # transport duration
   lead_s: [0.15, 0.3]         # saccade onset -> arm onset
   saccade_s: [0.10, 0.18]
-  mga_tau: [0.6, 0.8]         # normalised time of the maximum grip aperture
+  mga_tau: [0.6, 0.72]         # normalised time of the maximum grip aperture
   residual_px: [10.0, 16.0]   # retinal error left after the saccade [px], removed during the transport
   lateral_lag: [0.7, 0.85]    # back/vertical components finish at this fraction of the transport
+  close_distance_m: [0.015, 0.025]  # the hand closes as the palm comes this close to the grasp position
 gaze_start_offset_m: [0.05, 0.12]
 yaw_candidates_deg: [0.0, -20.0, 20.0]
 hold_s: 0.4

@@ -11,7 +11,7 @@ n_val: 3                # last n_val demonstrations held out (reported as val_*)
 n_components:           # K of each block
   eye: 4
   arm: 4
-  hand: 4
+  hand: 3
   eye_arm: 4
   arm_hand: 5
 psi_e: norm             # eye-arm coupling function: norm | horizontal | vertical | full
@@ -21,7 +21,7 @@ seds:                   # vmtorch.models.seds.fit_seds options for the three DS
   objective: mse
   optimizer: lbfgs
   max_steps: 40
-  eps: 1.0              # stability margin [1/s]: every DS contracts at least as exp(-eps t) (finishes a trial)
+  eps: {eye: 4.0, arm: 2.0, hand: 4.0}   # stability margins [1/s]: each DS contracts at least as exp(-eps t)
   tol: 1.0e-5
   patience: 5
 compare_couplings: true # thesis 3.3.1: the four eye-arm coupling functions, mean absolute difference

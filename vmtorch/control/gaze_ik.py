@@ -101,6 +101,7 @@ class GazeIK:
         q = np.asarray(q_head0, dtype=np.float64).copy()
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             raise ValueError(f"q_head0 must be a finite (6,) vector, got {q_head0}")
+        q = np.clip(q, self.lo, self.hi)  # joints read back from the simulator may sit a rounding error outside
         ir, il = self.intr[1], self.intr[0]
         target = np.stack([np.array([ir.cx, ir.cy]) if uv_right is None else np.asarray(uv_right, float),
                            np.array([il.cx, il.cy]) if uv_left is None else np.asarray(uv_left, float)])  # (2, 2)

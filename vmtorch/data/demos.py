@@ -12,7 +12,8 @@ teaching), recording the robot's own states at 25 Hz (the thesis resamples every
   component (the approach direction of the side grasp) finishes last, so the hand closes in on the glass
   from the side; the speed profile is single-peaked;
 * **grip aperture**: from a relaxed hand the fingers open to the maximum aperture (thumb opposed, fingers
-  extended) at 60-80 % of the transport time and close on the object by the end of the transport (grip
+  extended, thumb in the palm plane) by 60-72 % of the transport time and close on the object as the palm
+  comes within 1.5-2.5 cm of the grasp position (the thumb opposes while closing) by the end of the transport (grip
   aperture coupled to the hand-target distance, Haggard & Wing 1991);
 * **variability** (seeded): target placement in the workspace box, start posture of the palm and of the gaze,
   timing (duration, lead, saccade duration, time of the maximum aperture) and the residual fraction ``rho``.
@@ -55,7 +56,7 @@ __all__ = [
     "minimum_jerk", "generate_demos", "save_demos", "load_demos", "demos_to_arrays",
 ]
 
-GRASP_IN_PALM = np.array([0.005, 0.0, 0.025])  # glass axis in the r_palm frame at the grasp (tests/test_grasp.py)
+GRASP_IN_PALM = np.array([0.005, 0.0, 0.021])  # glass axis in the r_palm frame at the grasp: 1 mm from the palm surface
 HAND_REST_DEG = (40.0, 10.0, 10.0, 20.0, 15.0, 25.0, 15.0, 25.0, 40.0)  # relaxed hand, fingers slightly flexed
 HAND_REST = np.radians(HAND_REST_DEG)
 STATE_DIMS = {"xi_e": 2, "xi_a": 3, "xi_h": 9}
@@ -148,7 +149,7 @@ def generate_demos(
         q_torso_deg: torso posture (the torso does not move during the demonstrations).
         start_offset_m: ranges of the palm start offset from the grasp position in the target frame
             ``{x: [lo, hi], y: [...], z: [...]}`` (x backward, y towards the approach side, z up).
-        timing: ranges ``{duration_s, lead_s, saccade_s, mga_tau, residual_px, lateral_lag}``.
+        timing: ranges ``{duration_s, lead_s, saccade_s, mga_tau, residual_px, lateral_lag, close_distance_m}``.
         gaze_start_offset_m: the gaze starts fixating a point this far (range) from the target, random direction.
         yaw_candidates_deg: approach yaws tried in order; the first whose grasp and start poses the arm IK reaches
             is used.
@@ -174,14 +175,17 @@ def generate_demos(
     center, size = np.asarray(ws["center"], float), np.asarray(ws["size"], float)
     so = {"x": (0.03, 0.08), "y": (0.07, 0.12), "z": (0.03, 0.07)}
     so.update(dict(start_offset_m or {}))
-    tm = {"duration_s": (0.9, 1.3), "lead_s": (0.15, 0.3), "saccade_s": (0.10, 0.18), "mga_tau": (0.6, 0.8),
-          "residual_px": (10.0, 16.0), "lateral_lag": (0.7, 0.85)}
+    tm = {"duration_s": (0.9, 1.3), "lead_s": (0.15, 0.3), "saccade_s": (0.10, 0.18), "mga_tau": (0.6, 0.72),
+          "residual_px": (10.0, 16.0), "lateral_lag": (0.7, 0.85),
+          "close_distance_m": (0.015, 0.025)}
     tm.update(dict(timing or {}))
     rng = np.random.default_rng(seed)
     kin = ICubKinematics(dtype=__import__("torch").float64)
     arm_ik, gaze_ik = ArmIK(kinematics=kin, max_iter=60), GazeIK(kinematics=kin, max_iter=30)
     q_torso = np.radians(np.asarray(q_torso_deg, float))
-    q_open, q_grasp = hand_posture("pre_grasp"), hand_posture("power_grasp")
+    # maximum aperture: fingers extended, thumb still in the palm plane (an opposed thumb would stick out of the
+    # palm and hit the glass during the lateral approach); the thumb opposes while the hand closes
+    q_open, q_grasp = hand_posture("open"), hand_posture("power_grasp")
     own = robot is None
     if own:
         from vmtorch.sim.robot import ICub
@@ -207,9 +211,15 @@ def generate_demos(
             lead, sacc = _uniform(rng, tm["lead_s"]), _uniform(rng, tm["saccade_s"])
             mga, res_px, lag = _uniform(rng, tm["mga_tau"]), _uniform(rng, tm["residual_px"]), _uniform(rng, tm["lateral_lag"])
             gaze_off = _uniform(rng, gaze_start_offset_m)
+            d_close = _uniform(rng, tm["close_distance_m"])
             ang = rng.uniform(0, 2 * np.pi)
             gaze_pt0 = target + gaze_off * np.array([np.cos(ang), np.sin(ang), 0.0])
-            hand0 = np.clip(HAND_REST + rng.normal(0.0, np.radians(3.0), 9), *J.limits("hand"))
+            hand0 = np.clip(HAND_REST + rng.normal(0.0, np.radians(4.0), 9), *J.limits("hand"))
+            # maximum aperture varies too (up to 12 deg per motor, into the motor range), so the hand data span
+            # all 9 dimensions (a GMM over exactly collinear postures would be singular)
+            lo_h, hi_h = J.limits("hand")
+            inward = np.where(q_open - lo_h < hi_h - q_open, 1.0, -1.0)
+            q_open_d = q_open + inward * rng.uniform(0.0, np.radians(12.0), 9)
             # --- approach yaw and start posture reachable by the arm
             chosen = None
             for yaw_deg in yaw_candidates_deg:
@@ -248,9 +258,12 @@ def generate_demos(
             s_xz = minimum_jerk(tau / lag)  # backward/vertical components finish first ...
             s_y = s_arm  # ... the lateral approach last
             xi_a_cmd = np.stack([off[0] * (1 - s_xz), off[1] * (1 - s_y), off[2] * (1 - s_xz)], 1)  # (n, 3)
-            open_w = minimum_jerk(tau / mga)  # relaxed -> maximum aperture at mga
-            close_w = minimum_jerk((tau - mga) / (1.0 - mga))  # maximum aperture -> grasp at tau = 1
-            q_hand = (hand0 + (q_open - hand0) * open_w[:, None]) * (1 - close_w[:, None]) + q_grasp * close_w[:, None]
+            open_w = minimum_jerk(tau / mga)  # relaxed -> maximum aperture by mga (normalised time)
+            # closing is coupled to the hand-target distance (Haggard & Wing): it starts when the palm is d_close
+            # from the grasp position and ends there
+            dist = np.linalg.norm(xi_a_cmd, axis=1)
+            close_w = minimum_jerk(1.0 - dist / d_close) * (tau > 0)
+            q_hand = (hand0 + (q_open_d - hand0) * open_w[:, None]) * (1 - close_w[:, None]) + q_grasp * close_w[:, None]
             # --- execute on the robot and record its own states
             rec = {k: np.empty((n, d)) for k, d in (("xi_e", 2), ("xi_a", 3), ("q_head", 6), ("q_arm", 7),
                                                      ("q_hand", 9))}

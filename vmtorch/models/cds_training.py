@@ -32,7 +32,7 @@ from vmtorch.models.seds import fit_seds, stability_certificate
 
 __all__ = ["fit_cds", "fit_coupling", "reproduction_errors", "compare_couplings", "select_models", "train_cds"]
 
-DEFAULT_K = {"eye": 4, "arm": 4, "hand": 4, "eye_arm": 4, "arm_hand": 5}
+DEFAULT_K = {"eye": 4, "arm": 4, "hand": 3, "eye_arm": 4, "arm_hand": 5}
 
 
 def _stack(demos: Sequence[Demo], name: str) -> np.ndarray:
@@ -52,19 +52,28 @@ def fit_coupling(master: np.ndarray, slave: np.ndarray, psi: str, n_components: 
 def fit_cds(demos: Sequence[Demo], n_components: Mapping[str, int] | None = None, psi_e: str = "norm",
             psi_a: str = "norm", seed: int = 0, seds: Mapping[str, Any] | None = None,
             alpha_beta: Mapping[str, float] | None = None, progress: bool = False) -> tuple[CDS, dict]:
-    """Train the five blocks on ``demos``; returns (model, info with per-block fit summaries)."""
+    """Train the five blocks on ``demos``; returns (model, info with per-block fit summaries).
+
+    ``seds`` holds :func:`~vmtorch.models.seds.fit_seds` options; its ``eps`` (stability margin, 1/s) may be one
+    number or ``{eye, arm, hand}``: every DS then contracts at least as ``exp(-eps t)``, so that the slow tails
+    of the demonstrated profiles (minimum-jerk endings) do not make the controller crawl to the attractor.
+    """
     if len(demos) < 1:
         raise ValueError("no demonstrations to learn from")
     K = dict(DEFAULT_K)
     K.update(dict(n_components or {}))
-    opts = dict(objective="mse", optimizer="lbfgs", max_steps=40, eps=1.0, tol=1e-5, patience=5)
+    opts = dict(objective="mse", optimizer="lbfgs", max_steps=40, eps={"eye": 4.0, "arm": 2.0, "hand": 4.0}, tol=1e-5,
+                patience=5)
     opts.update(dict(seds or {}))
     info: dict[str, Any] = {"n_components": K, "psi_e": psi_e, "psi_a": psi_a}
     ds = {}
+    eps = opts.pop("eps")
+    if not isinstance(eps, Mapping):
+        eps = {"eye": eps, "arm": eps, "hand": eps}
     for name, key in (("eye", "xi_e"), ("arm", "xi_a"), ("hand", "xi_h")):
         t0 = time.perf_counter()
         model, res = fit_seds(_stack(demos, key), _stack(demos, f"{key}_dot"), K[name], seed=seed,
-                              progress=progress, **opts)
+                              progress=progress, eps=float(eps[name]), **opts)
         ds[name] = model
         info[name] = {"objective": res.objective_curve[-1], "em_objective": res.em_objective, "steps": res.n_steps,
                       "fit_s": time.perf_counter() - t0, "stable": stability_certificate(model)["stable"]}
