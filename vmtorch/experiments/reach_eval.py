@@ -1,0 +1,313 @@
+"""Evaluation suites of the CDS controller: ``python scripts/evaluate.py suite=reach`` / ``suite=perturb_target``.
+
+``reach`` (thesis 3.3.2, "the most demanding experiment"): in every trial the glass is placed at a random position
+in the workspace box in front of the robot, the palm starts from a random posture behind and to the right of it
+(the start region of the demonstrations) with the gaze on a random point 5-12 cm from the glass, and the closed
+loop of :class:`vmtorch.control.CDSController` runs until the glass is lifted and held (success), or a timeout.
+
+``perturb_target`` (Fig. 3.5, 3.7): the same, and the glass jumps by 5-10 cm (horizontal, random direction, kept
+inside the workspace box) when the palm comes within a trigger distance of it; the hand must re-open as the target
+moves away (``hand_reopen_rad_median``: largest increase of the desired hand distance from the grasp
+configuration after the jump).
+
+Coordination (per trial, then the median): ``gaze_lead_ms`` = time at which the palm distance ``|xi_a|`` falls
+below 10 % of its start minus the time the retinal error ``|xi_e|`` does (> 0: the gaze leads);
+``gaze_arm_correlation`` = Pearson correlation of ``|xi_e|(t)`` and ``|xi_a|(t)`` up to the grasp (the human
+study reports a median of 0.85); ``mga_time_norm`` = time of the largest desired grip aperture in the
+normalised transport time. Latency: ``control_step_ms_median`` is one step of the five blocks (``FrozenCDS.step``,
+one scene, no vision, no physics, 1 thread); ``batched_scene_steps_per_s`` is the kinematic rollout of
+``batch_scenes`` scenes at once; ``vision_ms_median`` is rendering + segmenting both cameras + triangulating.
+
+Trials run in ``n_workers`` processes (each its own pybullet client); trial i uses the seed ``seed + i`` whatever
+the number of workers, so results do not depend on it.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["evaluate_reach", "evaluate_perturb_target", "run_trials", "trial_summary", "cds_latency"]
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def _plain(x):
+    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
+
+
+def _sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], perturb: bool) -> dict:
+    c, size = np.asarray(s["workspace"]["center"], float), np.asarray(s["workspace"]["size"], float)
+    target = c + (rng.random(3) - 0.5) * size
+    off = np.array([rng.uniform(*s["start_offset_m"][k]) for k in "xyz"])
+    ang = rng.uniform(0, 2 * np.pi)
+    gaze = target + rng.uniform(*s["gaze_start_offset_m"]) * np.array([np.cos(ang), np.sin(ang), 0.0])
+    out = {"target": target, "start_offset": off, "gaze_point": gaze}
+    if perturb:
+        p = s["perturbation"]
+        lo, hi = c - size / 2, c + size / 2
+        for _ in range(1000):
+            a, d = rng.uniform(0, 2 * np.pi), rng.uniform(*p["jump_m"])
+            new = target + d * np.array([np.cos(a), np.sin(a), 0.0])
+            if np.all(new[:2] >= lo[:2] - 1e-9) and np.all(new[:2] <= hi[:2] + 1e-9):
+                break
+        else:  # pragma: no cover - the box is wide enough for the default jumps
+            raise ValueError(f"no jump of {p['jump_m']} m keeps the target inside the workspace {c}, {size}")
+        out["new_target"] = new
+        out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
+    return out
+
+
+def _worker(args) -> list[dict]:
+    """Run trials ``indices`` in one process (own robot, scene, controller)."""
+    suite, ckpt, indices, seed, perturb, keep_logs = args
+    torch.set_num_threads(1)
+    from hydra.utils import instantiate
+
+    from vmtorch.control import CDSController
+    from vmtorch.data.demos import HAND_REST, grasp_frame
+    from vmtorch.models.cds import load_cds
+    from vmtorch.sim.robot import ICub
+
+    robot = ICub()
+    ctl_cfg = dict(suite["controller"])
+    robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
+    scene_cfg = OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml")
+    scene = instantiate(scene_cfg, robot=robot)
+    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+    ctl = CDSController(robot, scene, load_cds(ckpt), vision, config=ctl_cfg)
+    out = []
+    try:
+        for i in indices:
+            rng = np.random.default_rng(int(seed) + int(i))
+            sc = _sample_scenario(rng, suite, perturb)
+            scene.perturbations.clear()
+            robot.reset_home()
+            robot.reset_joints("torso", ctl.q_torso)
+            scene.move_object(ctl.cfg.target, sc["target"])
+            c = scene.object_position(ctl.cfg.target)
+            g, R = grasp_frame(c, 0.0)
+            ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
+            robot.reset_joints("arm", ik.q_arm)
+            robot.reset_joints("hand", HAND_REST)
+            gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
+            robot.reset_joints("head", gz.q_head)
+            if perturb:
+                scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
+            r = ctl.run_trial(record_images=keep_logs and i == indices[0])
+            summ = trial_summary(r, ctl.cfg.dt)
+            summ.update({"trial": int(i), "target": c.tolist(), "start_ok": bool(ik.success)})
+            if perturb:
+                pert = scene.perturbations[0]
+                summ["perturbation_fired"] = bool(pert.fired)
+                summ.update(_reopen(r, pert, robot.timestep_s, ctl.n_sub))
+            if keep_logs:
+                summ["log"] = {k: v for k, v in r.log.items()}
+            out.append(summ)
+    finally:
+        robot.close()
+    return out
+
+
+def _reopen(r, pert, timestep_s: float, n_sub: int) -> dict:
+    """Increase of the desired hand distance from the grasp configuration after the jump."""
+    h = np.linalg.norm(r.log["xi_h_des"], axis=1) if len(r.log.get("xi_h_des", [])) else np.zeros(0)
+    if not pert.fired or len(h) == 0:
+        return {"hand_reopen_rad": float("nan")}
+    k = min(int(pert.fired_at_step // n_sub), len(h) - 1)
+    return {"hand_reopen_rad": float(h[k:].max() - h[k]), "jump_cycle": k}
+
+
+def trial_summary(r, dt: float, frac: float = 0.1) -> dict:
+    """Scalar summary of a :class:`~vmtorch.control.TrialResult` (see the module docstring)."""
+    s = {"outcome": r.outcome, "success": bool(r.success), "time_to_grasp_s": r.time_to_grasp_s,
+         "final_palm_error_m": r.final_palm_error_m, "lift_m": r.lift_m}
+    L = r.log
+    if len(L.get("xi_e", [])) > 2:
+        e, a = np.linalg.norm(L["xi_e"], axis=1), np.linalg.norm(L["xi_a"], axis=1)
+        t = L["t"]
+        te = t[np.argmax(e <= frac * e[0])] if np.any(e <= frac * e[0]) else np.nan
+        ta = t[np.argmax(a <= frac * a[0])] if np.any(a <= frac * a[0]) else np.nan
+        s["gaze_lead_ms"] = float(1000 * (ta - te))
+        s["gaze_arm_correlation"] = float(np.corrcoef(e, a)[0, 1]) if e.std() > 0 and a.std() > 0 else float("nan")
+        hd = np.linalg.norm(L["xi_h_des"], axis=1)
+        moving = np.flatnonzero(a < a[0] - 1e-3)
+        if len(moving):
+            i0 = moving[0]
+            s["mga_time_norm"] = float((np.argmax(hd[i0:]) ) / max(len(hd) - 1 - i0, 1))
+        s["vision_ms_median"] = float(np.median([v for v in r.timings_ms["vision"] if v > 1.0] or [np.nan]))
+        s["cds_cycle_ms_median"] = float(np.median(r.timings_ms["cds"]))
+        s["gaze_ik_ms_median"] = float(np.median(r.timings_ms["gaze_ik"]))
+        s["arm_ik_ms_median"] = float(np.median(r.timings_ms["arm_ik"]))
+    return s
+
+
+def run_trials(suite: Mapping[str, Any], ckpt: str, n_trials: int, seed: int, perturb: bool, n_workers: int = 1,
+               keep_logs: bool = False, progress: bool = True) -> list[dict]:
+    """Run ``n_trials`` trials (in ``n_workers`` processes); returns per-trial summaries sorted by trial."""
+    from tqdm.auto import tqdm
+
+    suite = _plain(suite)
+    n_workers = max(1, min(int(n_workers), int(n_trials)))
+    chunks = [list(range(k, n_trials, n_workers)) for k in range(n_workers)]
+    jobs = [(suite, str(ckpt), ch, seed, perturb, keep_logs) for ch in chunks if ch]
+    if n_workers == 1:
+        res = []
+        for i in tqdm(range(n_trials), desc="trials", disable=not progress):
+            res += _worker((suite, str(ckpt), [i], seed, perturb, keep_logs))
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(n_workers) as pool:
+            res = [r for part in tqdm(pool.imap_unordered(_worker, jobs), total=len(jobs), desc="workers",
+                                      disable=not progress) for r in part]
+    return sorted(res, key=lambda r: r["trial"])
+
+
+def cds_latency(model, n_calls: int = 2000, batch_scenes: int = 10000, batch_steps: int = 20, seed: int = 0) -> dict:
+    """Single-scene step latency (ms, median over ``n_calls``) and batched kinematic throughput (scene-steps/s)."""
+    torch.manual_seed(seed)
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        fz = model.frozen()
+        dt = model.dtype
+        e, a, h = torch.randn(1, 2, dtype=dt) * 30, torch.randn(1, 3, dtype=dt) * 0.05, torch.randn(1, 9, dtype=dt)
+        times = []
+        for _ in range(n_calls):
+            t0 = time.perf_counter()
+            fz.step(e, a, h, 0.04, check=False)
+            times.append(time.perf_counter() - t0)
+        E, A, H = (torch.randn(batch_scenes, d, dtype=dt) * s for d, s in ((2, 30.0), (3, 0.05), (9, 1.0)))
+        fz.rollout(E[:10], A[:10], H[:10], 0.04, 2)  # warm-up
+        t0 = time.perf_counter()
+        fz.rollout(E, A, H, 0.04, batch_steps)
+        el = time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(prev)
+    return {"control_step_ms_median": 1000 * float(np.median(times)),
+            "batched_scene_steps_per_s": batch_scenes * batch_steps / el, "batch_scenes": batch_scenes}
+
+
+def _ckpt_path(cfg: DictConfig) -> str:
+    from hydra.utils import to_absolute_path
+
+    if not OmegaConf.is_missing(cfg, "ckpt") and cfg.get("ckpt"):
+        return to_absolute_path(str(cfg.ckpt))
+    return to_absolute_path(str(Path(cfg.suite.ckpt_dir) / "cds.pt"))
+
+
+def _median(rows, key):
+    v = [r[key] for r in rows if key in r and r[key] is not None and np.isfinite(r[key])]
+    return float(np.median(v)) if v else float("nan")
+
+
+def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
+    from vmtorch.experiments.evaluate import output_dir
+    from vmtorch.models.cds import load_cds
+
+    s = cfg.suite
+    ckpt = _ckpt_path(cfg)
+    model = load_cds(ckpt)  # fails early with a clear message for a wrong checkpoint
+    out = output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    n = int(s.n_trials)
+    if n < 1:
+        raise ValueError(f"suite.n_trials must be >= 1, got {n}")
+    t0 = time.perf_counter()
+    rows = run_trials(s, ckpt, n, int(cfg.seed), perturb, n_workers=int(s.n_workers), keep_logs=bool(s.plot),
+                      progress=bool(s.get("progress", True)))
+    wall = time.perf_counter() - t0
+    succ = np.array([r["success"] for r in rows])
+    outcomes = {}
+    for r in rows:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+    lead = np.array([r.get("gaze_lead_ms", np.nan) for r in rows])
+    metrics = {
+        "success_rate": float(succ.mean()), "n_trials": n,
+        "time_to_grasp_s_median": _median([r for r in rows if r["success"]], "time_to_grasp_s"),
+        "final_palm_error_m_median": _median(rows, "final_palm_error_m"),
+        "gaze_lead_ms_median": _median(rows, "gaze_lead_ms"),
+        "gaze_leads_rate": float(np.mean(lead[np.isfinite(lead)] > 0)) if np.isfinite(lead).any() else float("nan"),
+        "gaze_arm_correlation_median": _median(rows, "gaze_arm_correlation"),
+        "mga_time_norm_median": _median(rows, "mga_time_norm"),
+        "vision_ms_median": _median(rows, "vision_ms_median"),
+        "cds_cycle_ms_median": _median(rows, "cds_cycle_ms_median"),
+        "gaze_ik_ms_median": _median(rows, "gaze_ik_ms_median"),
+        "arm_ik_ms_median": _median(rows, "arm_ik_ms_median"),
+        "wall_s": wall,
+        **{f"outcome_{k}_n": v for k, v in sorted(outcomes.items())},
+        **cds_latency(model, batch_scenes=int(s.batch_scenes)),
+    }
+    if perturb:
+        metrics["perturbation_fired_rate"] = float(np.mean([r.get("perturbation_fired", False) for r in rows]))
+        metrics["hand_reopen_rad_median"] = _median(rows, "hand_reopen_rad")
+    import json
+
+    (out / "trials.json").write_text(json.dumps([{k: v for k, v in r.items() if k != "log"} for r in rows], indent=1))
+    if s.plot:
+        _plots(rows, out, perturb)
+    print(f"[{'perturb_target' if perturb else 'reach'}] success {metrics['success_rate']:.2f} over {n} trials, "
+          f"outcomes {outcomes}, {wall:.0f} s")
+    return metrics, {"trials": rows, "checkpoint": ckpt}
+
+
+def evaluate_reach(cfg: DictConfig) -> tuple[dict, dict]:
+    """Suite ``reach`` (``configs/suite/reach.yaml``)."""
+    return _evaluate(cfg, perturb=False)
+
+
+def evaluate_perturb_target(cfg: DictConfig) -> tuple[dict, dict]:
+    """Suite ``perturb_target`` (``configs/suite/perturb_target.yaml``)."""
+    return _evaluate(cfg, perturb=True)
+
+
+def _plots(rows, out: Path, perturb: bool) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
+    for r in rows[:8]:
+        L = r.get("log")
+        if not L or len(L.get("t", [])) < 2:
+            continue
+        t = L["t"]
+        c = "C0" if r["success"] else "C3"
+        for ax, key, norm in ((axes[0], "xi_e", True), (axes[1], "xi_a", True), (axes[2], "xi_h", False)):
+            v = np.linalg.norm(L[key], axis=1)
+            ax.plot(t, v / (v[0] if norm and v[0] > 0 else 1.0), c, lw=1)
+        axes[3].plot(L["palm"][:, 1], L["palm"][:, 0], c, lw=1)
+        axes[3].plot(L["target_true"][:, 1], L["target_true"][:, 0], "k.", ms=2)
+    for ax, title in zip(axes, ("|xi_e| / start (gaze)", "|xi_a| / start (arm)", "|xi_h| [rad] (hand)",
+                                "palm path, top view (y, x) [m]")):
+        ax.set_title(title)
+    for ax in axes[:3]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(("perturb_target" if perturb else "reach") + ": blue = success, red = failure")
+    fig.tight_layout()
+    fig.savefig(out / "states.png", dpi=80)
+    plt.close(fig)
+    tg = np.array([r["target"] for r in rows])
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    ok = np.array([r["success"] for r in rows])
+    ax.scatter(tg[ok, 1], tg[ok, 0], c="C0", label="success")
+    ax.scatter(tg[~ok, 1], tg[~ok, 0], c="C3", marker="x", label="failure")
+    ax.set_xlabel("y [m]")
+    ax.set_ylabel("x [m]")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "targets.png", dpi=80)
+    plt.close(fig)
+    frames = next((r["log"].get("frames") for r in rows if r.get("log") and len(r["log"].get("frames", []))), None)
+    if frames is not None and len(frames):
+        from PIL import Image
+
+        imgs = [Image.fromarray(np.asarray(f)) for f in frames]
+        imgs[0].save(out / "trial.gif", save_all=True, append_images=imgs[1:], duration=200, loop=0)
