@@ -208,3 +208,18 @@ def test_keypoint_detector_restricted_by_the_mask():
     with pytest.raises(ValueError, match="method"):
         KeypointDetector(tpl, method="surf")
     assert KeypointDetector(tpl, method="orb", edgeThreshold=7, patchSize=15).detect(img).n_evaluated > 0
+
+
+def test_overlay_blends_the_landscape_and_draws_windows():
+    from vmtorch.vision.attention import overlay
+
+    img = np.full((240, 320, 3), 100, np.uint8)
+    lam = gaussian_landscape(torch.tensor([100.0, 80.0]), torch.tensor([[20.0, 0.0], [0.0, 15.0]])).numpy()
+    out = overlay(img, lam, anchors=np.array([[250, 200]]), path_uv=np.array([[10, 10], [60, 10]]))
+    assert out.shape == img.shape and out.dtype == np.uint8
+    assert out[80, 100, 0] == round(0.4 * 100 + 0.6 * 255) and out[80, 100, 1] in (39, 40)  # red blend at the peak
+    assert (out[239, 0] == 100).all()  # untouched where the landscape is zero
+    assert tuple(out[190, 250]) == (40, 80, 255)  # window border (top edge at v = 200 - 10)
+    assert (out[10, 30] > 200).all()  # white plan line
+    with pytest.raises(ValueError, match="does not match"):
+        overlay(img, lam[:100])

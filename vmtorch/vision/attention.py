@@ -29,6 +29,8 @@ __all__ = [
     "threshold_by_budget",
     "gibbs_sample",
     "check_landscape",
+    "benchmark_attention",
+    "overlay",
 ]
 
 
@@ -272,4 +274,28 @@ def benchmark_attention(attention_ckpt: str = "checkpoints/attention.pt",
         k = int(pixel_fraction * lam.size)
         out[f"threshold_{name}_ms"] = _median_ms(lambda: threshold_by_budget(lam, k), repeats)
         out[f"threshold_{name}_subsample4_ms"] = _median_ms(lambda: threshold_by_budget(lam, k, 4), repeats)
+    return out
+
+
+def overlay(image_rgb: np.ndarray, landscape: Any, anchors: np.ndarray | None = None, window: int = 20,
+            path_uv: np.ndarray | None = None, alpha: float = 0.6) -> np.ndarray:  # fmt: skip
+    """The thesis' figure style (Figs. 5.2, 5.5, 5.6): the landscape as a reddish blend over the image, the
+    scanning windows at ``anchors`` (M, 2) as blue squares, the projected plan ``path_uv`` (T, 2) as a white line.
+    Returns a new RGB uint8 image (H, W, 3)."""
+    import cv2
+
+    if not (isinstance(image_rgb, np.ndarray) and image_rgb.dtype == np.uint8 and image_rgb.ndim == 3):
+        raise ValueError("image must be an RGB uint8 array (H, W, 3)")
+    lam = check_landscape(landscape, image_rgb.shape[:2])
+    w = (alpha * lam / lam.max())[..., None]  # (H, W, 1) in [0, alpha]
+    red = np.zeros_like(image_rgb, dtype=np.float64)
+    red[..., 0] = 255.0
+    out = np.clip((1 - w) * image_rgb + w * red, 0, 255).astype(np.uint8)
+    if path_uv is not None and len(path_uv) > 1:
+        pts = np.round(np.asarray(path_uv, dtype=float)).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(out, [pts], False, (255, 255, 255), 1, cv2.LINE_AA)
+    if anchors is not None:
+        h = window // 2
+        for u, v in np.asarray(anchors, dtype=int):
+            cv2.rectangle(out, (int(u) - h, int(v) - h), (int(u) + h - 1, int(v) + h - 1), (40, 80, 255), 1)
     return out
