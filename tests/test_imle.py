@@ -176,8 +176,10 @@ def test_compact_state_round_trip(piecewise_model):
     m2 = IMLE(**m.hparams)
     m2.load_compact_state_dict(m.compact_state_dict())
     assert m2.K == m.K
-    for name in ("S_h", "S_z", "S_zz", "S_x", "S_xz", "S_xx"):
+    for name in ("S_h", "S_z", "S_zz", "S_x"):
         assert torch.allclose(getattr(m2, name), getattr(m, name), rtol=1e-4, atol=1e-4), name
+    for name in ("Lambda", "Sigma", "Psi"):  # the M-step on the rebuilt statistics gives the parameters back
+        assert torch.allclose(getattr(m2, name), getattr(m, name), rtol=1e-3, atol=1e-5), name
     Z = torch.rand(200, 2, dtype=F64) * 1.8 - 0.9
     assert torch.allclose(m2.predict(Z).mean, m.predict(Z).mean, atol=1e-4)
     nbytes = sum(v.numel() * v.element_size() for v in m.compact_state_dict().values())

@@ -13,7 +13,7 @@ imle:                      # vmtorch.models.imle.IMLE hyper-parameters (priors i
   sigma0: 0.5              # prior input width of an expert
   w_sigma: 4.0
   psi0: 1.0e-4             # prior output noise variance (xi std ~65 px: ~0.65 px)
-  w_psi: 10.0
+  w_psi: 200.0            # strong prior on small output noise: experts split where a linear fit is poor
   w_lambda: 0.01
   p0: 0.01                 # outlier p-value that creates an expert
   significance: 0.99       # grouping of inverse estimates
@@ -28,10 +28,11 @@ n_test: 500                # held-out samples (kinematic evaluation)
 n_curve_eval: 300          # held-out samples evaluated at each learning-curve point
 curve_every: 1000          # learning-curve resolution (samples seen)
 kinematic:                 # data=kinematic: vmtorch.models.imle_training.sample_gaze_kinematic (seed = cfg.seed)
-  n_samples: 20000
+  n_samples: 30000
   depth_m: [0.15, 0.6]
-  dq_max: [0.5, 0.6, 0.5, 0.5, 0.35]   # |dq| bounds of neck pitch, neck yaw, tilt, version, vergence [rad]
+  dq_max: [0.6, 0.8, 0.6, 0.7, 0.5]    # |dq| bounds of neck pitch, neck yaw, tilt, version, vergence [rad]
   eye_share: 0.3
+  split_jitter: [0.3, 0.3]             # q_t tilt/version deviate up to this from the eye/neck split [rad]
 camera: null               # null: iCub simulator intrinsics for both eyes (configs/camera/*.yaml layout)
 allow_incomplete: false    # true: use the finished shards of a babbling folder that is still being written
 progress: true

@@ -28,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 from vmtorch.sim.camera import CameraIntrinsics, project_np
 from vmtorch.sim.joints import limits
 
-__all__ = ["evaluate_gaze", "evaluate_gaze_arm", "saccade_errors_px", "load_gaze_targets"]
+__all__ = ["evaluate_gaze", "evaluate_gaze_arm", "adapt_gaze", "saccade_errors_px", "load_gaze_targets"]
 
 
 def _intr_pair(camera_cfg: Any | None) -> tuple[CameraIntrinsics, CameraIntrinsics]:
@@ -206,3 +206,108 @@ def _hist(path: Path, e: np.ndarray, xlabel: str, goal: float) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# adaptation to a different robot
+# --------------------------------------------------------------------------------------------------------------
+def _changed_robot_samples(n: int, seed: int, intr, offsets: np.ndarray) -> dict[str, np.ndarray]:
+    """Gaze samples of a robot whose cameras have ``intr`` and whose head encoders read ``q_true - offsets``:
+    the map only sees encoder readings (``q_c``, ``q_t``); ``dq`` is unchanged by constant offsets."""
+    from vmtorch.models.imle_training import sample_gaze_kinematic
+
+    d = sample_gaze_kinematic(n, seed, intr=intr)
+    d["q_c_true"] = d["q_c"]
+    d["q_c"] = d["q_c"] - offsets
+    d["q_t"] = d["q_t"] - offsets
+    return d
+
+
+def _kin_error(model, kin, d: dict, intr, offsets: np.ndarray, context) -> float:
+    """Median retinal error (px, both eyes) after one saccade on the changed robot (torch kinematics; agrees with
+    pybullet to ~1e-3 px, ``tests/test_gaze_maps.py``)."""
+    from vmtorch.models.imle_training import gaze_inverse, retinal_error_px
+
+    with torch.no_grad():
+        _, q_t, _ = gaze_inverse(model, torch.as_tensor(d["xi"]), torch.as_tensor(d["q_c"]), 0, context)
+    lo, hi = limits("head")
+    q_true = np.clip(q_t.numpy() + offsets, lo, hi)  # the joints the robot really reaches
+    q_true[:, 1] = 0.0
+    e = retinal_error_px(kin, torch.as_tensor(d["target"]), torch.as_tensor(q_true), intr)
+    return float(e.median())
+
+
+def adapt_gaze(cfg: DictConfig) -> tuple[dict, dict]:
+    """Suite ``gaze_adapt``: a map trained on the simulator meets a robot with other camera intrinsics (e.g. the
+    calibrated real iCub of ``shared/icub-facts.md``) and head-encoder offsets; online ``update()`` with samples
+    of the changed robot, against a model trained from scratch on the same samples. Error = median residual
+    retinal error after one saccade on held-out targets of the changed robot."""
+    import copy
+
+    from vmtorch.models.imle import IMLE
+    from vmtorch.models.imle_training import GAZE_KIND, gaze_io, load_map
+    from vmtorch.sim.kinematics import ICubKinematics
+
+    s = cfg.suite
+    base, payload = load_map(cfg.ckpt, GAZE_KIND)
+    ctx = [int(c) for c in payload["config"]["task"]["context_joints"]]
+    intr = _intr_pair(s.camera)
+    offsets = np.radians(np.asarray(list(s.joint_offsets_deg), dtype=float))
+    if offsets.shape != (6,) or offsets[1] != 0.0:
+        raise ValueError(f"joint_offsets_deg must give 6 head offsets with neck roll 0, got {list(s.joint_offsets_deg)}")
+    kin = ICubKinematics(dtype=torch.float64)
+    seed = int(cfg.seed)
+    test = _changed_robot_samples(int(s.n_test), seed + 1000, intr, offsets)
+    grid = sorted(int(n) for n in s.eval_at)
+    stream = _changed_robot_samples(max(grid), seed, intr, offsets)
+    Z, X = gaze_io(stream["dq"], stream["q_c"], stream["xi"], ctx)
+    sim_test = _changed_robot_samples(int(s.n_test), seed + 2000, (CameraIntrinsics(), CameraIntrinsics()), np.zeros(6))
+    metrics: dict[str, Any] = {"sim_robot_error_px_median": _kin_error(base, kin, sim_test, (CameraIntrinsics(),) * 2,
+                                                                        np.zeros(6), ctx)}  # fmt: skip
+    adapted = copy.deepcopy(base)
+    adapted.alpha = float(s.adapt_alpha)  # faster forgetting while the robot is known to have changed
+    curve = []
+    seen = 0
+    bs = int(s.batch_size)
+    for n in grid:
+        while seen < n:
+            adapted.update(Z[seen : min(n, seen + bs)], X[seen : min(n, seen + bs)])
+            seen = min(n, seen + bs)
+        row = {"n": n, "adapted_px": _kin_error(adapted, kin, test, intr, offsets, ctx)}
+        if n > 0:
+            scratch = IMLE(**payload["config"]["model"])
+            for name in ("z_mean", "z_std", "x_mean", "x_std", "normalized"):  # same standardisation as the map
+                getattr(scratch, name).copy_(getattr(base, name))
+            scratch.fit(Z[:n], X[:n], batch_size=bs)
+            row["scratch_px"] = _kin_error(scratch, kin, test, intr, offsets, ctx)
+        curve.append(row)
+        metrics[f"adapted_error_px_at_{n}"] = row["adapted_px"]
+        if "scratch_px" in row:
+            metrics[f"scratch_error_px_at_{n}"] = row["scratch_px"]
+    goal = float(s.goal_px)
+    hit = [r["n"] for r in curve if r["adapted_px"] < goal]
+    if hit:
+        metrics["adapted_samples_to_goal"] = hit[0]
+    hit = [r["n"] for r in curve if r.get("scratch_px", np.inf) < goal]
+    if hit:
+        metrics["scratch_samples_to_goal"] = hit[0]
+    out = _output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    if s.get("plot", True):
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot([max(r["n"], 1) for r in curve], [r["adapted_px"] for r in curve], "o-", label="adapted (update)")
+        sc = [r for r in curve if "scratch_px" in r]
+        ax.plot([r["n"] for r in sc], [r["scratch_px"] for r in sc], "s--", label="from scratch")
+        ax.axhline(metrics["sim_robot_error_px_median"], color="g", ls=":", label="map on its own robot")
+        ax.axhline(goal, color="k", ls=":", lw=0.8, label=f"goal {goal} px")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("samples of the changed robot")
+        ax.set_ylabel("retinal error after saccade [px]")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "gaze_adaptation.png", dpi=120)
+        plt.close(fig)
+    return metrics, {"curve": curve, "model": adapted}

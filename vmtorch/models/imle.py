@@ -271,15 +271,16 @@ class IMLE(nn.Module):
 
     def compact_state_dict(self, dtype: torch.dtype = torch.float32) -> dict[str, Tensor]:
         """A small state: the expert parameters (``S_h``, ``nu``, the lower triangle of ``Sigma``, ``mu``,
-        ``Lambda``, ``Psi``, ``Lambda0``) in ``dtype`` plus the normalisation in float64. The sufficient statistics
-        are a function of these (the M-step inverted), so :meth:`load_compact_state_dict` restores a model that
-        predicts the same (to ``dtype`` precision) and can keep learning. About 4 (d^2/2 + 2 d D) bytes per
-        expert in float32, against 8 (3 d^2 + 4 d D) for ``state_dict()``."""
+        ``Lambda``, ``Psi``) in ``dtype`` plus the normalisation in float64. The sufficient statistics are a function
+        of these (the M-step inverted), so :meth:`load_compact_state_dict` restores a model that predicts the same
+        (to ``dtype`` precision) and can keep learning; the only thing not kept is the slope prior's centre
+        ``Lambda0``, which restarts at the current slope (the restored M-step gives back exactly ``Lambda``).
+        About 4 (d^2/2 + d D) bytes per expert in float32, against 8 (3 d^2 + 3 d D) for ``state_dict()``."""
         tri = torch.tril_indices(self.d, self.d)
         sd = {k: getattr(self, k).clone() for k in ("psi0", "z_mean", "z_std", "x_mean", "x_std", "normalized",
                                                     "n_experts", "n_seen")}  # fmt: skip
         sd["Sigma_tril"] = self.Sigma[:, tri[0], tri[1]].to(dtype)
-        for k in ("S_h", "nu", "mu", "Lambda", "Psi", "Lambda0"):
+        for k in ("S_h", "nu", "mu", "Lambda", "Psi"):
             sd[k] = getattr(self, k).to(dtype)
         return sd
 
@@ -296,7 +297,8 @@ class IMLE(nn.Module):
         Sig[:, tri[0], tri[1]] = sd["Sigma_tril"].to(f64)
         Sig = Sig + torch.tril(Sig, -1).transpose(1, 2)
         n, nu, mu = sd["S_h"].to(f64), sd["nu"].to(f64), sd["mu"].to(f64)
-        Lam, Psi, Lam0 = sd["Lambda"].to(f64), sd["Psi"].to(f64), sd["Lambda0"].to(f64)
+        Lam, Psi = sd["Lambda"].to(f64), sd["Psi"].to(f64)
+        Lam0 = Lam.clone()  # slope prior restarts at the current slope (compact_state_dict docstring)
         eye = torch.eye(self.d, dtype=f64)
         r0 = self.w_lambda * self.sigma0**2
         Czz = Sig * (n + self.w_sigma)[:, None, None] - self.w_sigma * self.sigma0**2 * eye

@@ -88,6 +88,7 @@ def sample_gaze_kinematic(
     depth_m: Sequence[float] = (0.15, 0.6),
     dq_max: Sequence[float] = (0.5, 0.6, 0.5, 0.5, 0.35),
     eye_share: float = 0.3,
+    split_jitter: Sequence[float] = (0.0, 0.0),
     margin_px: float = 2.0,
     tol_px: float = 0.05,
     chunk: int = 4000,
@@ -97,7 +98,8 @@ def sample_gaze_kinematic(
 
     1. ``q_t``: neck pitch, yaw uniform within limits, eyes tilt/version = k * pitch/yaw (``k = eye_share /
        (1 - eye_share)``, the babbling split), vergence uniform in the range that fixates at ``depth_m``; the
-       fixation point of ``q_t`` (``ICubKinematics.fixation_point``) is the target; kept when it projects within
+       fixation point of ``q_t`` (``ICubKinematics.fixation_point``) is the target (``split_jitter``: uniform
+       deviations +- (tilt, version) [rad] from the split, as the babbling's fixations relax it near the limits); kept when it projects within
        ``tol_px`` of both principal points and the joints are within limits.
     2. ``q_c = q_t + Delta q``, ``Delta q`` uniform in ``+-dq_max`` (5 free joints, rad), within limits, the target
        in front of and ``margin_px`` inside both images. ``xi = p_c - p_t`` (Eq. 4.3), ``dq = q_c - q_t`` (Eq. 4.6).
@@ -130,10 +132,12 @@ def sample_gaze_kinematic(
             pitch = pitch_lo + (pitch_hi - pitch_lo) * u[:, 0]
             yaw = yaw_lo + (yaw_hi - yaw_lo) * u[:, 1]
             verg = v_lo + (v_hi - v_lo) * u[:, 2]
-            q_t = torch.stack([pitch, torch.zeros_like(pitch), yaw, k * pitch, k * yaw, verg], 1)  # (m, 6)
+            jit = (2 * torch.rand(m, 2, generator=g, dtype=torch.float64) - 1) * torch.as_tensor(split_jitter)
+            q_t = torch.stack([pitch, torch.zeros_like(pitch), yaw, k * pitch + jit[:, 0], k * yaw + jit[:, 1], verg], 1)
+            ok_t = ((q_t >= lo) & (q_t <= hi)).all(1)  # (m, 6) fixating head joints
             zeros3 = torch.zeros(m, 3, dtype=torch.float64)
             target, valid = kin.fixation_point(zeros3, q_t, on_parallel="nan", return_valid=True)
-            ok = valid & torch.isfinite(target).all(1)
+            ok = ok_t & valid & torch.isfinite(target).all(1)
             target = torch.nan_to_num(target)
             ok &= (retinal_error_px(kin, target, q_t, intr) < tol_px).all(1)
             dq5 = (2 * torch.rand(m, 5, generator=g, dtype=torch.float64) - 1) * dq_max_t
@@ -165,7 +169,8 @@ def load_gaze_data(cfg: DictConfig) -> dict[str, np.ndarray]:
         kc = cfg.task.kinematic
         return sample_gaze_kinematic(
             int(kc.n_samples), int(cfg.seed), intr=_intrinsics(cfg.task.get("camera")), depth_m=list(kc.depth_m),
-            dq_max=list(kc.dq_max), eye_share=float(kc.eye_share), progress=bool(cfg.task.get("progress", False)),
+            dq_max=list(kc.dq_max), eye_share=float(kc.eye_share), split_jitter=list(kc.get("split_jitter", [0, 0])),
+            progress=bool(cfg.task.get("progress", False)),
         )  # fmt: skip
     arrays = load_babbling(cfg.data, ["xi", "dq", "q_c", "q_t", "target", "q_torso"], "gaze",
                            bool(cfg.task.get("allow_incomplete", False)))  # fmt: skip
