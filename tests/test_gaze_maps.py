@@ -65,8 +65,8 @@ def test_gaze_train_checkpoint_evaluate_round_trip(tmp_path):
     cfg = _compose("train", [
         "task=imle_gaze", "data=kinematic", f"ckpt_dir={tmp_path}", f"out_dir={tmp_path / 'train'}",
         "task.kinematic.n_samples=1700", "task.n_test=100", "task.n_curve_eval=40", "task.curve_every=500",
-        "task.progress=false", "seed=1",
-    ])  # fmt: skip
+        "task.progress=false", "seed=1", "task.kinematic.dq_max=[0.3,0.3,0.3,0.3,0.2]", "task.kinematic.split_jitter=[0,0]",
+    ])  # fmt: skip  # a small domain: the map must learn it from 1.6k samples
     metrics, objects = train(cfg)
     assert (tmp_path / "imle_gaze.pt").is_file() and (tmp_path / "train" / "learning_curve.png").is_file()
     curve = objects["curve"]
@@ -108,5 +108,6 @@ def test_gaze_map_bad_inputs(tmp_path):
     with pytest.raises(ValueError, match="gaze_io"):
         gaze_io(d["dq"][:, :5], d["q_c"], d["xi"])
     # a retinal error no babbling sample ever had (10 image widths) is flagged, not answered confidently
-    _, _, inv = gaze_inverse(m, torch.tensor([[3000.0, 0, 3000.0, 0], list(d["xi"][0])]), q_c)
+    q0 = torch.as_tensor(d["q_c"][[0, 0]])
+    _, _, inv = gaze_inverse(m, torch.tensor([[3000.0, 0, 3000.0, 0], list(d["xi"][0])]), q0)
     assert not bool(inv.in_domain[0]) and bool(inv.in_domain[1])
