@@ -1,6 +1,8 @@
 """The five-block CDS (vmtorch.models.cds): rollout of a tiny model, batched == single, gradients, stability
 certificates, checkpoints and errors."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -209,3 +211,25 @@ def test_model_selection_grid(tiny):
     _, demos, _ = tiny
     rows = select_models(demos, {"arm": [1, 2]}, n_folds=2, seds={"max_steps": 3})
     assert len(rows) == 2 and rows[0]["cv_score"] <= rows[1]["cv_score"]
+
+
+def test_train_task_cds_round_trip(tmp_path):
+    """python scripts/train.py task=cds data=<demos> on a tiny config: checkpoint + metrics, reloadable."""
+    from hydra import compose, initialize_config_dir
+
+    from vmtorch.data.demos import save_demos
+    from vmtorch.models.training import train
+
+    save_demos(tmp_path / "demos", _synthetic_demos(5), {"note": "synthetic"})
+    configs = str(Path(__file__).resolve().parents[1] / "configs")
+    with initialize_config_dir(config_dir=configs, version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[
+            "task=cds", f"data={tmp_path / 'demos'}", f"ckpt_dir={tmp_path / 'ck'}", f"out_dir={tmp_path / 'out'}",
+            "task.n_val=1", "task.seds.max_steps=3", "task.plot=false",
+            "task.n_components={eye: 1, arm: 1, hand: 1, eye_arm: 2, arm_hand: 2}"])
+    metrics, objects = train(cfg)
+    assert metrics["n_train"] == 4 and metrics["n_val"] == 1
+    assert metrics["eye_stable"] and metrics["arm_stable"] and metrics["hand_stable"]
+    assert metrics["best_eye_arm_coupling"] in ("norm", "horizontal", "vertical", "full")
+    back = load_cds(tmp_path / "ck" / "cds.pt")
+    assert back.eye.n_components == 1 and (tmp_path / "out" / "metrics.json").is_file()

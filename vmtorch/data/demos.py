@@ -308,7 +308,11 @@ def generate_demos(
 
 
 def demos_to_arrays(demos: Sequence[Demo]) -> dict[str, np.ndarray]:
-    """Flat, column-named arrays (:data:`DEMO_COLUMNS`) of concatenated demonstrations."""
+    """Flat, column-named arrays (:data:`DEMO_COLUMNS`) of concatenated demonstrations. The optional columns
+    (joints, target, yaw) are written only when every demonstration has them (e.g. loaded user recordings may not)."""
+    optional = {"q_head", "q_arm", "q_hand", "dq_head", "dq_arm", "target", "yaw"}
+    have = {k for k in optional if all(k in d.extra for d in demos)}
+    cols = [c for c in DEMO_COLUMNS if not any(c == k or c.startswith(k + "_") for k in optional - have)]
     out: dict[str, list] = {c: [] for c in DEMO_COLUMNS}
     for k, d in enumerate(demos):
         n = d.n
@@ -319,13 +323,16 @@ def demos_to_arrays(demos: Sequence[Demo]) -> dict[str, np.ndarray]:
             for i in range(arr.shape[1]):
                 out[f"{name}_{i}"].append(arr[:, i])
         for name in ("q_head", "q_arm", "q_hand", "dq_head", "dq_arm"):
-            arr = d.extra[name]
-            for i in range(arr.shape[1]):
-                out[f"{name}_{i}"].append(arr[:, i])
-        for i in range(3):
-            out[f"target_{i}"].append(np.full(n, d.extra["target"][i]))
-        out["yaw"].append(np.full(n, d.extra["yaw"]))
-    return {c: np.concatenate(v) for c, v in out.items()}
+            if name in have:
+                arr = d.extra[name]
+                for i in range(arr.shape[1]):
+                    out[f"{name}_{i}"].append(arr[:, i])
+        if "target" in have:
+            for i in range(3):
+                out[f"target_{i}"].append(np.full(n, d.extra["target"][i]))
+        if "yaw" in have:
+            out["yaw"].append(np.full(n, d.extra["yaw"]))
+    return {c: np.concatenate(out[c]) for c in cols}
 
 
 def save_demos(out_dir, demos: Sequence[Demo], info: Mapping[str, Any], config: Mapping[str, Any] | None = None) -> Path:
@@ -334,10 +341,11 @@ def save_demos(out_dir, demos: Sequence[Demo], info: Mapping[str, Any], config: 
     out.mkdir(parents=True, exist_ok=True)
     arrays = demos_to_arrays(demos)
     np.savez(out / "demos.npz", **arrays)
-    np.savetxt(out / "demos.csv", np.stack([arrays[c] for c in DEMO_COLUMNS], 1), delimiter=",",
-               header=",".join(DEMO_COLUMNS), comments="", fmt="%.9g")
+    cols = list(arrays)
+    np.savetxt(out / "demos.csv", np.stack([arrays[c] for c in cols], 1), delimiter=",",
+               header=",".join(cols), comments="", fmt="%.9g")
     manifest = {
-        "format": "vmtorch-demos", "version": 1, "n_demos": len(demos), "columns": DEMO_COLUMNS,
+        "format": "vmtorch-demos", "version": 1, "n_demos": len(demos), "columns": cols,
         "lengths": [d.n for d in demos], "files": {"npz": "demos.npz", "csv": "demos.csv"},
         "units": {"t": "s", "xi_e": "px (right camera, minus principal point)", "xi_a": "m (target frame)",
                   "xi_h": "rad (9 motors minus grasp configuration)", "q_*": "rad", "dq_*": "rad/s", "target": "m"},
