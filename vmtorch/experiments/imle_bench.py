@@ -93,11 +93,11 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
     nc = int(s["n_candidates"])
 
     def imle_one(b: int) -> np.ndarray:
-        inv = model.predict_inverse(Qh[b : b + 1, [0, 2, 3, 4, 5]], n_candidates=nc)
+        inv = model.predict_inverse(Qh[b : b + 1, [0, 2, 3, 4, 5]], n_candidates=nc, with_residual=False)
         return inv.best[0].numpy()
 
     def imle_batch() -> np.ndarray:
-        return model.predict_inverse(Qh[:nb, [0, 2, 3, 4, 5]], n_candidates=nc).best.numpy()
+        return model.predict_inverse(Qh[:nb, [0, 2, 3, 4, 5]], n_candidates=nc, with_residual=False).best.numpy()
 
     # --- pybullet --------------------------------------------------------------------------------------------
     pb = s["pybullet"]

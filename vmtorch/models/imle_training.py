@@ -229,7 +229,7 @@ def gaze_inverse(model: IMLE, xi, q_c, refine_steps: int = 0, context: Sequence[
     if float(q_c[:, 1].abs().max()) > 1e-9:
         raise ValueError("the gaze map was learned with neck roll 0; q_c has a non-zero neck roll")
     ctx = q_c[:, list(context)] if len(context) else None
-    inv = model.predict_inverse(xi, context=ctx, refine_steps=refine_steps)
+    inv = model.predict_inverse(xi, context=ctx, refine_steps=refine_steps, with_residual=False)
     dq = torch.zeros(xi.shape[0], 6, dtype=torch.float64)
     dq[:, list(HEAD_FREE)] = inv.best
     return dq, q_c - dq, inv
@@ -251,7 +251,7 @@ def gaze_arm_inverse(model: IMLE, q_t, refine_steps: int = 2):
         q_t = q_t[None]
     if q_t.shape[-1] != 6:
         raise ValueError(f"q_t must have 6 head joints, got shape {tuple(q_t.shape)}")
-    inv = model.predict_inverse(q_t[:, list(HEAD_FREE)], refine_steps=refine_steps)
+    inv = model.predict_inverse(q_t[:, list(HEAD_FREE)], refine_steps=refine_steps, with_residual=False)
     return inv.best, inv
 
 
