@@ -233,3 +233,16 @@ def test_train_task_cds_round_trip(tmp_path):
     assert metrics["best_eye_arm_coupling"] in ("norm", "horizontal", "vertical", "full")
     back = load_cds(tmp_path / "ck" / "cds.pt")
     assert back.eye.n_components == 1 and (tmp_path / "out" / "metrics.json").is_file()
+
+
+def test_finetuning_lowers_the_rollout_error(tiny):
+    import copy
+
+    from vmtorch.models.cds_training import finetune_cds
+
+    model, demos, _ = tiny
+    tuned = copy.deepcopy(model)
+    curve = finetune_cds(tuned, demos[:3], steps=6, lr=1e-2)
+    assert len(curve) == 6 and curve[-1] < curve[0]
+    for b in (tuned.eye, tuned.arm, tuned.hand):
+        assert stability_certificate(b)["stable"]  # stable by construction, whatever the training did

@@ -24,6 +24,11 @@ seds:                   # vmtorch.models.seds.fit_seds options for the three DS
   eps: {eye: 4.0, arm: 2.0, hand: 4.0}   # stability margins [1/s]: each DS contracts at least as exp(-eps t)
   tol: 1.0e-5
   patience: 5
+finetune:               # optional end-to-end stage: Adam on the rollout error through the differentiable CDS
+  enabled: false
+  steps: 30
+  lr: 0.01
+  save: false           # true: the checkpoint holds the fine-tuned model
 compare_couplings: true # thesis 3.3.1: the four eye-arm coupling functions, mean absolute difference
 select:                 # grid search, k-fold CV on the reproduction RMSE (3.3.1); writes model_selection.md
   enabled: false

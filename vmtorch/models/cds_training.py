@@ -30,7 +30,8 @@ from vmtorch.models.cds import CDS, coupling, save_cds
 from vmtorch.models.gmm import GaussianMixture
 from vmtorch.models.seds import fit_seds, stability_certificate
 
-__all__ = ["fit_cds", "fit_coupling", "reproduction_errors", "compare_couplings", "select_models", "train_cds"]
+__all__ = ["fit_cds", "fit_coupling", "reproduction_errors", "compare_couplings", "select_models", "finetune_cds",
+           "train_cds"]
 
 DEFAULT_K = {"eye": 4, "arm": 4, "hand": 3, "eye_arm": 4, "arm_hand": 5}
 
@@ -143,6 +144,36 @@ def select_models(demos: Sequence[Demo], grid: Mapping[str, Sequence[int]], n_fo
     return sorted(rows, key=lambda r: r["cv_score"])
 
 
+def finetune_cds(model: CDS, demos: Sequence[Demo], steps: int = 30, lr: float = 1e-2, dt: float = 0.04) -> list[float]:
+    """End-to-end fine-tuning (optional stage): Adam on the mean squared rollout error of all three states to the
+    demonstrations (each block divided by its demonstrations' RMS size), through the differentiable batched
+    rollout; every GMM parameter and alpha/beta are trained. The SEDS blocks stay stable for every parameter value
+    (their parameterisation). Returns the loss curve. Rollouts are padded to the longest demonstration and masked."""
+    if steps < 1:
+        return []
+    T = max(d.n for d in demos)
+    B = len(demos)
+    dt_t = model.dtype
+
+    def pad(name, d):
+        x = getattr(d, name)
+        return np.concatenate([x, np.repeat(x[-1:], T - d.n, 0)], 0)
+
+    ref = {k: torch.as_tensor(np.stack([pad(k, d) for d in demos]), dtype=dt_t) for k in ("xi_e", "xi_a", "xi_h")}
+    mask = torch.as_tensor(np.stack([np.arange(T) < d.n for d in demos]), dtype=dt_t)  # (B, T)
+    scale = {k: float(torch.sqrt((ref[k] ** 2).sum(-1).mean())) for k in ref}
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    curve = []
+    for _ in range(int(steps)):
+        opt.zero_grad()
+        r = model.rollout(ref["xi_e"][:, 0], ref["xi_a"][:, 0], ref["xi_h"][:, 0], dt, T - 1)
+        loss = sum((((getattr(r, k) - ref[k]) ** 2).sum(-1) * mask).sum() / mask.sum() / scale[k] ** 2 for k in ref)
+        loss.backward()
+        opt.step()
+        curve.append(float(loss.detach()))
+    return curve
+
+
 def _plot_states(model: CDS, demos: Sequence[Demo], path: Path, n_show: int = 4) -> None:
     import matplotlib
 
@@ -202,6 +233,24 @@ def train_cds(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     if val_d:
         for k, v in reproduction_errors(model, val_d).items():
             metrics[f"val_{k}"] = v
+    ft = t.get("finetune")
+    if ft and ft.get("enabled", False):
+        import copy
+
+        tuned = copy.deepcopy(model)
+        curve = finetune_cds(tuned, train_d, steps=int(ft.steps), lr=float(ft.lr))
+        metrics["finetune_loss_start"], metrics["finetune_loss_end"] = curve[0], curve[-1]
+        if val_d:
+            e = reproduction_errors(tuned, val_d)
+            for k, v in e.items():
+                metrics[f"finetuned_val_{k}"] = v
+            base = sum(metrics[f"val_{b}_rmse"] / max(metrics[f"val_{b}_rmse"], 1e-12) for b in ("eye", "arm", "hand"))
+            tuned_score = sum(e[f"{b}_rmse"] / max(metrics[f"val_{b}_rmse"], 1e-12) for b in ("eye", "arm", "hand"))
+            metrics["finetune_beats_per_block_fit"] = bool(tuned_score < base)
+        if ft.get("save", False):
+            model = tuned
+            save_cds(ckpt, model, config=OmegaConf.to_container(cfg, resolve=True),
+                     extra={"demos": str(src), "n_train": len(train_d), "n_val": len(val_d), "finetuned": True})
     if t.get("compare_couplings", True):
         rows = compare_couplings(model, train_d, int(K.get("eye_arm", DEFAULT_K["eye_arm"])), seed=int(cfg.seed))
         (out / "coupling_comparison.json").write_text(json.dumps(rows, indent=1))
