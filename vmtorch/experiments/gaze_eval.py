@@ -48,12 +48,18 @@ def _output_dir(cfg: DictConfig) -> Path:
         return Path("outputs") / "evaluate"
 
 
-def load_gaze_targets(source: str, n: int, seed: int, intr=None) -> dict[str, np.ndarray]:
-    """``q_c`` (n, 6) and ``target`` (n, 3) from a ``gaze`` babbling folder (first n) or ``kinematic`` (seeded)."""
+KINEMATIC_SEED_OFFSET = 10_000  # kinematic evaluation targets never share a random stream with training data
+
+
+def load_gaze_targets(source: str, n: int, seed: int, intr=None, sampler: dict | None = None) -> dict[str, np.ndarray]:
+    """``q_c`` (n, 6) and ``target`` (n, 3) from a ``gaze`` babbling folder (first n) or ``kinematic``: drawn with
+    seed ``KINEMATIC_SEED_OFFSET + seed`` and the training sampler's settings ``sampler`` (the checkpoint's
+    ``task.kinematic``: depth_m, dq_max, eye_share, split_jitter)."""
     if str(source) == "kinematic":
         from vmtorch.models.imle_training import sample_gaze_kinematic
 
-        d = sample_gaze_kinematic(n, seed, intr=intr)
+        kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter") if sampler and k in sampler}
+        d = sample_gaze_kinematic(n, KINEMATIC_SEED_OFFSET + seed, intr=intr, **kw)
         return {"q_c": d["q_c"], "target": d["target"]}
     from vmtorch.data.shards import load_arrays
 
@@ -121,7 +127,8 @@ def evaluate_gaze(cfg: DictConfig) -> tuple[dict, dict]:
     s = cfg.suite
     model, payload = load_map(cfg.ckpt, GAZE_KIND)
     intr = _intr_pair(s.get("camera"))
-    tg = load_gaze_targets(str(s.targets), int(s.n_targets), int(cfg.seed), intr)
+    sampler = payload["config"]["task"].get("kinematic")
+    tg = load_gaze_targets(str(s.targets), int(s.n_targets), int(cfg.seed), intr, sampler)
     ctx = [int(c) for c in payload["config"]["task"]["context_joints"]]
     r = saccade_errors_px(model, tg["q_c"], tg["target"], intr, int(s.refine_steps), context=ctx)
     e = r["err_px"]
@@ -211,12 +218,14 @@ def _hist(path: Path, e: np.ndarray, xlabel: str, goal: float) -> None:
 # --------------------------------------------------------------------------------------------------------------
 # adaptation to a different robot
 # --------------------------------------------------------------------------------------------------------------
-def _changed_robot_samples(n: int, seed: int, intr, offsets: np.ndarray) -> dict[str, np.ndarray]:
+def _changed_robot_samples(n: int, seed: int, intr, offsets: np.ndarray, sampler: dict | None = None) -> dict:
     """Gaze samples of a robot whose cameras have ``intr`` and whose head encoders read ``q_true - offsets``:
-    the map only sees encoder readings (``q_c``, ``q_t``); ``dq`` is unchanged by constant offsets."""
+    the map only sees encoder readings (``q_c``, ``q_t``); ``dq`` is unchanged by constant offsets. ``sampler``:
+    the training sampler's settings (checkpoint ``task.kinematic``); seeds are offset from the training streams."""
     from vmtorch.models.imle_training import sample_gaze_kinematic
 
-    d = sample_gaze_kinematic(n, seed, intr=intr)
+    kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter") if sampler and k in sampler}
+    d = sample_gaze_kinematic(n, KINEMATIC_SEED_OFFSET + seed, intr=intr, **kw)
     d["q_c_true"] = d["q_c"]
     d["q_c"] = d["q_c"] - offsets
     d["q_t"] = d["q_t"] - offsets
@@ -257,11 +266,12 @@ def adapt_gaze(cfg: DictConfig) -> tuple[dict, dict]:
         raise ValueError(f"joint_offsets_deg must give 6 head offsets with neck roll 0, got {list(s.joint_offsets_deg)}")
     kin = ICubKinematics(dtype=torch.float64)
     seed = int(cfg.seed)
-    test = _changed_robot_samples(int(s.n_test), seed + 1000, intr, offsets)
+    sampler = payload["config"]["task"].get("kinematic")
+    test = _changed_robot_samples(int(s.n_test), seed + 1000, intr, offsets, sampler)
     grid = sorted(int(n) for n in s.eval_at)
-    stream = _changed_robot_samples(max(grid), seed, intr, offsets)
+    stream = _changed_robot_samples(max(grid), seed + 3000, intr, offsets, sampler)
     Z, X = gaze_io(stream["dq"], stream["q_c"], stream["xi"], ctx)
-    sim_test = _changed_robot_samples(int(s.n_test), seed + 2000, (CameraIntrinsics(), CameraIntrinsics()), np.zeros(6))
+    sim_test = _changed_robot_samples(int(s.n_test), seed + 2000, (CameraIntrinsics(),) * 2, np.zeros(6), sampler)
     metrics: dict[str, Any] = {"sim_robot_error_px_median": _kin_error(base, kin, sim_test, (CameraIntrinsics(),) * 2,
                                                                         np.zeros(6), ctx)}  # fmt: skip
     adapted = copy.deepcopy(base)
