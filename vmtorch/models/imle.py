@@ -66,6 +66,7 @@ and the expert count; :meth:`IMLE.load_state_dict` resizes the expert buffers to
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -125,6 +126,7 @@ def _chi2_sf(x: Tensor, dof: int) -> Tensor:
     return torch.special.gammaincc(torch.full_like(x, 0.5 * dof), (0.5 * x).clamp_min(0.0))
 
 
+@functools.lru_cache(maxsize=64)
 def _chi2_ppf(p: float, dof: int) -> float:
     from scipy.stats import chi2
 
@@ -681,33 +683,36 @@ class IMLE(nn.Module):
         p_top = torch.gather(pval, 1, idx)
         L_R = L_sf_inv  # (K, f, f) grouping metric: the seed expert's (conditioned) input region, see the docstring
         thr = _chi2_ppf(self.significance, f)
-        sol_sum = torch.zeros(B, S_max, f, dtype=torch.float64)
-        sol_w = torch.zeros(B, S_max, dtype=torch.float64)
-        sol_seed = torch.zeros(B, S_max, f, dtype=torch.float64)
-        sol_L = torch.zeros(B, S_max, f, f, dtype=torch.float64)
-        sol_p = torch.zeros(B, S_max, dtype=torch.float64)
-        n_sol = torch.zeros(B, dtype=torch.int64)
-        ar = torch.arange(B)
-        active = torch.ones(B, S_max, dtype=torch.bool)
-        for m in range(M_c):
-            zc, wc, pc = z_top[:, m], w_top[:, m], p_top[:, m]  # (B, f), (B,), (B,)
-            used = torch.arange(S_max)[None] < n_sol[:, None]  # (B, S)
-            dd = zc[:, None, :] - sol_seed  # (B, S, f)
-            wd = (sol_L @ dd[..., None])[..., 0]  # (B, S, f) whitened by the seed's inverse Cholesky factor
-            dist = torch.where(used & active, (wd**2).sum(-1), torch.full_like(dd[..., 0], float("inf")))
-            dmin, smin = dist.min(1)
-            join = dmin < thr
-            opens = ~join & (n_sol < S_max) & (wc > 1e-12)
-            tgt = torch.where(join, smin, n_sol.clamp_max(S_max - 1))
-            take = join | opens
-            wt = torch.where(take, wc, torch.zeros_like(wc))
-            sol_sum[ar, tgt] += wt[:, None] * zc
-            sol_w[ar, tgt] += wt
-            sol_p[ar, tgt] = torch.where(take, torch.maximum(sol_p[ar, tgt], pc), sol_p[ar, tgt])
-            Lk = L_R[idx[:, m]]  # (B, f, f)
-            sol_seed[ar, tgt] = torch.where(opens[:, None], zc, sol_seed[ar, tgt])
-            sol_L[ar, tgt] = torch.where(opens[:, None, None], Lk, sol_L[ar, tgt])
-            n_sol = n_sol + opens.to(torch.int64)
+        if B == 1:  # single query: the same greedy grouping on small numpy arrays (per-op overhead)
+            sol_sum, sol_w, sol_p, n_sol = self._group_one(z_top[0], w_top[0], p_top[0], L_R[idx[0]], S_max, thr)
+        else:
+            sol_sum = torch.zeros(B, S_max, f, dtype=torch.float64)
+            sol_w = torch.zeros(B, S_max, dtype=torch.float64)
+            sol_seed = torch.zeros(B, S_max, f, dtype=torch.float64)
+            sol_L = torch.zeros(B, S_max, f, f, dtype=torch.float64)
+            sol_p = torch.zeros(B, S_max, dtype=torch.float64)
+            n_sol = torch.zeros(B, dtype=torch.int64)
+            ar = torch.arange(B)
+            active = torch.ones(B, S_max, dtype=torch.bool)
+            for m in range(M_c):
+                zc, wc, pc = z_top[:, m], w_top[:, m], p_top[:, m]  # (B, f), (B,), (B,)
+                used = torch.arange(S_max)[None] < n_sol[:, None]  # (B, S)
+                dd = zc[:, None, :] - sol_seed  # (B, S, f)
+                wd = (sol_L @ dd[..., None])[..., 0]  # (B, S, f) whitened by the seed's inverse Cholesky factor
+                dist = torch.where(used & active, (wd**2).sum(-1), torch.full_like(dd[..., 0], float("inf")))
+                dmin, smin = dist.min(1)
+                join = dmin < thr
+                opens = ~join & (n_sol < S_max) & (wc > 1e-12)
+                tgt = torch.where(join, smin, n_sol.clamp_max(S_max - 1))
+                take = join | opens
+                wt = torch.where(take, wc, torch.zeros_like(wc))
+                sol_sum[ar, tgt] += wt[:, None] * zc
+                sol_w[ar, tgt] += wt
+                sol_p[ar, tgt] = torch.where(take, torch.maximum(sol_p[ar, tgt], pc), sol_p[ar, tgt])
+                Lk = L_R[idx[:, m]]  # (B, f, f)
+                sol_seed[ar, tgt] = torch.where(opens[:, None], zc, sol_seed[ar, tgt])
+                sol_L[ar, tgt] = torch.where(opens[:, None, None], Lk, sol_L[ar, tgt])
+                n_sol = n_sol + opens.to(torch.int64)
         valid = torch.arange(S_max)[None] < n_sol[:, None]
         sols = sol_sum / sol_w.clamp_min(1e-300)[..., None]  # (B, S, f) normalised
         # order best first (weights), padding last
@@ -734,6 +739,36 @@ class IMLE(nn.Module):
             solutions=Zs, weights=sol_w, valid=valid, n_solutions=n_sol, support=sol_p,
             in_domain=sol_p[:, 0] >= self.support_min, residual=res,
         )  # fmt: skip
+
+    @staticmethod
+    def _group_one(z: Tensor, w: Tensor, p: Tensor, Linv: Tensor, S_max: int, thr: float):
+        """Greedy grouping of one query's candidates (M, f) in numpy; same rule as the batched loop."""
+        import numpy as np
+
+        z, w, p, Linv = z.numpy(), w.numpy(), p.numpy(), Linv.numpy()
+        f = z.shape[1]
+        s_sum, s_w, s_p = np.zeros((S_max, f)), np.zeros(S_max), np.zeros(S_max)
+        seeds, Ls = [], []
+        for m in range(z.shape[0]):
+            best, dmin = -1, np.inf
+            for k in range(len(seeds)):
+                dd = Ls[k] @ (z[m] - seeds[k])
+                dist = float(dd @ dd)
+                if dist < dmin:
+                    best, dmin = k, dist
+            if dmin < thr:
+                k = best
+            elif len(seeds) < S_max and w[m] > 1e-12:
+                k = len(seeds)
+                seeds.append(z[m])
+                Ls.append(Linv[m])
+            else:
+                continue
+            s_sum[k] += w[m] * z[m]
+            s_w[k] += w[m]
+            s_p[k] = max(s_p[k], p[m])
+        t = lambda a: torch.from_numpy(a)[None]  # noqa: E731
+        return t(s_sum), t(s_w), t(s_p), torch.tensor([len(seeds)])
 
     def _full_inputs(self, Zs: Tensor, C: Tensor | None) -> Tensor:
         B, S, f = Zs.shape
