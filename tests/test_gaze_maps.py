@@ -91,6 +91,27 @@ def test_gaze_train_checkpoint_evaluate_round_trip(tmp_path):
     r = eo["result"]
     _, q_t, _ = gaze_inverse(model, torch.as_tensor(r["xi"]), torch.as_tensor(r["q_c"]))
     assert np.allclose(q_t.numpy(), r["q_t"], atol=1e-9)
+    # adaptation suite on the same checkpoint: the real iCub's intrinsics make the sim-trained map worse
+    acfg = _compose("evaluate", [
+        "suite=gaze_adapt", f"ckpt={tmp_path / 'imle_gaze.pt'}", f"out_dir={tmp_path / 'adapt'}", "suite.n_test=40",
+        "suite.eval_at=[0,200]", "suite.plot=false",
+    ])  # fmt: skip
+    am, _ = evaluate(acfg)
+    assert am["adapted_error_px_at_0"] > am["sim_robot_error_px_median"]
+    assert {"adapted_error_px_at_200", "scratch_error_px_at_200"} <= set(am)
+
+
+def test_gaze_arm_inverse_checks_inputs():
+    from vmtorch.models.imle import IMLE
+    from vmtorch.models.imle_training import gaze_arm_inverse, gaze_arm_io
+
+    with pytest.raises(ValueError, match="gaze_arm_io"):
+        gaze_arm_io(np.zeros((3, 6)), np.zeros((3, 6)))
+    m = IMLE(7, 5)
+    with pytest.raises(ValueError, match="6 head joints"):
+        gaze_arm_inverse(m, torch.zeros(2, 5))
+    with pytest.raises(RuntimeError, match="no experts"):
+        gaze_arm_inverse(m, torch.zeros(2, 6))
 
 
 def test_gaze_map_bad_inputs(tmp_path):
