@@ -28,3 +28,12 @@ gmr:
       arm_ds: {n_components: 5, d_in: 3, d_out: 3}     # xi_a - xi_a_des -> xi_a_dot
       arm_hand: {n_components: 5, d_in: 1, d_out: 9}   # ||xi_a|| -> desired xi_h
       hand_ds: {n_components: 5, d_in: 9, d_out: 9}    # xi_h - xi_h_des -> xi_h_dot
+
+imle:              # sections=[imle]: needs a gaze_arm babbling folder not used for training (see README)
+  ckpt: checkpoints/imle_gaze_arm.pt
+  targets: data/babbling/gaze_arm_eval   # python scripts/babble.py dataset=gaze_arm n_samples=1000 seed=101 out_dir=data/babbling/gaze_arm_eval
+  n_single: 50
+  n_batched: 1000
+  n_candidates: 16
+  pybullet: {max_iter: 100, residual: 1.0e-4}
+  pk: {max_iterations: 50, num_retries: 4, pos_tolerance: 1.0e-3, lr: 0.5}

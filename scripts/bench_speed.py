@@ -259,11 +259,21 @@ def bench_gmr(cfg: DictConfig, sc: DictConfig) -> tuple[dict, list[list]]:
     return metrics, rows
 
 
-SECTIONS: dict[str, Callable[[DictConfig, DictConfig], tuple[dict, list[list]]]] = {"gmr": bench_gmr}
+def _bench_imle(cfg: DictConfig, section_cfg: DictConfig) -> tuple[dict, list[list]]:
+    """IMLE gaze-arm inverse vs pybullet IK and pytorch-kinematics PseudoInverseIK (issue 6's section)."""
+    from vmtorch.experiments.imle_bench import bench_imle
+
+    return bench_imle(cfg, section_cfg)
+
+
+SECTIONS: dict[str, Callable[[DictConfig, DictConfig], tuple[dict, list[list]]]] = {
+    "gmr": bench_gmr,
+    "imle": _bench_imle,
+}
 
 
 def _table(rows: list[list]) -> str:
-    head = ["case", "vmtorch (median)", "gmr package (median)", "speedup (median)", "speedup (best of)", "unit"]
+    head = ["case", "vmtorch (median)", "reference (median)", "speedup (median)", "speedup (best of)", "unit"]
     body = [[r[0], f"{r[1]:.3f}", f"{r[2]:.3f}", f"{r[3]:.1f}x", f"{r[4]:.1f}x", r[5]] for r in rows]
     w = [max(len(str(x[i])) for x in [head] + body) for i in range(len(head))]
     fmt = lambda r: "| " + " | ".join(str(c).ljust(w[i]) for i, c in enumerate(r)) + " |"
