@@ -5,8 +5,8 @@ in the workspace box in front of the robot, the palm starts from a random postur
 (the start region of the demonstrations) with the gaze on a random point 5-12 cm from the glass, and the closed
 loop of :class:`vmtorch.control.CDSController` runs until the glass is lifted and held (success), or a timeout.
 
-``perturb_target`` (Fig. 3.5, 3.7): the same, and the glass jumps by 5-10 cm (horizontal, random direction, kept
-inside the workspace box) when the palm comes within a trigger distance of it; the hand must re-open as the target
+``perturb_target`` (Fig. 3.5, 3.7): the same, and the glass jumps by 5-10 cm (horizontal, random direction away
+from the approaching hand, kept inside the workspace box) when the palm comes within a trigger distance of it; the hand must re-open as the target
 moves away (``hand_reopen_rad_median``: largest increase of the desired hand distance from the grasp
 configuration after the jump).
 
@@ -51,10 +51,14 @@ def _sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], perturb: bo
     if perturb:
         p = s["perturbation"]
         lo, hi = c - size / 2, c + size / 2
+        # the target jumps away from the approaching hand (it starts behind and to the right of the glass): a jump
+        # towards the hand would put the glass inside it (the scene refuses that placement)
+        v = off[:2] / np.linalg.norm(off[:2])
         for _ in range(1000):
             a, d = rng.uniform(0, 2 * np.pi), rng.uniform(*p["jump_m"])
-            new = target + d * np.array([np.cos(a), np.sin(a), 0.0])
-            if np.all(new[:2] >= lo[:2] - 1e-9) and np.all(new[:2] <= hi[:2] + 1e-9):
+            u = np.array([np.cos(a), np.sin(a)])
+            new = target + d * np.array([u[0], u[1], 0.0])
+            if u @ v <= -0.2 and np.all(new[:2] >= lo[:2] - 1e-9) and np.all(new[:2] <= hi[:2] + 1e-9):
                 break
         else:  # pragma: no cover - the box is wide enough for the default jumps
             raise ValueError(f"no jump of {p['jump_m']} m keeps the target inside the workspace {c}, {size}")
@@ -99,7 +103,13 @@ def _worker(args) -> list[dict]:
             robot.reset_joints("head", gz.q_head)
             if perturb:
                 scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
-            r = ctl.run_trial(record_images=keep_logs and i == indices[0])
+            try:
+                r = ctl.run_trial(record_images=keep_logs and i == indices[0])
+            except ValueError as err:  # e.g. a perturbation that would put the glass inside the robot
+                out.append({"trial": int(i), "outcome": "error", "success": False, "error": str(err),
+                            "target": c.tolist(), "time_to_grasp_s": float("nan"),
+                            "final_palm_error_m": float("nan"), "lift_m": 0.0})
+                continue
             summ = trial_summary(r, ctl.cfg.dt)
             summ.update({"trial": int(i), "target": c.tolist(), "start_ok": bool(ik.success)})
             if perturb:
