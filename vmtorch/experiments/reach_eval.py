@@ -53,15 +53,20 @@ def _sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], perturb: bo
         lo, hi = c - size / 2, c + size / 2
         # the target jumps away from the approaching hand (it starts behind and to the right of the glass): a jump
         # towards the hand would put the glass inside it (the scene refuses that placement)
+        # (near a corner of the box no jump points away: then the in-box jump pointing least towards the hand)
         v = off[:2] / np.linalg.norm(off[:2])
+        best, best_dot = None, np.inf
         for _ in range(1000):
             a, d = rng.uniform(0, 2 * np.pi), rng.uniform(*p["jump_m"])
             u = np.array([np.cos(a), np.sin(a)])
             new = target + d * np.array([u[0], u[1], 0.0])
-            if u @ v <= -0.2 and np.all(new[:2] >= lo[:2] - 1e-9) and np.all(new[:2] <= hi[:2] + 1e-9):
-                break
-        else:  # pragma: no cover - the box is wide enough for the default jumps
+            if np.all(new[:2] >= lo[:2] - 1e-9) and np.all(new[:2] <= hi[:2] + 1e-9) and u @ v < best_dot:
+                best, best_dot = new, float(u @ v)
+                if best_dot <= -0.2:
+                    break
+        if best is None:  # pragma: no cover - the box is wide enough for the default jumps
             raise ValueError(f"no jump of {p['jump_m']} m keeps the target inside the workspace {c}, {size}")
+        new = best
         out["new_target"] = new
         out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
     return out
