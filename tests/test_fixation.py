@@ -126,3 +126,13 @@ def test_bad_inputs_raise(fixator):
         Fixator(fixator.kin, eye_share=1.0)
     with pytest.raises(ValueError, match="batch"):
         fixator.solve(torch.zeros(3, 3) + torch.tensor([-0.3, 0.0, 0.3]), torch.zeros(2, 3))
+
+
+def test_default_fixator_accepts_float64_points():
+    """Regression: the default Fixator built float32 kinematics and failed on float64 input (einsum dtype)."""
+    import torch
+
+    from vmtorch.sim.fixation import fixate
+
+    r = fixate(torch.tensor([-0.3, 0.1, 0.0], dtype=torch.float64), torch.zeros(3, dtype=torch.float64))
+    assert bool(r.success) and float(r.error_px) < 0.5

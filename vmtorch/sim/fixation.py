@@ -108,7 +108,8 @@ class Fixator:
         if kinematics is None:
             from vmtorch.sim.kinematics import ICubKinematics
 
-            kinematics = ICubKinematics()
+            # The solver works in float64 (inputs are converted by _as_batch), so the default chain is float64 too.
+            kinematics = ICubKinematics(dtype=torch.float64)
         if not 0.0 <= eye_share < 1.0:
             raise ValueError(f"eye_share must be in [0, 1), got {eye_share}")
         self.kin = kinematics
