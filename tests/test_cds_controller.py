@@ -5,11 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from vmtorch.control import ArmIK, CDSController, GazeIK
+from vmtorch.control import CDSController
 from vmtorch.data.demos import HAND_REST, grasp_frame
 from vmtorch.models.cds import load_cds
 from vmtorch.sim.hand import side_grasp_rotation

@@ -23,13 +23,6 @@ from vmtorch.utils import CheckpointError
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def test_kinematic_gaze_samples_match_pybullet():
     """q_t fixates the target and xi is the target's retinal error at q_c, both measured in pybullet."""

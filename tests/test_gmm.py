@@ -12,14 +12,6 @@ from vmtorch.models.gmm import GaussianMixture, _lloyd, em_fit, kmeans_plusplus
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors: one intra-op thread is faster, and far faster on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _true_mixture(D: int = 2, dtype=torch.float64) -> GaussianMixture:
     """Three well separated components with distinct weights and correlated covariances."""

@@ -14,14 +14,6 @@ from vmtorch.models.gmm import GaussianMixture, GMRPlan, gmr
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors: one intra-op thread is faster, and far faster on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 SPLITS = [[0, 1, 2], [2], [4, 0], [1, 3, 5, 2], [5]]
 
 

@@ -15,14 +15,6 @@ from vmtorch.utils import load_checkpoint, save_checkpoint
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors: one intra-op thread is faster, and far faster on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _piecewise(Z):
     """Two linear pieces meeting at z0 = 0: slopes (2, 1) for z0 > 0 and (-1, 0.5) for z0 <= 0."""

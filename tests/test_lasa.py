@@ -7,18 +7,10 @@ import types
 
 import numpy as np
 import pytest
-import torch
 
 from vmtorch.data import lasa
 from vmtorch.experiments.lasa_bench import METRIC_KEYS, dtw_distance, run_lasa_bench, swept_error_area
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_lasa_has_30_shapes_with_7_demos_ending_at_the_origin():

@@ -14,14 +14,6 @@ from vmtorch.models.seds import SEDS, fit_seds, save_seds, stability_certificate
 from vmtorch.utils import CheckpointError, save_checkpoint
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors: one intra-op thread is faster on the shared 2-core machine (restored afterwards)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _random_seds(K: int, d: int, seed: int, scale: float = 2.0, eps: float = 1e-2) -> SEDS:
     g = torch.Generator().manual_seed(seed)
