@@ -63,8 +63,8 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
     import pybullet as p
     import pytorch_kinematics as pk
 
-    from vmtorch.models.imle_training import GAZE_ARM_KIND, gaze_arm_inverse, load_map
-    from vmtorch.sim.joints import GROUPS, URDF_JOINTS, limits
+    from vmtorch.models.imle_training import GAZE_ARM_KIND, load_map
+    from vmtorch.sim.joints import URDF_JOINTS, limits
     from vmtorch.sim.robot import ICub
 
     s = {**DEFAULTS, **{k: v for k, v in dict(sc or {}).items()}}

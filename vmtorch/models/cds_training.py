@@ -152,7 +152,6 @@ def finetune_cds(model: CDS, demos: Sequence[Demo], steps: int = 30, lr: float =
     if steps < 1:
         return []
     T = max(d.n for d in demos)
-    B = len(demos)
     dt_t = model.dtype
 
     def pad(name, d):
