@@ -45,6 +45,11 @@ stereo_eval:                  # vmtorch.experiments.stereo_eval.run_stereo_eval
   compare_full_image: true    # also score the full-image segmentation on the same placements
   timing_repeats: 3           # vision step timed 3x per placement, fastest kept (shared CPUs)
 
+reach:                        # look-reach-grasp with the learned CDS controller (configs/suite/reach.yaml)
+  enabled: true
+  ckpt: checkpoints/cds.pt    # python scripts/demos.py && python scripts/train.py task=cds
+  n_trials: 3                 # closed-loop trials, seeded with seed + i (about 10 s each, 30 s for a timeout)
+
 hydra:
   run:
     dir: outputs/demo/${now:%Y-%m-%d_%H-%M-%S}

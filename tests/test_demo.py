@@ -171,16 +171,18 @@ def test_demo_writes_the_report(tmp_path):
         cfg = compose(
             config_name="demo",
             overrides=["stereo_eval.n_placements=3", "stereo_eval.compare_full_image=false", "motion.n_frames=2",
-                       "progress=false"],  # fmt: skip
+                       "progress=false", "reach.n_trials=1", "seed=1"],  # fmt: skip
         )
     metrics, objects = run_demo(cfg, tmp_path)
-    for name in ("eyes.png", "motion.png", "stereo_eval.png", "metrics.json", "report.md"):
+    for name in ("eyes.png", "motion.png", "stereo_eval.png", "metrics.json", "report.md", "reach_states.png",
+                 "reach_trial.gif"):  # fmt: skip
         assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     for key in ("triangulation_error_m_median", "triangulation_error_m_p90", "stereo_vision_ms_median",
                 "render_ms_median", "detection_rate", "scene_target_error_m", "motion_settled_s"):  # fmt: skip
         assert key in on_disk, key
     assert on_disk["n_placements"] == 3 and on_disk["detection_rate"] == 1.0
+    assert on_disk["reach_n_trials"] == 1 and 0.0 <= on_disk["reach_success_rate"] <= 1.0
     assert on_disk["triangulation_error_m_median"] < 0.01
     # The target glass: found in both eyes; its silhouette centroid is ~1 cm above its centre (top face visible).
     assert on_disk["scene_target_detected_both"] and on_disk["scene_target_error_m"] < 0.03

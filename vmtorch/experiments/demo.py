@@ -259,6 +259,9 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
             np.array([pl.distance_m for pl in res.placements]), res.found,
             label=f"{type(segmenter).__name__}", reference=ref, occluded=res.occluded,
         )  # fmt: skip
+        rcfg = cfg.get("reach")
+        if rcfg is not None and rcfg.get("enabled", False):
+            metrics.update(_run_reach(rcfg, out_dir, seed, bool(cfg.get("progress", True)), figs))
         objects["figures"] = figs
         metrics["demo_wall_s"] = time.perf_counter() - t_start
         write_metrics(out_dir, metrics)
@@ -317,3 +320,40 @@ def _write_report(path: Path, cfg: Mapping[str, Any], estimates: Mapping[str, An
             lines.append(f"| `{k}` | {v:.4g} |" if isinstance(v, float) else f"| `{k}` | {v} |")
     lines += ["", "Figures: " + ", ".join(f"[{k}]({Path(v).name})" for k, v in figs.items()), ""]
     path.write_text("\n".join(lines))
+
+
+def _run_reach(rcfg, out_dir: Path, seed: int, progress: bool, figs: dict) -> dict:
+    """Look-reach-grasp with the learned CDS controller (issue 4): ``n_trials`` closed-loop trials of the ``reach``
+    suite (``configs/suite/reach.yaml``) from the checkpoint ``rcfg.ckpt``; writes ``reach_states.png`` (the three
+    states over time and the palm paths), ``reach_targets.png`` and ``reach_trial.gif`` (first trial)."""
+    import shutil
+
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.reach_eval import CONFIGS, _plots, run_trials
+
+    suite = OmegaConf.load(CONFIGS / "suite" / "reach.yaml")
+    n = int(rcfg.get("n_trials", 1))
+    ckpt = str(rcfg["ckpt"])
+    log.info("look-reach-grasp: %d trial(s) with %s", n, ckpt)
+    rows = run_trials(suite, ckpt, n, seed, perturb=False, keep_logs=True, progress=progress)
+    tmp = Path(out_dir) / "_reach"
+    tmp.mkdir(exist_ok=True)
+    # the GIF shows the first trial with frames: put a successful trial first if there is one (the metrics and
+    # the log report every trial)
+    shown = sorted(rows, key=lambda r: not r["success"])
+    _plots(shown, tmp, False)
+    log.info("reach_trial.gif shows trial %d (%s)", shown[0]["trial"], shown[0]["outcome"])
+    for name in ("states.png", "targets.png", "trial.gif"):
+        if (tmp / name).exists():
+            shutil.move(str(tmp / name), str(Path(out_dir) / f"reach_{name}"))
+            figs[f"reach_{name.split('.')[0]}"] = Path(out_dir) / f"reach_{name}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    ok = [r for r in rows if r["success"]]
+    out = {"reach_n_trials": n, "reach_success_rate": len(ok) / n}
+    if ok:
+        out["reach_time_to_grasp_s_median"] = float(np.median([r["time_to_grasp_s"] for r in ok]))
+    for r in rows:
+        log.info("reach trial %d: %s (palm error %.1f mm)", r["trial"], r["outcome"], 1e3 * r["final_palm_error_m"])
+    return out
+
