@@ -18,19 +18,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from vmtorch.models.gmm import GaussianMixture, save_gmm
-from vmtorch.utils import seed_everything, write_metrics
+from vmtorch.utils.runs import dispatch, run_output_dir
 
 
 def output_dir(cfg: DictConfig) -> Path:
     """Where a task writes plots and metrics: ``cfg.out_dir`` if set, else the Hydra run dir, else ``outputs/``."""
-    if cfg.get("out_dir"):
-        return Path(cfg.out_dir)
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        return Path(HydraConfig.get().runtime.output_dir)
-    except ValueError:  # not inside a Hydra app (e.g. a test composing the config itself)
-        return Path("outputs") / "train"
+    return run_output_dir(cfg, "train")
 
 
 def checkpoint_path(cfg: DictConfig, default_name: str) -> Path:
@@ -108,14 +101,7 @@ def load_array(
 
 def train(cfg: DictConfig) -> tuple[dict, dict]:
     """Seed, run the task function of ``cfg.task.run`` and write ``metrics.json`` into :func:`output_dir`."""
-    import hydra
-
-    seed_everything(int(cfg.seed))
-    if cfg.get("threads"):
-        torch.set_num_threads(int(cfg.threads))
-    metrics, objects = hydra.utils.instantiate(cfg.task.run)(cfg)
-    write_metrics(output_dir(cfg), metrics)
-    return metrics, objects
+    return dispatch(cfg, "task")
 
 
 # ---------------------------------------------------------------------------------------------- task: gmm
