@@ -362,20 +362,10 @@ def train_imle_gaze(cfg: DictConfig) -> tuple[dict, dict]:
     model = _model(t, Z.shape[1], X.shape[1])
     kin = ICubKinematics(dtype=torch.float64)
     intr = _intrinsics(t.get("camera"))
-    curve: list[dict] = []
     ev_idx = te[: int(t.n_curve_eval)]
-
-    def on_curve(n_seen: int) -> None:
-        row = {"n_seen": n_seen, "n_experts": model.K}
-        row.update(evaluate_gaze_kinematic(model, kin, data, ev_idx, int(t.refine_steps), intr, ctx))
-        curve.append(row)
-
-    t1 = time.perf_counter()
-    model.fit(Z, X, batch_size=int(t.batch_size), epochs=int(t.epochs), progress=bool(t.get("progress", False)),
-              callback=on_curve, callback_every=int(t.curve_every))  # fmt: skip
-    t_fit = time.perf_counter() - t1
-    if not curve or curve[-1]["n_seen"] != int(model.n_seen):
-        on_curve(int(model.n_seen))
+    curve, t_fit = _fit_with_curve(
+        model, Z, X, t, lambda: evaluate_gaze_kinematic(model, kin, data, ev_idx, int(t.refine_steps), intr, ctx)
+    )
     final = evaluate_gaze_kinematic(model, kin, data, te, int(t.refine_steps), intr, ctx)
     metrics = {
         "n_train": int(len(tr)), "n_test": int(len(te)), "n_experts": model.K, "fit_s": t_fit, "data_s": t_data,
@@ -423,20 +413,11 @@ def train_imle_gaze_arm(cfg: DictConfig) -> tuple[dict, dict]:
     Z, X = gaze_arm_io(data["q_arm"][tr], data["q_head"][tr])
     model = _model(t, Z.shape[1], X.shape[1])
     kin = ICubKinematics(dtype=torch.float64)
-    curve: list[dict] = []
     ev = te[: int(t.n_curve_eval)]
-
-    def on_curve(n_seen: int) -> None:
-        row = {"n_seen": n_seen, "n_experts": model.K}
-        row.update(evaluate_gaze_arm_kinematic(model, kin, data["q_head"][ev], data["palm"][ev], int(t.refine_steps)))
-        curve.append(row)
-
-    t1 = time.perf_counter()
-    model.fit(Z, X, batch_size=int(t.batch_size), epochs=int(t.epochs), progress=bool(t.get("progress", False)),
-              callback=on_curve, callback_every=int(t.curve_every))  # fmt: skip
-    t_fit = time.perf_counter() - t1
-    if not curve or curve[-1]["n_seen"] != int(model.n_seen):
-        on_curve(int(model.n_seen))
+    curve, t_fit = _fit_with_curve(
+        model, Z, X, t,
+        lambda: evaluate_gaze_arm_kinematic(model, kin, data["q_head"][ev], data["palm"][ev], int(t.refine_steps)),
+    )  # fmt: skip
     final = evaluate_gaze_arm_kinematic(model, kin, data["q_head"][te], data["palm"][te], int(t.refine_steps))
     metrics = {"n_train": int(len(tr)), "n_test": int(len(te)), "n_experts": model.K, "fit_s": t_fit,
                **{f"test_{k}": v for k, v in final.items()}}  # fmt: skip
@@ -448,3 +429,20 @@ def train_imle_gaze_arm(cfg: DictConfig) -> tuple[dict, dict]:
         ckpt = save_map(_ckpt_path(cfg), GAZE_ARM_KIND, model, task_cfg,
                         extra={"data": str(cfg.data), "seed": int(cfg.seed), "curve": curve})  # fmt: skip
     return metrics, {"model": model, "curve": curve, "checkpoint": ckpt}
+
+
+def _fit_with_curve(model, Z, X, t, evaluate) -> tuple[list[dict], float]:
+    """Online-EM fit of ``model`` with a learning curve: ``evaluate()`` every ``t.curve_every`` samples seen and
+    at the end. Returns the curve rows and the fit time (s, including the evaluations during the fit)."""
+    curve: list[dict] = []
+
+    def on_curve(n_seen: int) -> None:
+        curve.append({"n_seen": n_seen, "n_experts": model.K, **evaluate()})
+
+    t1 = time.perf_counter()
+    model.fit(Z, X, batch_size=int(t.batch_size), epochs=int(t.epochs), progress=bool(t.get("progress", False)),
+              callback=on_curve, callback_every=int(t.curve_every))  # fmt: skip
+    t_fit = time.perf_counter() - t1
+    if not curve or curve[-1]["n_seen"] != int(model.n_seen):
+        on_curve(int(model.n_seen))
+    return curve, t_fit
