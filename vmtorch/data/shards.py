@@ -31,6 +31,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+from omegaconf import DictConfig, ListConfig
+
+from vmtorch.utils.config import to_container
 
 __all__ = [
     "FORMAT",
@@ -103,13 +106,8 @@ def sample_rng(seed: int, index: int) -> np.random.Generator:
 
 def _plain(obj: Any) -> Any:
     """JSON-able plain Python version of configs / numpy values."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(obj, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(obj, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
+    if isinstance(obj, (DictConfig, ListConfig)):
+        return to_container(obj)
     if isinstance(obj, Mapping):
         return {str(k): _plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -28,6 +28,7 @@ import pybullet as p
 
 from vmtorch.sim import joints as J
 from vmtorch.sim.urdf import build_icub_urdf
+from vmtorch.utils.config import to_container
 
 __all__ = ["ICub", "SIDES"]
 
@@ -37,20 +38,9 @@ _MOTOR_GROUPS = ("torso", "head", "arm", "hand")  # groups that own speed limits
 _HAND_LINK_PREFIXES = ("r_hand", "r_thumb_", "r_index_", "r_middle_", "r_ring_", "r_little_")
 
 
-def _to_plain(cfg: Any) -> Any:
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(cfg, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return cfg
-
-
 def _group_values(name: str, values: Mapping[str, float] | None, default: Mapping[str, float]) -> dict[str, float]:
     out = dict(default)
-    values = _to_plain(values) or {}
+    values = to_container(values) or {}
     unknown = set(values) - set(_MOTOR_GROUPS)
     if unknown:
         raise ValueError(f"{name}: unknown joint groups {sorted(unknown)}; expected {list(_MOTOR_GROUPS)}")
@@ -152,7 +142,7 @@ class ICub:
                              rollingFriction=float(hand_rolling_friction), physicsClientId=c)  # fmt: skip
         from vmtorch.sim.camera import CameraIntrinsics  # local: camera.py is another module of this package
 
-        intr = _to_plain(intrinsics)
+        intr = to_container(intrinsics)
         if intr is None:
             self.intrinsics = {s: CameraIntrinsics() for s in SIDES}
         elif set(intr) == set(SIDES):
@@ -162,7 +152,7 @@ class ICub:
             self.intrinsics = {s: one for s in SIDES}
         # home posture: zero where allowed, else the nearest limit; overridden by the optional user posture
         self.home_posture = {g: np.clip(0.0, *J.limits(g)) for g in _MOTOR_GROUPS}
-        for g, q in (_to_plain(initial) or {}).items():
+        for g, q in (to_container(initial) or {}).items():
             if g not in _MOTOR_GROUPS:
                 raise ValueError(f"initial: unknown joint group {g!r}; expected a subset of {list(_MOTOR_GROUPS)}")
             self.home_posture[g] = J.check_in_limits(g, q)

@@ -23,25 +23,16 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pybullet as p
 
+from vmtorch.utils.config import to_container
+
 __all__ = ["Scene", "SceneObject", "Perturbation", "external_view"]
 
 SHAPES = ("cylinder", "sphere", "box")
 
 
-def _plain(x: Any) -> Any:
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(x, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(x, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return x
-
-
 def _vec(name: str, v: Any, n: int | Sequence[int]) -> np.ndarray:
     ns = (n,) if isinstance(n, int) else tuple(n)
-    a = np.asarray(_plain(v), dtype=np.float64)
+    a = np.asarray(to_container(v), dtype=np.float64)
     if a.ndim != 1 or a.shape[0] not in ns:
         raise ValueError(f"{name} must be a vector of length {' or '.join(map(str, ns))}, got {a.tolist()}")
     if not np.all(np.isfinite(a)):
@@ -105,7 +96,7 @@ class Scene:
         self.client = robot.client
         t = dict(center_xy=(-0.35, 0.0), size=(0.44, 0.8), top_z=-0.05, thickness=0.03,
                  rgba=(0.55, 0.5, 0.45, 1.0), friction=0.8)  # fmt: skip
-        table = _plain(table) or {}
+        table = to_container(table) or {}
         unknown = set(table) - set(t)
         if unknown:
             raise ValueError(f"unknown table keys {sorted(unknown)}; expected a subset of {sorted(t)}")
@@ -132,9 +123,9 @@ class Scene:
         self.objects: dict[str, SceneObject] = {}
         self.perturbations: list[Perturbation] = []
         self.n_steps = 0
-        for name, spec in (_plain(objects) or {}).items():
+        for name, spec in (to_container(objects) or {}).items():
             self.add_object(name, **spec)
-        for spec in _plain(perturbations) or []:
+        for spec in to_container(perturbations) or []:
             self.add_perturbation(**spec)
 
     # ---------------------------------------------------------------------------------------------- geometry

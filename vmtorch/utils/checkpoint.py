@@ -15,6 +15,9 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import torch
+from omegaconf import DictConfig, ListConfig
+
+from vmtorch.utils.config import to_container
 
 FORMAT = "vmtorch-checkpoint"
 
@@ -25,13 +28,8 @@ class CheckpointError(RuntimeError):
 
 def _plain(obj: Any) -> Any:
     """Convert OmegaConf containers and numpy scalars into plain Python objects."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(obj, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(obj, resolve=True)
-    except ImportError:  # pragma: no cover - hydra is a hard dependency
-        pass
+    if isinstance(obj, (DictConfig, ListConfig)):
+        return to_container(obj)
     if isinstance(obj, Mapping):
         return {str(k): _plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
