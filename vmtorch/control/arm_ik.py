@@ -68,14 +68,21 @@ class ArmIK:
             return self.kin.palm(torch.as_tensor(q_torso, dtype=dt).reshape(1, 3),
                                  torch.as_tensor(q_arm, dtype=dt).reshape(1, 7))[0].numpy()
 
-    def solve(self, position, rotation, q_torso, q0, max_iter: int | None = None) -> ArmIKResult:
-        """Arm joints for palm ``position`` (3,) and ``rotation`` (3, 3) (None: position only), from ``q0`` (7,)."""
+    def solve(self, position, rotation, q_torso, q0, max_iter: int | None = None, q_rest=None) -> ArmIKResult:
+        """Arm joints for palm ``position`` (3,) and ``rotation`` (3, 3) (None: position only), from ``q0`` (7,);
+        ``q_rest`` (7,) overrides the rest posture of the secondary task for this call."""
         position = np.asarray(position, dtype=np.float64)
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             raise ValueError(f"position must be a finite (3,) vector, got {position}")
         q = np.clip(np.asarray(q0, dtype=np.float64), self.lo, self.hi)
         if q.shape != (7,):
             raise ValueError(f"q0 must be (7,), got {q.shape}")
+        if q_rest is None:
+            q_rest = self.q_rest
+        else:
+            q_rest = np.asarray(q_rest, dtype=np.float64)
+            if q_rest.shape != (7,) or not np.all(np.isfinite(q_rest)):
+                raise ValueError(f"q_rest must be a finite (7,) vector, got {q_rest}")
         dt = self.kin.dtype
         Qt = torch.as_tensor(q_torso, dtype=dt).reshape(1, 3)
         e_p = e_r = np.inf
@@ -95,7 +102,7 @@ class ArmIK:
             else:
                 A, e = Jac[:3], err_p
             Jp = A.T @ np.linalg.inv(A @ A.T + self.damping**2 * np.eye(len(e)))  # (7, m)
-            dq = Jp @ e + (np.eye(7) - Jp @ A) @ (self.k_rest * (self.q_rest - q))
+            dq = Jp @ e + (np.eye(7) - Jp @ A) @ (self.k_rest * (q_rest - q))
             step = np.abs(dq).max()
             if step > 0.2:
                 dq *= 0.2 / step

@@ -45,7 +45,10 @@ from vmtorch.models.cds import CDS, FrozenCDS
 from vmtorch.sim import joints as J
 from vmtorch.sim.hand import hand_posture
 
-__all__ = ["CDSController", "ControllerConfig", "TrialResult"]
+__all__ = ["CDSController", "ControllerConfig", "TrialResult", "TrialState", "Segment", "ResolvedSegment", "LOG_KEYS"]
+
+LOG_KEYS = ("t", "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des", "target_est", "target_true", "palm", "vision_ok",
+            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment")
 
 
 @dataclass
@@ -85,6 +88,77 @@ class TrialResult:
     lift_m: float
     log: dict = field(default_factory=dict)  # per-cycle arrays: t, xi_e, xi_a, xi_h, xi_a_des, ..., target_est
     timings_ms: dict = field(default_factory=dict)  # per-cycle: vision, cds, gaze_ik, arm_ik
+
+
+@dataclass
+class Segment:
+    """Attractors of one reach segment (what :meth:`CDSController.cycle` drives the three states to).
+
+    Every field is a value, ``None`` (the default below) or a callable ``f(controller, state) -> value``
+    evaluated every cycle (e.g. a rest posture from a GMR, a via-point that follows the target estimate).
+
+    Fields:
+        gaze_point: (3,) root-frame point the eyes fixate; ``xi_e`` is its retinal error. Default: the target
+            estimate ``state.est``.
+        palm_position, palm_rotation: (3,), (3, 3) arm attractor (palm pose at ``xi_a = 0``). Default: the grasp
+            frame of the target estimate (``grasp_frame(state.est, yaw)``).
+        yaw: rotation about the vertical of the frame ``xi_a`` is expressed in. Default: the trial's approach yaw.
+        hand_posture: (9,) hand attractor (``xi_h = q_hand - hand_posture``). Default: the power grasp.
+        q_rest: (7,) rest posture of the arm IK secondary task. Default: ``ArmIK.q_rest``.
+        grasp: reaching this segment starts the grasp reflex, lift and hold (``reached`` then also needs the
+            arm-hand coupling to ask for a closing hand). ``False``: a via-point segment.
+        tol_m: ``|xi_a|`` at which the segment is reached. Default: ``ControllerConfig.grasp_tol_m``.
+    """
+
+    gaze_point: Any = None
+    palm_position: Any = None
+    palm_rotation: Any = None
+    yaw: Any = None
+    hand_posture: Any = None
+    q_rest: Any = None
+    grasp: bool = True
+    tol_m: float | None = None
+
+
+@dataclass
+class ResolvedSegment:
+    """A :class:`Segment` with every attractor evaluated for one cycle (numpy arrays)."""
+
+    gaze_point: np.ndarray
+    palm_position: np.ndarray
+    palm_rotation: np.ndarray
+    hand_posture: np.ndarray
+    q_rest: np.ndarray
+    yaw: float
+    grasp: bool
+    tol_m: float
+
+
+@dataclass
+class TrialState:
+    """The closed loop's state between cycles (:meth:`CDSController.begin_trial`, :meth:`CDSController.cycle`)."""
+
+    k: int  # next cycle index
+    est: np.ndarray  # (3,) target estimate (root frame)
+    uv_r: np.ndarray | None  # right-image centroid of the last detection
+    yaw: float  # approach yaw of the grasp
+    q_hand_cmd: np.ndarray  # (9,) last hand command
+    q_arm_cmd: np.ndarray  # (7,) last arm command
+    c0: np.ndarray  # (2,) right principal point
+    obj_z0: float  # target height at the start
+    dropouts: set
+    record_images: bool
+    log: dict
+    timings: dict
+    frames: list = field(default_factory=list)
+    segment_index: int = 0
+
+
+def _check_vec(name: str, v, n: int) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"segment {name} must be a finite ({n},) vector, got {a.tolist()}")
+    return a
 
 
 class CDSController:
@@ -165,153 +239,222 @@ class CDSController:
                 return float(np.radians(yaw_deg))
         return None
 
-    # ------------------------------------------------------------------ one trial
-    def run_trial(self, dropout_cycles: Sequence[int] = (), record_images: bool = False) -> TrialResult:
-        """Run Algorithm 1 from the robot's current posture until the object is lifted and held, or a timeout.
+    # ------------------------------------------------------------------ segments
+    def resolve_segment(self, segment: "Segment | None", state: "TrialState") -> "ResolvedSegment":
+        """The attractors of ``segment`` for this cycle (defaults: grasp of the target estimate, see :class:`Segment`)."""
+        seg = segment if segment is not None else Segment()
 
-        Args:
-            dropout_cycles: cycle indices during which vision is switched off (the last estimate is kept).
-            record_images: keep an external-view frame every 5 cycles in ``log["frames"]`` (for a GIF).
-        """
+        def val(v):
+            return v(self, state) if callable(v) else v
+
+        yaw = val(seg.yaw)
+        yaw = state.yaw if yaw is None else float(yaw)
+        g_pos, g_rot = grasp_frame(state.est, yaw)
+        gaze = val(seg.gaze_point)
+        pos, rot, hand, q_rest = val(seg.palm_position), val(seg.palm_rotation), val(seg.hand_posture), val(seg.q_rest)
+        out = ResolvedSegment(
+            gaze_point=state.est.copy() if gaze is None else _check_vec("gaze_point", gaze, 3),
+            palm_position=g_pos if pos is None else _check_vec("palm_position", pos, 3),
+            palm_rotation=g_rot if rot is None else np.asarray(rot, float),
+            hand_posture=self.q_grasp if hand is None else _check_vec("hand_posture", hand, 9),
+            q_rest=self.arm.q_rest if q_rest is None else _check_vec("q_rest", q_rest, 7),
+            yaw=yaw, grasp=bool(seg.grasp),
+            tol_m=float(self.cfg.grasp_tol_m if seg.tol_m is None else seg.tol_m))
+        if out.palm_rotation.shape != (3, 3):
+            raise ValueError(f"palm_rotation must be (3, 3), got {out.palm_rotation.shape}")
+        return out
+
+    # ------------------------------------------------------------------ one trial
+    def begin_trial(self, dropout_cycles: Sequence[int] = (), record_images: bool = False) -> "TrialState | TrialResult":
+        """Perceive the target and choose the approach yaw from the robot's current posture.
+
+        Returns the :class:`TrialState` of the closed loop, or a :class:`TrialResult` (``"not_visible"`` /
+        ``"unreachable"``, the robot has not moved)."""
         cfg, robot, scene = self.cfg, self.robot, self.scene
         intr_r = robot.intrinsics["right"]
-        c0 = np.array([intr_r.cx, intr_r.cy])
-        obj_z0 = float(scene.object_position(cfg.target)[2])
         self._ref_area, self._n_occluded = None, 0
+        obj_z0 = float(scene.object_position(cfg.target)[2])
         est, uv_r = self.perceive()
         if est is None:
             return TrialResult("not_visible", False, float("nan"), float("nan"), 0.0)
         yaw = self.choose_yaw(est)
         if yaw is None:
             return TrialResult("unreachable", False, float("nan"), float("nan"), 0.0, log={"target_est": est})
+        log: dict[str, list] = {k: [] for k in LOG_KEYS}
+        return TrialState(k=0, est=est, uv_r=uv_r, yaw=yaw, q_hand_cmd=robot.joints("hand"),
+                          q_arm_cmd=robot.joints("arm"), c0=np.array([intr_r.cx, intr_r.cy]), obj_z0=obj_z0,
+                          dropouts=set(int(i) for i in dropout_cycles), record_images=bool(record_images), log=log,
+                          timings={"vision": [], "cds": [], "gaze_ik": [], "arm_ik": []})
+
+    def cycle(self, state: "TrialState", segment: "Segment | None" = None) -> dict:
+        """One control cycle of Algorithm 1 (vision, states, five CDS blocks, gaze/arm/hand commands, physics for
+        ``dt``) towards the attractors of ``segment`` (default :class:`Segment`: grasp the target). Updates
+        ``state`` (``state.k`` += 1, the log) and returns ``{"reached": bool, "segment": ResolvedSegment,
+        "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des"}``; ``reached``: ``|xi_a| <= tol_m`` (and, for a grasp
+        segment, the arm-hand coupling asks for a closing hand, ``|xi_h~| <= hand_tol_rad``)."""
+        cfg, robot, scene = self.cfg, self.robot, self.scene
+        k, c0, tm = state.k, state.c0, state.timings
         dt_t = self.model.dtype
-        tens = lambda x: torch.as_tensor(np.asarray(x, float)[None], dtype=dt_t)  # noqa: E731
-        xi_h = robot.joints("hand") - self.q_grasp
-        q_arm_cmd = robot.joints("arm")
-        log: dict[str, list] = {k: [] for k in ("t", "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des", "target_est",
-                                               "target_true", "palm", "vision_ok", "gaze_dist_m", "q_hand_cmd")}
-        tm: dict[str, list] = {"vision": [], "cds": [], "gaze_ik": [], "arm_ik": []}
-        frames = []
-        n_max = int(np.ceil(cfg.timeout_s / cfg.dt))
-        grasp_cycle = None
-        outcome = "timeout"
-        dropouts = set(int(i) for i in dropout_cycles)
-        xi_a = arm_state(robot.palm_pose()[0], est, yaw)
-        for k in range(n_max):
-            # 1. vision
-            t0 = time.perf_counter()
-            ok = False
-            if k > 0 and k not in dropouts and k % max(1, cfg.vision_every) == 0:
-                new, uv_r = self.perceive()
-                if new is not None:
-                    # small changes are smoothed (occlusion jitter of the centroids), jumps are taken at once
-                    # near the target the hand occludes it and biases the centroids: then only jumps are taken
-                    jump = float(np.linalg.norm(new - est)) > cfg.jump_m
-                    near = float(np.linalg.norm(robot.palm_pose()[0] - est)) < cfg.near_m
-                    if jump:
-                        est = new
-                    elif not near:
-                        est = est + cfg.smoothing * (new - est)
-                    ok = True
-            elif k == 0:
+        # 1. vision
+        t0 = time.perf_counter()
+        ok = False
+        if k > 0 and k not in state.dropouts and k % max(1, cfg.vision_every) == 0:
+            new, state.uv_r = self.perceive()
+            if new is not None:
+                # small changes are smoothed (occlusion jitter of the centroids), jumps are taken at once
+                # near the target the hand occludes it and biases the centroids: then only jumps are taken
+                jump = float(np.linalg.norm(new - state.est)) > cfg.jump_m
+                near = float(np.linalg.norm(robot.palm_pose()[0] - state.est)) < cfg.near_m
+                if jump:
+                    state.est = new
+                elif not near:
+                    state.est = state.est + cfg.smoothing * (new - state.est)
                 ok = True
-            else:
-                uv_r = None
-            tm["vision"].append(1000 * (time.perf_counter() - t0))
-            # 2. states
-            # retinal error of the (stereo) target estimate in the right camera: the raw blob centroid jitters by
-            # ~0.5 px as the hand occludes the glass, which the steep eye-arm coupling would turn into mm of arm
-            # error; the triangulated estimate is what the arm uses too, so both states refer to the same target
-            q_head = robot.joints("head")
-            xi_e = self.gaze.pixels(est, self.q_torso, q_head)[0][0] - c0
-            palm = robot.palm_pose()[0]
-            xi_a = arm_state(palm, est, yaw)
-            # 3. CDS
-            t0 = time.perf_counter()
-            e_, a_, h_ = tens(xi_e), tens(xi_a), tens(xi_h)
-            for _ in range(cfg.cds_substeps):  # explicit Euler of Algorithm 1 in substeps (stiff hand DS)
-                out = self.fz.step(e_, a_, h_, cfg.dt / cfg.cds_substeps, check=False)
-                e_, a_, h_ = out["xi_e"], out["xi_a"], out["xi_h"]
-            tm["cds"].append(1000 * (time.perf_counter() - t0))
-            xi_e_n, xi_a_n, xi_h = (out[n][0].numpy() for n in ("xi_e", "xi_a", "xi_h"))
-            # 4. gaze command
-            t0 = time.perf_counter()
-            # the right image error becomes xi_e'; the left image error shrinks by the same factor (vergence follows)
-            uv_now = self.gaze.pixels(est, self.q_torso, q_head)[0]  # (2, 2) right, left
-            shrink = float(np.linalg.norm(xi_e_n) / max(np.linalg.norm(xi_e), 1e-9))
-            il = robot.intrinsics["left"]
-            cl = np.array([il.cx, il.cy])
-            uv_l_des = cl + (uv_now[1] - cl) * min(shrink, 1.0)
-            g = self.gaze.solve(est, self.q_torso, q_head, uv_right=c0 + xi_e_n, uv_left=uv_l_des)
-            (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", g.q_head)
-            tm["gaze_ik"].append(1000 * (time.perf_counter() - t0))
-            # arm command
-            t0 = time.perf_counter()
-            gpos, R = grasp_frame(est, yaw)
-            ik = self.arm.solve(gpos + _rz(yaw) @ xi_a_n, R, self.q_torso, q_arm_cmd)
+        elif k == 0:
+            ok = True
+        else:
+            state.uv_r = None
+        tm["vision"].append(1000 * (time.perf_counter() - t0))
+        seg = self.resolve_segment(segment, state)
+        # 2. states
+        # retinal error of the (stereo) target estimate in the right camera: the raw blob centroid jitters by
+        # ~0.5 px as the hand occludes the glass, which the steep eye-arm coupling would turn into mm of arm
+        # error; the triangulated estimate is what the arm uses too, so both states refer to the same target
+        q_head = robot.joints("head")
+        uv_now = self.gaze.pixels(seg.gaze_point, self.q_torso, q_head)[0]  # (2, 2) right, left
+        xi_e = uv_now[0] - c0
+        palm = robot.palm_pose()[0]
+        Rz = _rz(seg.yaw)
+        xi_a = (palm - seg.palm_position) @ Rz
+        xi_h = state.q_hand_cmd - seg.hand_posture
+        # 3. CDS
+        t0 = time.perf_counter()
+        e_, a_, h_ = (torch.as_tensor(np.asarray(x, float)[None], dtype=dt_t) for x in (xi_e, xi_a, xi_h))
+        for _ in range(cfg.cds_substeps):  # explicit Euler of Algorithm 1 in substeps (stiff hand DS)
+            out = self.fz.step(e_, a_, h_, cfg.dt / cfg.cds_substeps, check=False)
+            e_, a_, h_ = out["xi_e"], out["xi_a"], out["xi_h"]
+        tm["cds"].append(1000 * (time.perf_counter() - t0))
+        xi_e_n, xi_a_n, xi_h_n = (out[n][0].numpy() for n in ("xi_e", "xi_a", "xi_h"))
+        # 4. gaze command
+        t0 = time.perf_counter()
+        # the right image error becomes xi_e'; the left image error shrinks by the same factor (vergence follows)
+        shrink = float(np.linalg.norm(xi_e_n) / max(np.linalg.norm(xi_e), 1e-9))
+        il = robot.intrinsics["left"]
+        cl = np.array([il.cx, il.cy])
+        uv_l_des = cl + (uv_now[1] - cl) * min(shrink, 1.0)
+        g = self.gaze.solve(seg.gaze_point, self.q_torso, q_head, uv_right=c0 + xi_e_n, uv_left=uv_l_des)
+        (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", g.q_head)
+        tm["gaze_ik"].append(1000 * (time.perf_counter() - t0))
+        # arm command
+        t0 = time.perf_counter()
+        ik = self.arm.solve(seg.palm_position + Rz @ xi_a_n, seg.palm_rotation, self.q_torso, state.q_arm_cmd,
+                            q_rest=seg.q_rest)
+        state.q_arm_cmd = ik.q_arm
+        robot.set_targets("arm", state.q_arm_cmd)
+        tm["arm_ik"].append(1000 * (time.perf_counter() - t0))
+        # hand command (limits are physical: the command is saturated there, reported in the log)
+        lo, hi = J.limits("hand")
+        state.q_hand_cmd = np.clip(seg.hand_posture + xi_h_n, lo, hi)
+        xi_h_new = state.q_hand_cmd - seg.hand_posture
+        robot.set_targets("hand", state.q_hand_cmd)
+        # log
+        true_c = scene.object_position(cfg.target)
+        fix = self._gaze_point(q_head)
+        xi_a_des, xi_h_des = out["xi_a_des"][0].numpy(), out["xi_h_des"][0].numpy()
+        for key, v in (("t", k * cfg.dt), ("xi_e", xi_e), ("xi_a", xi_a), ("xi_h", xi_h_new),
+                       ("xi_a_des", xi_a_des), ("xi_h_des", xi_h_des),
+                       ("target_est", state.est), ("target_true", true_c), ("palm", palm), ("vision_ok", ok),
+                       ("gaze_dist_m", float(np.linalg.norm(fix - true_c)) if fix is not None else np.nan),
+                       ("q_hand_cmd", state.q_hand_cmd), ("gaze_point", seg.gaze_point),
+                       ("segment", state.segment_index)):
+            state.log[key].append(v)
+        if state.record_images and k % 5 == 0:
+            from vmtorch.sim.scene import external_view
+
+            state.frames.append(external_view(robot.client, 320, 240, target=true_c.tolist(), **self.view))
+        # 5. physics
+        scene.step(self.n_sub)
+        state.k += 1
+        reached = bool(np.linalg.norm(xi_a) <= seg.tol_m and
+                       (not seg.grasp or np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad))
+        return {"reached": reached, "segment": seg, "xi_e": xi_e, "xi_a": xi_a, "xi_h": xi_h_new,
+                "xi_a_des": xi_a_des, "xi_h_des": xi_h_des}
+
+    def grasp_and_lift(self, state: "TrialState", segment: "Segment | None" = None) -> tuple[str, float]:
+        """The scripted grasp reflex, lift and hold after a grasp segment was reached (module docstring);
+        returns ``(outcome, lift_m)`` with outcome ``"success"`` or ``"dropped"``."""
+        cfg, robot, scene = self.cfg, self.robot, self.scene
+        seg = self.resolve_segment(segment, state)
+        # grasp reflex (the recipe of tests/test_grasp.py), triggered by the CDS: the fingers re-open (thumb in the
+        # palm plane), the palm completes its approach (xi_a -> 0), the thumb opposes (pre-grasp), the hand
+        # closes to the power grasp (the fingers stop on the object)
+        gpos, R = seg.palm_position, seg.palm_rotation
+        q_arm_cmd = state.q_arm_cmd
+        robot.set_targets("hand", hand_posture("open"))
+        scene.step(int(round(0.2 / robot.timestep_s)))
+        n_app = max(1, int(round(0.5 * cfg.close_extra_s / cfg.dt)))
+        palm_now = robot.palm_pose()[0]
+        for i in range(1, n_app + 1):
+            ik = self.arm.solve(palm_now + (i / n_app) * (gpos - palm_now), R, self.q_torso, q_arm_cmd)
             q_arm_cmd = ik.q_arm
             robot.set_targets("arm", q_arm_cmd)
-            tm["arm_ik"].append(1000 * (time.perf_counter() - t0))
-            # hand command (limits are physical: the command is saturated there, reported in the log)
-            lo, hi = J.limits("hand")
-            q_hand_cmd = np.clip(self.q_grasp + xi_h, lo, hi)
-            xi_h = q_hand_cmd - self.q_grasp
-            robot.set_targets("hand", q_hand_cmd)
-            # log
-            true_c = scene.object_position(cfg.target)
-            fix = self._gaze_point(q_head)
-            for key, v in (("t", k * cfg.dt), ("xi_e", xi_e), ("xi_a", xi_a), ("xi_h", xi_h),
-                           ("xi_a_des", out["xi_a_des"][0].numpy()), ("xi_h_des", out["xi_h_des"][0].numpy()),
-                           ("target_est", est), ("target_true", true_c), ("palm", palm), ("vision_ok", ok),
-                           ("gaze_dist_m", float(np.linalg.norm(fix - true_c)) if fix is not None else np.nan),
-                           ("q_hand_cmd", q_hand_cmd)):
-                log[key].append(v)
-            if record_images and k % 5 == 0:
-                from vmtorch.sim.scene import external_view
-
-                frames.append(external_view(robot.client, 320, 240, target=true_c.tolist(), **self.view))
-            # 5. physics
             scene.step(self.n_sub)
-            if np.linalg.norm(xi_a) <= cfg.grasp_tol_m and np.linalg.norm(out["xi_h_des"][0].numpy()) <= cfg.hand_tol_rad:
-                grasp_cycle = k
+        robot.move_to("hand", hand_posture("pre_grasp"), max_steps=int(round(0.6 / robot.timestep_s)))
+        robot.set_targets("hand", hand_posture("power_grasp"))
+        scene.step(int(round(0.5 * cfg.close_extra_s / robot.timestep_s)))
+        # lift along a vertical line and hold
+        palm0 = robot.palm_pose()[0]
+        n_lift = max(1, int(round(cfg.lift_s / cfg.dt)))
+        for i in range(1, n_lift + 1):
+            ik = self.arm.solve(palm0 + np.array([0.0, 0.0, cfg.lift_m * i / n_lift]), R, self.q_torso, q_arm_cmd)
+            q_arm_cmd = ik.q_arm
+            robot.set_targets("arm", q_arm_cmd)
+            scene.step(self.n_sub)
+        state.q_arm_cmd = q_arm_cmd
+        scene.step(int(round(cfg.hold_s / robot.timestep_s)))
+        c_end = scene.object_position(cfg.target)
+        lift = float(c_end[2] - state.obj_z0)
+        in_hand = np.linalg.norm(arm_state(robot.palm_pose()[0], c_end, seg.yaw)) < 0.04
+        return ("success" if (lift >= cfg.success_lift_m and in_hand) else "dropped"), lift
+
+    def run_trial(self, dropout_cycles: Sequence[int] = (), record_images: bool = False,
+                  segments: Sequence["Segment"] | None = None) -> TrialResult:
+        """Run Algorithm 1 from the robot's current posture until the object is lifted and held, or a timeout.
+
+        Args:
+            dropout_cycles: cycle indices during which vision is switched off (the last estimate is kept).
+            record_images: keep an external-view frame every 5 cycles in ``log["frames"]`` (for a GIF).
+            segments: attractor segments run in order, each until reached (default ``[Segment()]``: grasp the
+                target). A segment with ``grasp=True`` ends the reach: grasp reflex, lift, hold. All segments
+                share the cycle budget ``timeout_s``.
+        """
+        cfg = self.cfg
+        st = self.begin_trial(dropout_cycles, record_images)
+        if isinstance(st, TrialResult):
+            return st
+        segs = list(segments) if segments else [Segment()]
+        n_max = int(np.ceil(cfg.timeout_s / cfg.dt))
+        grasp_cycle, grasp_seg, outcome, lift = None, None, "timeout", 0.0
+        for i, seg in enumerate(segs):
+            st.segment_index = i
+            reached = False
+            while st.k < n_max and not reached:
+                reached = self.cycle(st, seg)["reached"]
+            if not reached:
                 break
-        lift = 0.0
+            if seg is not None and not seg.grasp and i == len(segs) - 1:
+                outcome = "reached"  # the last segment is not a grasp: the trial ends at its attractor
+            if seg is None or seg.grasp:
+                grasp_cycle, grasp_seg = st.k - 1, seg
+                break
         if grasp_cycle is not None:
-            # keep closing, then lift along a vertical line and hold
-            # grasp reflex (the recipe of tests/test_grasp.py), triggered by the CDS: the fingers re-open (thumb in the
-            # palm plane), the palm completes its approach (xi_a -> 0), the thumb opposes (pre-grasp), the hand
-            # closes to the power grasp (the fingers stop on the object)
-            gpos, R = grasp_frame(est, yaw)
-            robot.set_targets("hand", hand_posture("open"))
-            scene.step(int(round(0.2 / robot.timestep_s)))
-            n_app = max(1, int(round(0.5 * cfg.close_extra_s / cfg.dt)))
-            palm_now = robot.palm_pose()[0]
-            for i in range(1, n_app + 1):
-                ik = self.arm.solve(palm_now + (i / n_app) * (gpos - palm_now), R, self.q_torso, q_arm_cmd)
-                q_arm_cmd = ik.q_arm
-                robot.set_targets("arm", q_arm_cmd)
-                scene.step(self.n_sub)
-            robot.move_to("hand", hand_posture("pre_grasp"), max_steps=int(round(0.6 / robot.timestep_s)))
-            robot.set_targets("hand", hand_posture("power_grasp"))
-            scene.step(int(round(0.5 * cfg.close_extra_s / robot.timestep_s)))
-            palm0 = robot.palm_pose()[0]
-            n_lift = max(1, int(round(cfg.lift_s / cfg.dt)))
-            for i in range(1, n_lift + 1):
-                ik = self.arm.solve(palm0 + np.array([0.0, 0.0, cfg.lift_m * i / n_lift]), R, self.q_torso, q_arm_cmd)
-                q_arm_cmd = ik.q_arm
-                robot.set_targets("arm", q_arm_cmd)
-                scene.step(self.n_sub)
-            scene.step(int(round(cfg.hold_s / robot.timestep_s)))
-            c_end = scene.object_position(cfg.target)
-            lift = float(c_end[2] - obj_z0)
-            in_hand = np.linalg.norm(arm_state(robot.palm_pose()[0], c_end, yaw)) < 0.04
-            outcome = "success" if (lift >= cfg.success_lift_m and in_hand) else "dropped"
-        arrays = {k: np.asarray(v) for k, v in log.items()}
+            outcome, lift = self.grasp_and_lift(st, grasp_seg)
+        arrays = {k: np.asarray(v) for k, v in st.log.items()}
         if record_images:
-            arrays["frames"] = frames
+            arrays["frames"] = st.frames
         ttg = grasp_cycle * cfg.dt if grasp_cycle is not None else float("nan")
         fe = float(np.linalg.norm(arrays["xi_a"][-1])) if len(arrays["xi_a"]) else float("nan")
-        return TrialResult(outcome, outcome == "success", ttg, fe, lift, log=arrays, timings_ms=tm)
+        return TrialResult(outcome, outcome == "success", ttg, fe, lift, log=arrays, timings_ms=st.timings)
 
     def _gaze_point(self, q_head: np.ndarray) -> np.ndarray | None:
         """Fixation point of the two optical axes (None when they are parallel/divergent)."""
