@@ -614,10 +614,23 @@ class AttentionGenerator(BabblingGenerator):
         "min_depth_m": 0.1,
         "min_in_front": 0.5,
         "min_in_image": 0.05,
+        "torso_deg": None,  # fixed torso [deg] for the cloud and every posture (overrides torso), e.g. the reach lean
+        "head_lo_deg": None,  # narrower head range [deg] (6 values, within the joint limits); None: the limits
+        "head_hi_deg": None,
+        "stats": "front",  # summary over the cloud points in front of the camera (front) or inside the image (image)
     }
 
     def __init__(self, cfg, camera_cfg):
         super().__init__(cfg, camera_cfg)
+        if self.cfg["stats"] not in ("front", "image"):
+            raise BabblingError(f"attention: stats must be 'front' or 'image', got {self.cfg['stats']!r}")
+        td = self.cfg["torso_deg"]
+        self.q_torso_fixed = None if td is None else np.radians(np.asarray(td, float).reshape(3))
+        lo, hi = limits("head")
+        self.head_lo = lo if self.cfg["head_lo_deg"] is None else np.maximum(lo, np.radians(self.cfg["head_lo_deg"]))
+        self.head_hi = hi if self.cfg["head_hi_deg"] is None else np.minimum(hi, np.radians(self.cfg["head_hi_deg"]))
+        if self.head_lo.shape != (6,) or self.head_hi.shape != (6,) or np.any(self.head_lo >= self.head_hi):
+            raise BabblingError(f"attention: empty head range {np.degrees(self.head_lo)} .. {np.degrees(self.head_hi)} deg")
         n = int(self.cfg["cloud_size"])
         if n < 3:
             raise BabblingError(f"attention: cloud_size must be >= 3, got {n}")
@@ -626,7 +639,8 @@ class AttentionGenerator(BabblingGenerator):
         lo, hi = limits("arm")
         seed = int(self.cfg["cloud_seed"])
         cloud = np.stack(
-            [_palm_samples(self.world, np.zeros(3), sample_rng(seed, i).uniform(lo, hi)) for i in range(n)]
+            [_palm_samples(self.world, np.zeros(3) if self.q_torso_fixed is None else self.q_torso_fixed,
+                           sample_rng(seed, i).uniform(lo, hi)) for i in range(n)]
         )  # (N, 3)
         # Peripersonal space = the reachable points in front of the body (the uniform arm babbling also reaches
         # beside and behind the torso, x > 0, where nothing is looked at).
@@ -635,8 +649,8 @@ class AttentionGenerator(BabblingGenerator):
             raise BabblingError(f"attention: only {len(self.cloud)} cloud points with x <= cloud_x_max_m")
 
     def propose(self, rng):
-        q_torso = self._torso(rng)
-        q_head = self._uniform(rng, "head")
+        q_torso = self._torso(rng) if self.q_torso_fixed is None else self.q_torso_fixed.copy()
+        q_head = rng.uniform(self.head_lo, self.head_hi)  # = _uniform(rng, "head") without a narrower range
         self.world.set("torso", q_torso)
         self.world.set("head", q_head)
         lam, front, inside = [], [], []
@@ -649,6 +663,10 @@ class AttentionGenerator(BabblingGenerator):
                 raise Rejected("cloud_behind_camera")
             if vis.mean() < float(self.cfg["min_in_image"]):
                 raise Rejected("cloud_out_of_view")
+            if self.cfg["stats"] == "image":  # the visible part of the peripersonal space
+                ok = ok & vis
+                if ok.sum() < 3:
+                    raise Rejected("cloud_out_of_view")
             mu = uv[ok].mean(0)  # (2,)
             # Sigma = L L^T (Eq. 5.3): numpy's Cholesky gives the lower factor with a positive diagonal.
             L = np.linalg.cholesky(np.cov(uv[ok].T))  # (2, 2)

@@ -19,7 +19,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-__all__ = ["HistogramDetector", "KeypointDetector", "Detection", "check_image"]
+__all__ = ["HistogramDetector", "KeypointDetector", "MultiHistogramDetector", "MultiKeypointDetector", "Detection",
+           "check_image"]
 
 
 def check_image(image: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -181,3 +182,118 @@ class KeypointDetector:
         found = len(good) >= self.min_matches
         uv = np.median(pts, 0) if found else np.full(2, np.nan)
         return Detection(found, uv, float(len(good)), pts, n)
+
+
+def _window_hists(image_rgb: np.ndarray, corners: np.ndarray, window: int, bins: list, hsv: np.ndarray | None
+                  ) -> list[np.ndarray]:  # fmt: skip
+    """Hue-saturation histograms of the windows at ``corners``; with ``hsv=None`` each window is converted on its
+    own (attended mode: no pixel outside the windows is touched)."""
+    w, out = window, []
+    for u, v in corners:
+        patch = hsv[v : v + w, u : u + w] if hsv is not None else \
+            cv2.cvtColor(np.ascontiguousarray(image_rgb[v : v + w, u : u + w]), cv2.COLOR_RGB2HSV)
+        out.append(cv2.calcHist([patch], [0, 1], None, bins, HistogramDetector.ranges))
+    return out
+
+
+class MultiHistogramDetector:
+    """Several objects' :class:`HistogramDetector` s sharing one pass over the windows (each window's histogram is
+    computed once and compared with every model). Full-image mode converts the image to HSV once and scans the dense
+    grid; attended mode converts and histograms only the windows at the anchors (really sparse).
+
+    Args:
+        detectors: name -> :class:`HistogramDetector` (same window, stride and bins).
+    """
+
+    def __init__(self, detectors: dict[str, HistogramDetector]):
+        if not detectors:
+            raise ValueError("need at least one object detector")
+        ref = next(iter(detectors.values()))
+        for n, d in detectors.items():
+            if (d.window, d.stride, d.bins) != (ref.window, ref.stride, ref.bins):
+                raise ValueError(f"detector {n!r}: window/stride/bins differ from the others")
+        self.detectors, self.ref = dict(detectors), ref
+
+    def detect(self, image_rgb: np.ndarray, anchors: np.ndarray | None = None) -> dict[str, Detection]:
+        """name -> :class:`Detection`; ``anchors=None``: full image (dense grid), else windows at ``anchors``."""
+        image_rgb = check_image(image_rgb)
+        shape, ref = image_rgb.shape[:2], self.ref
+        if anchors is None:
+            corners = ref.grid(shape)
+            hsv = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV)
+        else:
+            corners = np.unique(ref.corners(anchors, shape), axis=0)  # a window sampled twice is processed once
+            hsv = None
+        if len(corners) == 0:
+            raise ValueError(f"no {ref.window}x{ref.window} window fits the {shape[1]}x{shape[0]} image")
+        hists = _window_hists(image_rgb, corners, ref.window, ref.bins, hsv)
+        centres_all = corners + (ref.window - 1) / 2.0
+        out = {}
+        for name, d in self.detectors.items():
+            sc = np.array([cv2.compareHist(d.model, h, cv2.HISTCMP_CORREL) for h in hists])
+            pos = sc >= d.threshold
+            c = centres_all[pos]
+            if pos.any():
+                w = sc[pos]
+                out[name] = Detection(True, (c * w[:, None]).sum(0) / w.sum(), float(sc.max()), c, len(corners))
+            else:
+                out[name] = Detection(False, np.full(2, np.nan), float(sc.max()), c, len(corners))
+        return out
+
+
+class MultiKeypointDetector:
+    """Several objects' keypoint models sharing one feature extraction per image (SIFT default, ORB option).
+
+    Args:
+        templates: name -> RGB template patch of the object; the rest as :class:`KeypointDetector`.
+    """
+
+    def __init__(self, templates: dict[str, np.ndarray], method: str = "sift", ratio: float = 0.75,
+                 min_matches: int = 4, crop: bool = True, **detector_kw: Any):  # fmt: skip
+        if not templates:
+            raise ValueError("need at least one object template")
+        self.dets = {n: KeypointDetector(t, method, ratio, min_matches, crop, **detector_kw)
+                     for n, t in templates.items()}  # fmt: skip
+        ref = next(iter(self.dets.values()))
+        self.detector, self.matcher, self.crop = ref.detector, ref.matcher, bool(crop)
+        self.ratio, self.min_matches = float(ratio), int(min_matches)
+
+    def features(self, image_rgb: np.ndarray, mask: np.ndarray | None = None):
+        """Keypoints (as an (K, 2) array of image pixels) and descriptors of the image, or of the ``mask`` pixels only
+        (the detector runs on the mask's bounding box: the scale space is not built for the rest of the image)."""
+        image_rgb = check_image(image_rgb)
+        gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY) if mask is None else None
+        off, m8 = np.zeros(2), None
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != image_rgb.shape[:2]:
+                raise ValueError(f"mask shape {mask.shape} does not match the image {image_rgb.shape[:2]}")
+            if not mask.any():
+                raise ValueError("the mask selects no pixel (zero budget): use full-image processing")
+            m8 = mask.view(np.uint8) if mask.dtype == bool else (mask != 0).view(np.uint8)
+            if self.crop:
+                rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+                v0, v1, u0, u1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+                gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[v0:v1, u0:u1]), cv2.COLOR_RGB2GRAY)
+                m8, off = np.ascontiguousarray(m8[v0:v1, u0:u1]), np.array([u0, v0], dtype=float)
+            else:
+                gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
+            m8 = m8 * np.uint8(255)
+        kps, desc = self.detector.detectAndCompute(gray, m8)
+        pts = np.array([k.pt for k in kps], dtype=float).reshape(-1, 2) + off
+        return pts, desc
+
+    def detect(self, image_rgb: np.ndarray, mask: np.ndarray | None = None) -> dict[str, Detection]:
+        """name -> :class:`Detection` (median of the matched keypoints) from one feature extraction."""
+        pts, desc = self.features(image_rgb, mask)
+        n, out = len(pts), {}
+        for name, d in self.dets.items():
+            if desc is None or n < 2:
+                out[name] = Detection(False, np.full(2, np.nan), 0.0, np.zeros((0, 2)), n)
+                continue
+            pairs = self.matcher.knnMatch(desc, d.model, k=2)
+            idx = [p[0].queryIdx for p in pairs if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
+            good = pts[idx].reshape(-1, 2)
+            found = len(idx) >= self.min_matches
+            out[name] = Detection(found, np.median(good, 0) if found else np.full(2, np.nan), float(len(idx)), good, n)
+        return out

@@ -1,0 +1,62 @@
+# Motor-primed attention (thesis 5.4, Tables 5.1-5.4): per-stage times, speed-ups against full-image processing and
+# detection recall / false positives of both detectors x both kinds of attention, over frames of real CDS reach trials.
+#   python scripts/evaluate.py suite=attention              (records the frames once into suite.frames, then reuses them)
+#   python scripts/attention_timing.py                      (the same, as its own Hydra app: configs/attention_timing.yaml)
+# Keys: speedup_{peripersonal,motor}_{histogram,keypoints}, recall_rate_{target,obstacle}_<attention>_<detector>,
+# false_positive_rate_<attention>_<detector> (attention in full, peripersonal, motor), stage medians *_ms.
+run:
+  _target_: vmtorch.experiments.attention_eval.evaluate_attention
+  _partial_: true
+cds_ckpt: checkpoints/cds.pt
+projection_ckpt: checkpoints/projection.pt
+attention_ckpt: checkpoints/attention.pt
+frames: data/attention/reach_frames.npz   # cache of the recorded trials (not committed); re-recorded if missing
+rerecord: false
+max_frames: null         # null: all recorded frames (>= 200 needed for the thesis' 200 passes)
+timing_repeats: 3        # each stage is timed this many times per frame; the per-frame minimum, then the median
+template_frame: 0        # the detectors' object templates are cropped from this frame (left camera, ground-truth box)
+min_area_px: 30          # an object counts as visible in an image with at least this many pixels
+tol_px: {histogram: 10, keypoints: 3}   # a positive within the object's box grown by this counts as a hit
+detectors:
+  histogram:             # hue-saturation sliding windows (thesis: 20x20)
+    window: 20
+    full_stride: 10      # full-image scan: windows every 10 px (half overlap); the metrics also give stride = window
+    bins: [30, 32]
+    threshold: 0.5       # minimal histogram correlation of a positive window
+  keypoints:             # the thesis used SURF (not in free OpenCV builds): SIFT
+    method: sift
+    ratio: 0.75
+    min_matches: 4
+    options: {}
+attention:               # vmtorch.vision.attention_tracker.AttentionSettings
+  n_windows: 50          # scanning windows per image (thesis: 50)
+  mix: 0.2               # Eq. 5.10 pi for the histogram detector's peripersonal landscape (thesis: 0.2)
+  sigma: 3.0
+  bandwidth: [40.0, 40.0] # kernel half-widths [px]: the glass is ~50-60 px wide in these close views
+  kernel: triangular
+  pixel_fraction: 0.3    # keypoint time budget = 30 % of the measured full-image time (thesis: 30 % of the pixels)
+  threshold_subsample: 1
+  n_chains: 1
+  range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback
+  lost_after: 5
+progress: true
+plot: true               # tables (attention_tables.md), fig_5_2.png, fig_5_6.png, overlay strip
+record:                  # vmtorch.experiments.attention_record.record_reach_frames
+  n_trials: 4
+  every: 1               # keep every control cycle
+  suite: reach           # scenario sampler and controller settings of configs/suite/reach.yaml
+  scene: reach
+  vision: full_image
+  obstacle:              # green flute in the reachable space beside the glass (offset from the glass, x y [m])
+    spec: {shape: cylinder, size: [0.015, 0.12], rgba: [0.1, 0.8, 0.1, 1.0], role: obstacle}
+    offset_m: [-0.03, -0.06]
+  distractors:           # same colours, outside the reachable space (checked with the controller's arm IK)
+    red_far:   {shape: cylinder, size: [0.02, 0.10], rgba: [0.9, 0.05, 0.05, 1.0], role: distractor, like: target, mass_kg: 0.0, position: [-0.45, 0.02]}
+    green_far: {shape: cylinder, size: [0.015, 0.12], rgba: [0.1, 0.8, 0.1, 1.0], role: distractor, like: obstacle, mass_kg: 0.0, position: [-0.46, 0.16]}
+    red_left:  {shape: cylinder, size: [0.02, 0.10], rgba: [0.9, 0.05, 0.05, 1.0], role: distractor, like: target, mass_kg: 0.0, position: [-0.27, -0.12]}
+  plan:                  # the mentally simulated palm path: CDS rollout from each cycle's state
+    dt: 0.01
+    n_steps: 200         # 2 s ahead
+    n_points: 50         # points of the path projected (thesis: 50)
+  texture: {seed: 0, cells: 24, v_range: [60, 255]}   # value-pattern texture per colour (hue kept): keypoints
+  controller: {}         # overrides of the reach suite's controller settings (e.g. timeout_s for a short demo)

@@ -1,0 +1,423 @@
+"""Motor-primed attention on frames of real reach trials: thesis Tables 5.1-5.4, recall and false positives, the
+peripersonal -> motor plans switch, Figures 5.2 / 5.5 / 5.6.
+
+``python scripts/evaluate.py suite=attention`` or ``python scripts/attention_timing.py`` (same function).
+
+Frames (``vmtorch.experiments.attention_record``): CDS reach trials with the textured red glass (target), a green
+flute (obstacle) beside it and same-colour distractors outside the reachable space; per frame both 320x240 images,
+the proj joints, the planned palm path and the objects' ground-truth boxes (pybullet segmentation).
+
+For every frame, both detectors (hue-saturation histogram windows; SIFT keypoints) run in three modes: ``full``
+(the whole image, the baseline), ``peripersonal`` and ``motor`` attention (:class:`vmtorch.vision.attention_tracker.
+AttentionPipeline`), each timed per stage (the minimum of ``timing_repeats`` runs per frame, then the median over
+frames; one thread). Speed-up = median full-image time / median attended time (both cameras).
+
+Detection quality per (mode, detector), over the object instances visible in an image (at least ``min_area_px``
+pixels): an object is *detected* when the detector of its colour reports a detection with at least one positive
+(a window whose histogram matches / a matched keypoint) inside the object's box grown by ``tol_px``.
+``recall_rate_<object>_<mode>_<detector>`` = detected / visible target (obstacle) instances;
+``false_positive_rate_<mode>_<detector>`` = detected / visible distractor instances (same-colour objects the arm
+cannot reach: a detection there is a false positive for the reach). ``target_error_px_median_<mode>_<detector>``:
+distance of the detector's target estimate (weighted mean of its positives) from the centre of the target's box.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames"]
+
+MODES = ("full", "peripersonal", "motor")
+DETS = ("histogram", "keypoints")
+STAGES = ("infer", "landscape", "select", "process")
+
+
+def _plain(x):
+    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
+
+
+def get_frames(s: Mapping[str, Any], seed: int, progress: bool = True) -> dict[str, np.ndarray]:
+    """The cached frames ``s["frames"]``, recorded first when missing (or ``rerecord``)."""
+    from vmtorch.experiments.attention_record import load_frames, record_reach_frames
+
+    path = Path(s["frames"])
+    if s.get("rerecord") or not path.is_file():
+        d = record_reach_frames(s["record"], s["cds_ckpt"], seed=seed, progress=progress)
+        if len(d["rgb"]) == 0:
+            raise RuntimeError(f"the reach trials recorded no frame (outcomes {d['outcomes'].tolist()})")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **d)
+    return load_frames(path)
+
+
+def _template(frames, i: int, k: int, side: int = 0, pad: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """RGB crop of object k in frame i (its box + pad) and the mask of its saturated pixels."""
+    import cv2
+
+    u0, v0, u1, v1, area = frames["boxes"][i, side, k]
+    if area <= 0:
+        raise ValueError(f"object {frames['objects'][k]} is not visible in frame {i}: no template")
+    img = frames["rgb"][i, side]
+    H, W = img.shape[:2]
+    u0, v0 = max(0, int(u0) - pad), max(0, int(v0) - pad)
+    u1, v1 = min(W, int(u1) + 1 + pad), min(H, int(v1) + 1 + pad)
+    crop = np.ascontiguousarray(img[v0:v1, u0:u1])
+    sat = cv2.cvtColor(crop, cv2.COLOR_RGB2HSV)[..., 1] >= 100
+    return crop, sat.astype(np.uint8) * 255
+
+
+def build_detectors(frames, d: Mapping[str, Any], template_frame: int = 0):
+    """Histogram and keypoint detectors of the target and the obstacle, from their crops in ``template_frame``."""
+    from vmtorch.vision.detectors import HistogramDetector, MultiHistogramDetector, MultiKeypointDetector
+
+    h, kp = dict(d["histogram"]), dict(d["keypoints"])
+    hist, tpl = {}, {}
+    for obj in ("target", "obstacle"):
+        k = [str(r) for r in frames["roles"]].index(obj)
+        crop, mask = _template(frames, template_frame, k)
+        hist[obj] = HistogramDetector.from_template(crop, bins=tuple(h["bins"]), mask=mask, window=int(h["window"]),
+                                                    stride=int(h["full_stride"]), threshold=float(h["threshold"]))
+        tpl[obj] = crop
+    kpd = MultiKeypointDetector(tpl, method=kp["method"], ratio=float(kp["ratio"]), min_matches=int(kp["min_matches"]),
+                                **dict(kp.get("options") or {}))  # fmt: skip
+    return MultiHistogramDetector(hist), kpd
+
+
+def object_hits(det, box: np.ndarray, tol_px: float) -> bool:
+    """Whether a :class:`~vmtorch.vision.detectors.Detection` reports the object of ``box`` (u0, v0, u1, v1, ...):
+    a detection with at least one positive inside the box grown by ``tol_px``."""
+    if not det.found or len(det.positives) == 0:
+        return False
+    u0, v0, u1, v1 = (float(b) for b in box[:4])
+    p = det.positives
+    inside = (p[:, 0] >= u0 - tol_px) & (p[:, 0] <= u1 + tol_px) & (p[:, 1] >= v0 - tol_px) & (p[:, 1] <= v1 + tol_px)
+    return bool(inside.any())
+
+
+def _like(frames, s) -> list[str | None]:
+    """For every object: the detector model that would report it (target / obstacle colour)."""
+    dis = dict(s["record"]["distractors"])
+    out = []
+    for name, role in zip(frames["objects"], frames["roles"]):
+        role = str(role)
+        out.append(role if role in ("target", "obstacle") else str(dis[str(name)]["like"]))
+    return out
+
+
+def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
+    """Suite ``attention`` (module docstring). Returns (metrics, objects)."""
+    import cv2
+    from tqdm.auto import tqdm
+
+    from vmtorch.models.attention import load_attention
+    from vmtorch.models.projection import load_projection
+    from vmtorch.utils.runs import run_output_dir
+    from vmtorch.vision.attention_tracker import AttentionPipeline, AttentionTracker
+
+    s = _plain(cfg.suite)
+    seed = int(cfg.seed)
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    out_dir = run_output_dir(cfg, "attention")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    frames = get_frames(s, seed, bool(s.get("progress", True)))
+    n_all = len(frames["rgb"])
+    n = n_all if s.get("max_frames") is None else min(n_all, int(s["max_frames"]))
+    if n < 1:
+        raise ValueError("no frames to evaluate")
+    att, proj = load_attention(s["attention_ckpt"]), load_projection(s["projection_ckpt"])
+    hist, kp = build_detectors(frames, s["detectors"], int(s.get("template_frame", 0)))
+    pipe = AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed)
+    n_pix = pipe.measure_budget(frames["rgb"][0, 0])
+    like = _like(frames, s)
+    roles = [str(r) for r in frames["roles"]]
+    tol = dict(s["tol_px"])
+    min_area = float(s["min_area_px"])
+    reps = max(1, int(s["timing_repeats"]))
+    combos = [(m, d) for d in DETS for m in MODES]
+    times = {c: {st: [] for st in STAGES} for c in combos}
+    totals = {c: [] for c in combos}
+    hits = {c: {r: [0, 0] for r in ("target", "obstacle", "distractor")} for c in combos}
+    err = {c: [] for c in combos}
+    fallback = {c: 0 for c in combos}
+    n_oor = 0
+    stride20 = []  # full-image histogram time at stride = window (tiling): the cheapest full scan
+    h20 = _stride_variant(hist, int(s["detectors"]["histogram"]["window"]))
+    keep = {}  # a few passes for the figures
+    fig_frames = _figure_frames(frames, n)
+    for i in tqdm(range(n), desc="attention frames", disable=not s.get("progress", True)):
+        imgs, q, path = frames["rgb"][i], frames["q_proj"][i], frames["path"][i]
+        for c in combos:
+            best = None
+            for _ in range(reps):
+                r = pipe.run(imgs, q, c[0], c[1], path)
+                best = r if best is None or r.total_s < best.total_s else best
+            best_t = best.times_s
+            for st in STAGES:
+                times[c][st].append(best_t[st])
+            totals[c].append(sum(best_t.values()))
+            fallback[c] += int(any(best.fallback))
+            if c == ("peripersonal", "histogram"):
+                n_oor += int(best.out_of_range)
+            for j in range(2):
+                boxes = frames["boxes"][i, j]
+                for k, role in enumerate(roles):
+                    if boxes[k, 4] < min_area:
+                        continue
+                    det = best.detections[j][like[k]]
+                    key = role if role in ("target", "obstacle") else "distractor"
+                    hits[c][key][0] += int(object_hits(det, boxes[k], float(tol[c[1]])))
+                    hits[c][key][1] += 1
+                    if role == "target" and det.found:
+                        centre = 0.5 * (boxes[k, :2] + boxes[k, 2:4])
+                        err[c].append(float(np.linalg.norm(det.uv - centre)))
+            if i in fig_frames:
+                keep[(i, c)] = best
+        t20 = []
+        for _ in range(reps):
+            t0 = _now()
+            for j in range(2):
+                h20.detect(imgs[j])
+            t20.append(_now() - t0)
+        stride20.append(min(t20))
+    tracker = _tracker_trials(frames, n, pipe, AttentionTracker, like, roles, tol, min_area)
+    metrics: dict[str, Any] = {"n_frames": n, "n_frames_recorded": n_all,
+                               "n_trials": int(len(np.unique(frames["trial"][:n]))),
+                               "trial_outcomes": ",".join(str(o) for o in frames["outcomes"]),
+                               "keypoint_pixel_budget": int(n_pix),
+                               "head_out_of_range_rate": n_oor / n}  # fmt: skip
+    med = lambda a: float(np.median(a)) * 1e3  # noqa: E731  ms
+    for c in combos:
+        tag = f"{c[0]}_{c[1]}"
+        for st in STAGES:
+            metrics[f"{st}_ms_{tag}"] = med(times[c][st])
+        metrics[f"total_ms_{tag}"] = med(totals[c])
+        metrics[f"fallback_rate_{tag}"] = fallback[c] / n
+        for r in ("target", "obstacle"):
+            h, m = hits[c][r]
+            metrics[f"recall_rate_{r}_{tag}"] = h / m if m else float("nan")
+        h, m = hits[c]["distractor"]
+        metrics[f"false_positive_rate_{tag}"] = h / m if m else float("nan")
+        metrics[f"target_error_px_median_{tag}"] = float(np.median(err[c])) if err[c] else float("nan")
+    metrics["n_visible_target"] = hits[combos[0]]["target"][1]
+    metrics["n_visible_obstacle"] = hits[combos[0]]["obstacle"][1]
+    metrics["n_visible_distractor"] = hits[combos[0]]["distractor"][1]
+    metrics["total_ms_full_histogram_stride_window"] = med(stride20)
+    for m in ("peripersonal", "motor"):
+        for d in DETS:
+            metrics[f"speedup_{m}_{d}"] = metrics[f"total_ms_full_{d}"] / metrics[f"total_ms_{m}_{d}"]
+            for r in ("target", "obstacle"):
+                full = metrics[f"recall_rate_{r}_full_{d}"]
+                metrics[f"recall_ratio_{r}_{m}_{d}"] = metrics[f"recall_rate_{r}_{m}_{d}"] / full if full else float("nan")
+        metrics[f"speedup_{m}_histogram_vs_stride_window"] = (metrics["total_ms_full_histogram_stride_window"]
+                                                             / metrics[f"total_ms_{m}_histogram"])  # fmt: skip
+    metrics.update(tracker)
+    metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in metrics.items()}
+    metrics = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in metrics.items()}
+    tables = _tables(metrics)
+    (out_dir / "attention_tables.md").write_text(tables)
+    if s.get("plot", True):
+        _figures(frames, keep, fig_frames, out_dir, pipe)
+    return metrics, {"tables": tables, "frames": n}
+
+
+def _now() -> float:
+    import time
+
+    return time.perf_counter()
+
+
+def _stride_variant(hist, stride: int):
+    from vmtorch.vision.detectors import HistogramDetector, MultiHistogramDetector
+
+    dets = {}
+    for n, d in hist.detectors.items():
+        dets[n] = HistogramDetector(d.model, window=d.window, stride=stride, threshold=d.threshold)
+    return MultiHistogramDetector(dets)
+
+
+def _figure_frames(frames, n: int) -> list[int]:
+    """Frames of the first trial for the figures: its start, middle and last recorded cycle."""
+    idx = np.flatnonzero(frames["trial"][:n] == frames["trial"][0])
+    return sorted({int(idx[0]), int(idx[len(idx) // 2]), int(idx[-1])})
+
+
+def _tracker_trials(frames, n, pipe, Tracker, like, roles, tol, min_area) -> dict:
+    """Run the peripersonal -> motor switch over each trial's frames (histogram detector): the cycle of the switch
+    and the target recall of the tracked passes."""
+    out, switch, hit, vis, n_motor, tot_ms = {}, [], 0, 0, 0, []
+    k_t = roles.index("target")
+    for t in np.unique(frames["trial"][:n]):
+        tr = Tracker(pipe, "histogram", "target")
+        idx = np.flatnonzero(frames["trial"][:n] == t)
+        for i in idx:
+            r = tr.step(frames["rgb"][i], frames["q_proj"][i], frames["path"][i])
+            tot_ms.append(r.total_s * 1e3)
+            n_motor += int(r.kind == "motor")
+            for j in range(2):
+                b = frames["boxes"][i, j, k_t]
+                if b[4] >= min_area:
+                    vis += 1
+                    hit += int(object_hits(r.detections[j]["target"], b, float(tol["histogram"])))
+        hist = tr.history
+        switch.append(hist.index("motor") if "motor" in hist else -1)
+    out["tracker_switch_cycle_median"] = float(np.median(switch))
+    out["tracker_motor_rate"] = n_motor / max(1, sum(len(np.flatnonzero(frames["trial"][:n] == t))
+                                                     for t in np.unique(frames["trial"][:n])))  # fmt: skip
+    out["tracker_recall_rate_target"] = hit / vis if vis else float("nan")
+    out["tracker_total_ms_median"] = float(np.median(tot_ms))
+    return out
+
+
+def _tables(m: Mapping[str, Any]) -> str:
+    """Tables 5.1-5.4 (ms, both cameras, medians) with the thesis' numbers for comparison."""
+    thesis = {("peripersonal", "histogram"): (0, 35.5, 7, 26.5, 69, 168, 2.4),
+              ("peripersonal", "keypoints"): (0, 35.5, 6.5, 280, 322, 515.5, 1.6),
+              ("motor", "histogram"): (1, 18, 7, 28, 54, 168, 3.1),
+              ("motor", "keypoints"): (1, 18, 6.5, 281, 306.5, 515.5, 1.7)}  # fmt: skip
+    lines = [f"# Attention timing (thesis Tables 5.1-5.4), {m['n_frames']} frames of {m['n_trials']} reach trials, "
+             "both cameras, medians [ms]\n"]  # fmt: skip
+    for num, ((kind, det), th) in enumerate(thesis.items(), 1):
+        tag = f"{kind}_{det}"
+        sel = "sampling" if det == "histogram" else "thresholding"
+        lines += [f"\n## Table 5.{num}: {kind} attention, {det} detector\n",
+                  f"| | infer | landscape | {sel} | sparse processing | total | full image | speed-up |",
+                  "|---|---|---|---|---|---|---|---|",
+                  "| ours | " + " | ".join(f"{m[f'{st}_ms_{tag}']:.2f}" for st in STAGES)
+                  + f" | {m[f'total_ms_{tag}']:.2f} | {m[f'total_ms_full_{det}']:.2f} | {m[f'speedup_{tag}']:.1f}x |",
+                  "| thesis | " + " | ".join(str(v) for v in th[:6]) + f" | {th[6]}x |",
+                  "",
+                  f"recall target {m[f'recall_rate_target_{tag}']:.3f} (full {m[f'recall_rate_target_full_{det}']:.3f}), "
+                  f"obstacle {_f(m[f'recall_rate_obstacle_{tag}'])} (full {_f(m[f'recall_rate_obstacle_full_{det}'])}), "
+                  f"false positives {_f(m[f'false_positive_rate_{tag}'])} (full {_f(m[f'false_positive_rate_full_{det}'])})"]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _f(v) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def _figures(frames, keep, fig_frames, out_dir: Path, pipe) -> None:
+    """fig_5_2.png (motor landscape, windows, plan; both cameras), fig_5_5.png (peripersonal landscapes),
+    fig_5_6.png (the four combinations over the first trial: start, middle, end)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vmtorch.vision.attention import overlay
+
+    def ov(i, c, j):
+        r = keep[(i, c)]
+        img = frames["rgb"][i, j]
+        if r.landscapes is None or not r.landscapes[j].any():
+            return img
+        lam = r.landscapes[j]
+        anchors = r.anchors[j]
+        o = overlay(img, lam, anchors, path_uv=None if r.path_uv is None else r.path_uv[j])
+        if r.masks[j] is not None:  # the thresholded region's outline
+            import cv2
+
+            cs, _ = cv2.findContours(r.masks[j].astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(o, cs, -1, (255, 255, 0), 1)
+            for d in r.detections[j].values():
+                for u, v in d.positives.astype(int):
+                    cv2.circle(o, (int(u), int(v)), 3, (40, 80, 255), 1)
+        return o
+
+    mid = fig_frames[len(fig_frames) // 2]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.9))
+    for j, side in enumerate(("left", "right")):
+        ax[j].imshow(ov(mid, ("motor", "histogram"), j))
+        ax[j].set_title(f"{side} camera: motor plans landscape, 50 windows, plan")
+        ax[j].axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig_5_2.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(len(fig_frames), 2, figsize=(10, 3.8 * len(fig_frames)), squeeze=False)
+    for r_, i in enumerate(fig_frames):
+        for j in range(2):
+            ax[r_, j].imshow(ov(i, ("peripersonal", "keypoints"), j))
+            ax[r_, j].set_title(f"frame {i} {('left', 'right')[j]}: peripersonal landscape (3 sigma), top pixels")
+            ax[r_, j].axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig_5_5.png", dpi=90)
+    plt.close(fig)
+    combos = [("peripersonal", "histogram"), ("peripersonal", "keypoints"), ("motor", "histogram"), ("motor", "keypoints")]
+    fig, ax = plt.subplots(len(combos), len(fig_frames), figsize=(4.2 * len(fig_frames), 3.3 * len(combos)),
+                           squeeze=False)  # fmt: skip
+    for a, c in enumerate(combos):
+        for b, i in enumerate(fig_frames):
+            ax[a, b].imshow(ov(i, c, 0))
+            ax[a, b].set_title(f"{c[0]} / {c[1]}, cycle {int(frames['cycle'][i])}", fontsize=9)
+            ax[a, b].axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig_5_6.png", dpi=90)
+    plt.close(fig)
+
+
+def attention_overlay_demo(out_dir: str | Path = "outputs/demo_attention", frames_path: str | None = None,
+                           n_frames: int = 6, seed: int = 0) -> dict:  # fmt: skip
+    """``make demo`` part: the attention overlay during a reach (peripersonal bootstrap, then motor plans).
+
+    Uses the cached trial frames of ``configs/suite/attention.yaml`` if present, else records one short reach
+    (2 s of the controller, every 5th cycle). Writes ``attention_reach.png`` (a strip of left-camera overlays:
+    landscape, scanning windows, projected plan, detected target) and returns a small summary.
+    """
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vmtorch.models.attention import load_attention
+    from vmtorch.models.projection import load_projection
+    from vmtorch.vision.attention import overlay
+    from vmtorch.vision.attention_tracker import AttentionPipeline, AttentionTracker
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    root = Path(__file__).resolve().parents[2]
+    s = _plain(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"))
+    s["frames"] = frames_path or s["frames"]
+    if not Path(s["frames"]).is_file():
+        s["frames"] = str(Path(out_dir) / "short_reach_frames.npz")
+        s["record"].update(n_trials=1, every=5, controller={"timeout_s": 2.0})
+    frames = get_frames(s, seed, progress=False)
+    idx = np.flatnonzero(frames["trial"] == frames["trial"][0])
+    att, proj = load_attention(s["attention_ckpt"]), load_projection(s["projection_ckpt"])
+    hist, kp = build_detectors(frames, s["detectors"])
+    tracker = AttentionTracker(AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed), "histogram")
+    shown = set(np.linspace(0, len(idx) - 1, min(n_frames, len(idx))).round().astype(int).tolist())
+    tiles, modes = [], []
+    for m, i in enumerate(idx):
+        r = tracker.step(frames["rgb"][i], frames["q_proj"][i], frames["path"][i])
+        modes.append(r.kind)
+        if m in shown:
+            img = frames["rgb"][i, 0]
+            o = img if r.landscapes is None or not r.landscapes[0].any() else \
+                overlay(img, r.landscapes[0], r.anchors[0], path_uv=None if r.path_uv is None else r.path_uv[0])
+            uv = tracker.target_uv(r)[0]
+            if uv is not None:
+                cv2.drawMarker(o, (int(uv[0]), int(uv[1])), (255, 255, 0), cv2.MARKER_CROSS, 12, 2)
+            tiles.append((o, f"cycle {int(frames['cycle'][i])}: {r.kind}, {r.total_s * 1e3:.1f} ms"))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(1, len(tiles), figsize=(3.3 * len(tiles), 2.9), squeeze=False)
+    for a, (o, title) in zip(ax[0], tiles):
+        a.imshow(o)
+        a.set_title(title, fontsize=8)
+        a.axis("off")
+    fig.tight_layout()
+    fig.savefig(out_dir / "attention_reach.png", dpi=100)
+    plt.close(fig)
+    summary = {"n_cycles": int(len(idx)), "switch_cycle": modes.index("motor") if "motor" in modes else -1,
+               "figure": str(out_dir / "attention_reach.png")}  # fmt: skip
+    (out_dir / "attention_demo.json").write_text(json.dumps(summary, indent=1))
+    return summary

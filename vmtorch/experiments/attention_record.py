@@ -1,0 +1,266 @@
+"""Frames of real reach trials for the attention experiments (thesis 5.4, Tables 5.1-5.4).
+
+The closed-loop CDS controller (:class:`vmtorch.control.CDSController`, imported, not modified) reaches for the red
+glass of the reach scene; an obstacle (green) stands in the reachable space beside the glass, and distractors of the
+same colours stand on the table *outside the reachable space* (the controller's own arm IK cannot reach them with any
+approach yaw; checked for every trial). Every control cycle records, at the moment the controller perceives:
+
+* both 320x240 eye images (the ones the controller segments) and the ground truth of every object in each image
+  (bounding box and visible area from pybullet's segmentation mask);
+* the "proj" joints (torso 3 + head 6) of that cycle;
+* the palm path the controller would follow from the current state: the CDS rollout (``FrozenCDS.rollout``, batched
+  forward simulation) from the cycle's ``(xi_e, xi_a, xi_h)``, mapped to root-frame palm positions with the cycle's
+  target estimate and approach yaw (``palm = grasp(c) + Rz(yaw) xi_a``).
+
+Recorded once and cached as ``data/attention/reach_frames.npz`` (not committed); :func:`load_frames` reads it.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = ["record_reach_frames", "load_frames", "FRAMES_VERSION"]
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+FRAMES_VERSION = 1
+SIDES = ("left", "right")
+
+
+def _plain(x):
+    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
+
+
+class _RecordingRobot:
+    """Proxy of an ``ICub`` whose ``render`` records the full scene (image + segmentation mask, kept in ``last``) and
+    hands the controller an image rendered with the distractors moved out of sight.
+
+    The controller's own vision (full-image colour segmentation, biggest blob) would lock onto a same-colour
+    distractor; attended processing is what avoids that, but wiring it into the controller is not this module's
+    business, so the controller keeps seeing the scene without the distractors while the recorded frames have them.
+    """
+
+    def __init__(self, robot, scene):
+        self._robot, self._scene = robot, scene
+        self.last: dict[str, Any] = {}
+        self.hidden: tuple[str, ...] = ()
+
+    def __getattr__(self, name):
+        return getattr(self._robot, name)
+
+    def render(self, side: str, **kw):
+        import pybullet as p
+
+        res = self._robot.render(side, with_seg=True)
+        self.last[side] = res
+        if not self.hidden:
+            return res.rgb
+        c = self._robot.client
+        poses = {n: self._scene.object_pose(n) for n in self.hidden}
+        for i, n in enumerate(self.hidden):  # far below the floor, out of every view
+            p.resetBasePositionAndOrientation(self._scene.objects[n].body_id, [0.0, 0.0, -50.0 - i], [0, 0, 0, 1],
+                                              physicsClientId=c)  # fmt: skip
+        try:
+            return self._robot.render(side)
+        finally:
+            for n, (pos, quat) in poses.items():
+                p.resetBasePositionAndOrientation(self._scene.objects[n].body_id, pos.tolist(), quat.tolist(),
+                                                  physicsClientId=c)  # fmt: skip
+
+
+def _make_controller_class():
+    from vmtorch.control import CDSController
+
+    class RecordingController(CDSController):
+        """Records the images, joints and ground truth at every ``perceive`` (one per control cycle)."""
+
+        objects: tuple[str, ...] = ()
+        frames: list
+
+        def perceive(self):
+            out = super().perceive()
+            rec = self.robot  # _RecordingRobot
+            gt = {}
+            for side in SIDES:
+                seg = rec.last[side].seg & ((1 << 24) - 1)  # body id (link index bits stripped)
+                boxes = np.full((len(self.objects), 5), -1.0)  # u0, v0, u1, v1, area
+                for i, name in enumerate(self.objects):
+                    vs, us = np.nonzero(seg == self.scene.objects[name].body_id)
+                    if len(us):
+                        boxes[i] = us.min(), vs.min(), us.max(), vs.max(), len(us)
+                gt[side] = boxes
+            self.frames.append({
+                "rgb": np.stack([rec.last[s].rgb for s in SIDES]),
+                "boxes": np.stack([gt[s] for s in SIDES]),
+                "q_proj": np.r_[self.q_torso, rec.joints("head")],
+                "positions": np.stack([self.scene.object_position(n) for n in self.objects]),
+            })  # fmt: skip
+            return out
+
+        def choose_yaw(self, c):
+            self.yaw = super().choose_yaw(c)
+            return self.yaw
+
+    return RecordingController
+
+
+def texture_png(rgba, path: str | Path, seed: int = 0, cells: int = 24, v_range=(60, 255), size: int = 192) -> Path:
+    """A random block texture of the object's hue and saturation, varying in value (brightness): it keeps the colour
+    segmentation and the hue-saturation histograms of the plain colour and gives a keypoint detector corners to
+    find (plainly shaded primitives have almost none). Written to ``path`` (PNG)."""
+    import cv2
+
+    rng = np.random.default_rng(int(seed))
+    rgb = np.clip(np.asarray(rgba, float)[:3] * 255, 0, 255).astype(np.uint8)[None, None]
+    h, s_, _ = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[0, 0]
+    v = rng.random((int(cells), int(cells)))
+    v = cv2.resize(v, (int(size), int(size)), interpolation=cv2.INTER_NEAREST)
+    hsv = np.empty((int(size), int(size), 3), np.uint8)
+    hsv[..., 0], hsv[..., 1] = h, s_
+    hsv[..., 2] = (v_range[0] + (v_range[1] - v_range[0]) * v).astype(np.uint8)
+    path = Path(path)
+    cv2.imwrite(str(path), cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR))
+    return path
+
+
+def _place(scene, name, spec, pos, robot_reach, texture: Mapping[str, Any] | None = None, tmp: str = "") -> None:
+    scene.add_object(name, spec["shape"], spec["size"], pos, spec["rgba"], mass_kg=float(spec.get("mass_kg", 0.05)),
+                     role=spec.get("role", ""))  # fmt: skip
+    if texture:
+        import pybullet as p
+
+        png = texture_png(spec["rgba"], Path(tmp) / f"{name}.png", **dict(texture))
+        c = scene.client
+        tex = p.loadTexture(str(png), physicsClientId=c)
+        p.changeVisualShape(scene.objects[name].body_id, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
+                            physicsClientId=c)  # fmt: skip
+    if robot_reach is not None and robot_reach(scene.object_position(name)):
+        raise ValueError(f"distractor {name} at {np.round(scene.object_position(name), 3).tolist()} m is reachable "
+                         "by the arm; distractors must stand outside the reachable space")  # fmt: skip
+
+
+def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, progress: bool = True) -> dict:
+    """Run ``rec["n_trials"]`` reach trials and return the recorded frames (see the module docstring).
+
+    ``rec`` (``configs/suite/attention.yaml`` ``record:``): n_trials, suite (reach suite for the scenario sampler and
+    controller settings; ``controller`` overrides them), scene, vision, texture {seed, cells,
+    v_range} (or null: plain colours), every (keep every n-th cycle), obstacle {spec, offset_m}, distractors {name: spec with position},
+    plan {dt, n_steps, n_points}.
+    Returns a dict of arrays: rgb (N, 2, H, W, 3) uint8, boxes (N, 2, K, 5), q_proj (N, 9), path (N, P, 3),
+    positions (N, K, 3), trial (N,), cycle (N,), xi_a (N, 3), palm (N, 3), objects (K,) names, roles (K,),
+    outcomes (n_trials,).
+    """
+    import cv2
+    from hydra.utils import instantiate
+    from tqdm.auto import tqdm
+
+    from vmtorch.data.demos import HAND_REST, grasp_frame, _rz
+    from vmtorch.experiments.reach_eval import _sample_scenario
+    from vmtorch.models.cds import load_cds
+    from vmtorch.sim.robot import ICub
+
+    rec = _plain(rec)
+    suite = _plain(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))
+    torch.set_num_threads(1)
+    robot = ICub()
+    ctl_cfg = {**dict(suite["controller"]), **dict(rec.get("controller") or {})}
+    robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
+    cv2.setNumThreads(1)
+    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{rec['scene']}.yaml"), robot=robot)
+    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{rec['vision']}.yaml"))
+    model = load_cds(cds_ckpt)
+    rrobot = _RecordingRobot(robot, scene)
+    ctl = _make_controller_class()(rrobot, scene, model, vision, config=ctl_cfg)
+    target = ctl.cfg.target
+    reachable = lambda c: ctl.choose_yaw(np.asarray(c, float)) is not None  # noqa: E731
+    obstacle = dict(rec["obstacle"])
+    distractors = dict(rec["distractors"])
+    texture = rec.get("texture")
+    tmp = tempfile.mkdtemp(prefix="vmtorch_tex_")
+    if texture:  # the target of the scene file: textured in place
+        spec_t = {"rgba": scene.objects[target].rgba}
+        import pybullet as p
+
+        tex = p.loadTexture(str(texture_png(spec_t["rgba"], Path(tmp) / "target.png", **dict(texture))),
+                            physicsClientId=scene.client)
+        p.changeVisualShape(scene.objects[target].body_id, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
+                            physicsClientId=scene.client)  # fmt: skip
+    for name, spec in distractors.items():
+        _place(scene, name, spec, spec["position"], reachable, texture, tmp)
+    rrobot.hidden = tuple(distractors)
+    names = (target, "obstacle", *distractors)
+    ctl.objects = names
+    roles = ("target", "obstacle", *[str(s["role"]) for s in distractors.values()])
+    plan = dict(rec["plan"])
+    keys = ("rgb", "boxes", "q_proj", "positions", "path", "trial", "cycle", "xi_a", "palm")
+    out: dict[str, list] = {k: [] for k in keys}
+    outcomes = []
+    try:
+        for i in tqdm(range(int(rec["n_trials"])), desc="reach trials", disable=not progress):
+            rng = np.random.default_rng(int(seed) + int(i))
+            sc = _sample_scenario(rng, suite, perturb=False)
+            if "obstacle" in scene.objects:
+                scene.remove_object("obstacle")
+            robot.reset_home()
+            robot.reset_joints("torso", ctl.q_torso)
+            scene.move_object(target, sc["target"])
+            c = scene.object_position(target)
+            _place(scene, "obstacle", obstacle["spec"], c[:2] + np.asarray(obstacle["offset_m"], float), None,
+                   texture, tmp)
+            g, R = grasp_frame(c, 0.0)
+            ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
+            robot.reset_joints("arm", ik.q_arm)
+            robot.reset_joints("hand", HAND_REST)
+            gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
+            robot.reset_joints("head", gz.q_head)
+            ctl.frames = []
+            r = ctl.run_trial()
+            outcomes.append(r.outcome)
+            n = len(r.log.get("t", []))
+            if n == 0:
+                continue
+            if len(ctl.frames) != n:
+                raise RuntimeError(f"trial {i}: {len(ctl.frames)} perceived frames for {n} control cycles "
+                                   "(the recording expects vision in every cycle: vision_every = 1)")  # fmt: skip
+            # the mentally simulated palm path from every cycle's state: one batched CDS rollout
+            dt_m = model.dtype
+            L = r.log
+            roll = ctl.fz.rollout(torch.as_tensor(L["xi_e"], dtype=dt_m), torch.as_tensor(L["xi_a"], dtype=dt_m),
+                                  torch.as_tensor(L["xi_h"], dtype=dt_m), float(plan["dt"]), int(plan["n_steps"]))
+            idx = np.linspace(0, int(plan["n_steps"]), int(plan["n_points"])).round().astype(int)
+            xa = roll.xi_a[:, idx].numpy()  # (n, P, 3)
+            Rz = _rz(ctl.yaw)
+            for k in range(0, n, max(1, int(rec.get("every", 1)))):
+                gk, _ = grasp_frame(L["target_est"][k], ctl.yaw)
+                path = gk + xa[k] @ Rz.T  # (P, 3): palm = grasp(c) + Rz xi_a
+                f = ctl.frames[k]
+                for key in ("rgb", "boxes", "q_proj", "positions"):
+                    out[key].append(f[key])
+                out["path"].append(path)
+                out["trial"].append(i)
+                out["cycle"].append(k)
+                out["xi_a"].append(L["xi_a"][k])
+                out["palm"].append(L["palm"][k])
+    finally:
+        robot.close()
+    res = {k: np.stack(v) if v else np.zeros(0) for k, v in out.items()}
+    res.update(objects=np.array(names), roles=np.array(roles), outcomes=np.array(outcomes),
+               version=np.array(FRAMES_VERSION))  # fmt: skip
+    return res
+
+
+def load_frames(path: str | Path) -> dict[str, np.ndarray]:
+    """Load a frames cache written by :func:`record_reach_frames` + ``np.savez_compressed`` (checks the version)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no recorded reach frames at {path}")
+    with np.load(path, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    if int(d.get("version", -1)) != FRAMES_VERSION:
+        raise ValueError(f"{path}: frames cache version {d.get('version')} != {FRAMES_VERSION}; delete it to re-record")
+    return d
