@@ -1,0 +1,231 @@
+"""Attended detection (thesis 5.3-5.4): multi-object detectors that really process only the attended pixels, the
+per-stage pipeline with its fallbacks, the peripersonal -> motor plans switch, the hit criterion of the recall
+measure, and the attention babbling options (fixed torso, narrower head range, in-image statistics)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from vmtorch.experiments.attention_eval import object_hits
+from vmtorch.vision.attention_tracker import AttentionPipeline, AttentionSettings, AttentionTracker
+from vmtorch.vision.detectors import (
+    Detection,
+    HistogramDetector,
+    KeypointDetector,
+    MultiHistogramDetector,
+    MultiKeypointDetector,
+)
+
+H, W = 120, 160
+
+
+def _textured(rng, size, hue_rgb):
+    """A square patch of one hue with a random block pattern in brightness (keypoints + a clear histogram)."""
+    blocks = rng.uniform(0.3, 1.0, (size // 4, size // 4))
+    v = np.kron(blocks, np.ones((4, 4)))[..., None]
+    return (v * np.asarray(hue_rgb, float)[None, None]).astype(np.uint8)
+
+
+def _scene(seed=0, red_at=(40, 50), green_at=(100, 30), size=24):
+    rng = np.random.default_rng(seed)
+    img = np.full((H, W, 3), (140, 128, 115), np.uint8)  # table colour, unsaturated
+    red, green = _textured(rng, size, (230, 15, 15)), _textured(rng, size, (25, 200, 25))
+    for patch, (u, v) in ((red, red_at), (green, green_at)):
+        img[v : v + size, u : u + size] = patch
+    return img, red, green
+
+
+def _detectors(red, green):
+    hist = MultiHistogramDetector({n: HistogramDetector.from_template(p, window=12, stride=4, threshold=0.5)
+                                   for n, p in (("target", red), ("obstacle", green))})  # fmt: skip
+    kp = MultiKeypointDetector({"target": red, "obstacle": green}, min_matches=3)
+    return hist, kp
+
+
+# ------------------------------------------------------------------------------------------------ detectors
+
+
+def test_multi_histogram_matches_the_single_detector_and_ignores_pixels_outside_the_windows():
+    img, red, green = _scene()
+    hist, _ = _detectors(red, green)
+    anchors = np.array([[50, 60], [10, 10], [110, 40], [52, 62]])
+    many = hist.detect(img, anchors)
+    single = HistogramDetector(hist.detectors["target"].model, window=12, stride=4, threshold=0.5)
+    ref = single.detect(img, anchors)  # independent reference: one object, whole-image HSV conversion
+    np.testing.assert_allclose(many["target"].uv, ref.uv, atol=1e-9)
+    assert many["target"].found and many["obstacle"].found and many["target"].n_evaluated == 4
+    # really sparse: scrambling every pixel outside the 4 windows changes nothing
+    scrambled = np.random.default_rng(1).integers(0, 256, img.shape, dtype=np.uint8)
+    keep = np.zeros((H, W), bool)
+    for u, v in hist.ref.corners(anchors, (H, W)):
+        keep[v : v + 12, u : u + 12] = True
+    scrambled[keep] = img[keep]
+    again = hist.detect(scrambled, anchors)
+    for n in ("target", "obstacle"):
+        np.testing.assert_array_equal(again[n].positives, many[n].positives)
+    full = hist.detect(img)
+    assert full["target"].n_evaluated == len(hist.ref.grid((H, W)))
+    assert np.linalg.norm(full["target"].uv - (40 + 11.5, 50 + 11.5)) < 6
+
+
+def test_multi_keypoint_detector_restricted_to_the_mask_bounding_box():
+    img, red, green = _scene()
+    _, kp = _detectors(red, green)
+    full = kp.detect(img)
+    assert full["target"].found and full["obstacle"].found
+    ref = KeypointDetector(red, min_matches=3).detect(img)  # one model, the original detector
+    assert ref.found and np.linalg.norm(ref.uv - full["target"].uv) < 3
+    mask = np.zeros((H, W), bool)
+    mask[40:85, 30:75] = True  # around the red square only
+    att = kp.detect(img, mask)
+    assert att["target"].found and not att["obstacle"].found
+    pts, _ = kp.features(img, mask)
+    assert len(pts) and mask[pts[:, 1].astype(int), pts[:, 0].astype(int)].all()
+    other = img.copy()
+    other[:, 90:] = np.random.default_rng(2).integers(0, 256, (H, W - 90, 3))  # outside the mask's box
+    np.testing.assert_allclose(kp.features(other, mask)[0], pts)
+    with pytest.raises(ValueError, match="no pixel"):
+        kp.detect(img, np.zeros((H, W), bool))
+    with pytest.raises(ValueError, match="mask shape"):
+        kp.detect(img, np.ones((10, 10), bool))
+
+
+# ------------------------------------------------------------------------------------------------ pipeline
+
+
+class _Att:
+    """Stand-in for the peripersonal network: a fixed Gaussian per camera, training range |q| <= 0.5 rad."""
+
+    def __init__(self, mu=(52.0, 62.0), sd=12.0):
+        self.mu, self.sd = torch.tensor(mu), sd
+
+    def __call__(self, q):
+        mu = self.mu.expand(1, 2, 2).clone()
+        L = (self.sd * torch.eye(2)).expand(1, 2, 2, 2).clone()
+        return mu, L
+
+    def out_of_range(self, q, tol=0.0):
+        return (q.abs() > 0.5 + tol).any(-1)
+
+
+class _Proj:
+    """Stand-in for the projection networks: u = 1000 x + 52, v = 1000 y + 62 in both cameras."""
+
+    def project(self, path, q, check_range=False):
+        uv = torch.stack([1000 * path[:, 0] + 52, 1000 * path[:, 1] + 62], -1)
+        return torch.stack([uv, uv], 1)  # (T, 2, 2)
+
+
+def _pipe(att=None, **kw):
+    img, red, green = _scene()
+    hist, kp = _detectors(red, green)
+    s = AttentionSettings(n_windows=30, mix=0.2, bandwidth=(15.0, 15.0), **kw)
+    return AttentionPipeline(att or _Att(), _Proj(), hist, kp, s, seed=0, image_shape=(H, W)), np.stack([img, img])
+
+
+def test_pipeline_attended_passes_time_every_stage_and_find_the_target():
+    pipe, imgs = _pipe()
+    q = np.zeros(9)
+    path = np.zeros((10, 3)) + np.linspace(0, 0.01, 10)[:, None] * np.array([1.0, 0.5, 0.0])
+    for kind in ("peripersonal", "motor"):
+        for det in ("histogram", "keypoints"):
+            r = pipe.run(imgs, q, kind, det, path)
+            assert r.fallback == [False, False]
+            assert all(r.times_s[s] > 0 for s in ("infer", "landscape", "select", "process"))
+            assert all(d["target"].found for d in r.detections)
+            if det == "histogram":  # anchors inside the landscape's support
+                for j in range(2):
+                    a = r.anchors[j]
+                    assert len(a) == 30 and (r.landscapes[j][a[:, 1], a[:, 0]] > 0).all()
+            else:
+                support = int((r.landscapes[0] > 0).sum())  # a budget beyond the support selects all of it
+                assert min(pipe.n_pixels, support) <= r.masks[0].sum() < H * W
+    full = pipe.run(imgs, q, "full", "histogram")
+    assert full.times_s["infer"] == 0 and full.times_s["process"] > 0 and full.landscapes is None
+
+
+def test_pipeline_fallbacks_and_bad_input():
+    pipe, imgs = _pipe()
+    q_out = np.r_[np.zeros(3), 0.9, np.zeros(5)]  # neck pitch outside the stand-in's range
+    r = pipe.run(imgs, q_out, "peripersonal", "histogram")
+    assert r.out_of_range and r.fallback == [True, True] and r.detections[0]["target"].found
+    flag, _ = _pipe(out_of_range="flag")
+    r = flag.run(imgs, q_out, "peripersonal", "histogram")
+    assert r.out_of_range and r.fallback == [False, False]
+    far, _ = _pipe(att=_Att(mu=(-500.0, -500.0)))  # the ellipse misses the image: zero landscape
+    r = far.run(imgs, np.zeros(9), "peripersonal", "keypoints")
+    assert r.fallback == [True, True] and not r.landscapes.any()
+    r = pipe.run(imgs, np.zeros(9), "motor", "histogram", path=None)  # no plan yet
+    assert r.fallback == [True, True]
+    with pytest.raises(ValueError, match="stereo pair"):
+        pipe.run(imgs[0], np.zeros(9), "full", "histogram")
+    with pytest.raises(ValueError, match="does not match"):
+        pipe.run(np.zeros((2, 240, 320, 3), np.uint8), np.zeros(9), "full", "histogram")
+    with pytest.raises(ValueError, match="uint8"):
+        pipe.run(imgs.astype(np.float32), np.zeros(9), "full", "histogram")
+    with pytest.raises(ValueError, match="q_proj"):
+        pipe.run(imgs, np.zeros(6), "full", "histogram")
+    with pytest.raises(ValueError, match="kind"):
+        pipe.run(imgs, np.zeros(9), "everything", "histogram")
+    with pytest.raises(ValueError, match="out_of_range"):
+        AttentionSettings(out_of_range="ignore")
+
+
+def test_tracker_bootstraps_with_peripersonal_switches_to_motor_and_falls_back_when_lost():
+    pipe, imgs = _pipe(lost_after=2)
+    tr = AttentionTracker(pipe, "histogram")
+    path = np.zeros((5, 3))
+    r = tr.step(imgs, np.zeros(9), path)
+    assert r.kind == "peripersonal" and tr.mode == "motor"
+    uv = tr.target_uv(r)
+    assert all(u is not None and np.linalg.norm(u - (51.5, 61.5)) < 8 for u in uv)
+    assert tr.step(imgs, np.zeros(9), path).kind == "motor"
+    blank = np.full_like(imgs, 128)
+    tr.step(blank, np.zeros(9), path)
+    assert tr.mode == "motor"  # one miss is tolerated
+    tr.step(blank, np.zeros(9), path)
+    assert tr.mode == "peripersonal" and tr.history == ["peripersonal", "motor", "motor", "motor"]
+    assert tr.target_uv(tr.step(blank, np.zeros(9), None)) == [None, None]
+
+
+def test_object_hits_needs_a_detection_with_a_positive_inside_the_grown_box():
+    box = np.array([10.0, 20.0, 30.0, 40.0, 300.0])
+    det = lambda pts, found=True: Detection(found, np.zeros(2), 1.0, np.array(pts, float).reshape(-1, 2), 5)  # noqa: E731
+    assert object_hits(det([[20, 30]]), box, 0)
+    assert not object_hits(det([[20, 30]], found=False), box, 0)
+    assert not object_hits(det([[35, 30]]), box, 3) and object_hits(det([[35, 30]]), box, 5)
+    assert not object_hits(det([]), box, 10)
+
+
+# ------------------------------------------------------------------------------------------------ babbling options
+
+
+def test_attention_babbling_fixed_torso_head_range_and_in_image_statistics():
+    from vmtorch.data.babbling import BabblingError, Rejected, make_generator
+
+    cfg = {"name": "attention", "cloud_size": 300, "torso_deg": [15.0, 0.0, 0.0], "stats": "image",
+           "head_lo_deg": [-30, -5, -20, -30, -20, 5], "head_hi_deg": [0, 5, 20, 0, 20, 25]}  # fmt: skip
+    gen = make_generator("attention", cfg)
+    try:
+        rng = np.random.default_rng(0)
+        got = []
+        while len(got) < 8:
+            try:
+                got.append(gen.propose(rng))
+            except Rejected:
+                pass
+        for smp in got:
+            np.testing.assert_allclose(smp["q_torso"], np.radians([15.0, 0, 0]))
+            qd = np.degrees(smp["q_head"])
+            assert (qd >= np.array(cfg["head_lo_deg"]) - 1e-9).all() and (qd <= np.array(cfg["head_hi_deg"]) + 1e-9).all()
+            for side in ("left", "right"):
+                mu = smp[f"lambda_{side}"][:2]
+                assert 0 <= mu[0] < 320 and 0 <= mu[1] < 240  # the in-image statistics keep mu in the image
+    finally:
+        gen.close()
+    with pytest.raises(BabblingError, match="stats"):
+        make_generator("attention", {"cloud_size": 10, "stats": "everything"})
+    with pytest.raises(BabblingError, match="empty head range"):
+        make_generator("attention", {"cloud_size": 10, "head_lo_deg": [10] * 6, "head_hi_deg": [0] * 6})
