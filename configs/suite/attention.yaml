@@ -30,7 +30,9 @@ detectors:
     options: {}
 attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   n_windows: 50          # scanning windows per image (thesis: 50)
-  mix: 0.2               # Eq. 5.10 pi for the histogram detector's peripersonal landscape (thesis: 0.2)
+  mix: null              # Eq. 5.10 pi for the histogram detector's peripersonal landscape; thesis 0.2, here null (pure
+                         # Gaussian): with 0.2 the 50 windows spread over an ellipse that covers the whole close view
+                         # and target recall fell to 0.87 of full-image (143 frames, 1 repeat)
   sigma: 3.0
   bandwidth: [40.0, 40.0] # kernel half-widths [px]: the glass is ~50-60 px wide in these close views
   kernel: triangular

@@ -242,9 +242,16 @@ def _stride_variant(hist, stride: int):
     return MultiHistogramDetector(dets)
 
 
+def _shown_trial(frames, n: int) -> int:
+    """The first successful trial among the first n frames (else the first trial): the one the figures show."""
+    trials = np.unique(frames["trial"][:n])
+    ok = [t for t in trials if str(frames["outcomes"][int(t)]) == "success"]
+    return int(ok[0] if ok else trials[0])
+
+
 def _figure_frames(frames, n: int) -> list[int]:
-    """Frames of the first trial for the figures: its start, middle and last recorded cycle."""
-    idx = np.flatnonzero(frames["trial"][:n] == frames["trial"][0])
+    """Frames of the shown trial for the figures: its start, middle and last recorded cycle."""
+    idx = np.flatnonzero(frames["trial"][:n] == _shown_trial(frames, n))
     return sorted({int(idx[0]), int(idx[len(idx) // 2]), int(idx[-1])})
 
 
@@ -390,7 +397,7 @@ def attention_overlay_demo(out_dir: str | Path = "outputs/demo_attention", frame
         s["frames"] = str(Path(out_dir) / "short_reach_frames.npz")
         s["record"].update(n_trials=1, every=5, controller={"timeout_s": 2.0})
     frames = get_frames(s, seed, progress=False)
-    idx = np.flatnonzero(frames["trial"] == frames["trial"][0])
+    idx = np.flatnonzero(frames["trial"] == _shown_trial(frames, len(frames["trial"])))
     att, proj = load_attention(s["attention_ckpt"]), load_projection(s["projection_ckpt"])
     hist, kp = build_detectors(frames, s["detectors"])
     tracker = AttentionTracker(AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed), "histogram")

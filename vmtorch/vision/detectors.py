@@ -188,12 +188,16 @@ def _window_hists(image_rgb: np.ndarray, corners: np.ndarray, window: int, bins:
                   ) -> list[np.ndarray]:  # fmt: skip
     """Hue-saturation histograms of the windows at ``corners``; with ``hsv=None`` each window is converted on its
     own (attended mode: no pixel outside the windows is touched)."""
-    w, out = window, []
-    for u, v in corners:
-        patch = hsv[v : v + w, u : u + w] if hsv is not None else \
-            cv2.cvtColor(np.ascontiguousarray(image_rgb[v : v + w, u : u + w]), cv2.COLOR_RGB2HSV)
-        out.append(cv2.calcHist([patch], [0, 1], None, bins, HistogramDetector.ranges))
-    return out
+    w = window
+    if hsv is None:  # gather the windows' pixels (M, w, w, 3) and convert them in one call, as an (M w, w) image
+        r = np.arange(w)
+        vv = corners[:, 1, None, None] + r[None, :, None]  # (M, w, 1)
+        uu = corners[:, 0, None, None] + r[None, None, :]  # (M, 1, w)
+        stack = image_rgb[vv, uu].reshape(-1, w, 3)  # (M w, w, 3)
+        conv = cv2.cvtColor(stack, cv2.COLOR_RGB2HSV).reshape(-1, w, w, 3)
+        return [cv2.calcHist([conv[i]], [0, 1], None, bins, HistogramDetector.ranges) for i in range(len(corners))]
+    return [cv2.calcHist([hsv[v : v + w, u : u + w]], [0, 1], None, bins, HistogramDetector.ranges)
+            for u, v in corners]  # fmt: skip
 
 
 class MultiHistogramDetector:
