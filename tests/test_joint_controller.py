@@ -1,0 +1,63 @@
+"""The joint-space controller (Algorithm 2, vmtorch.control.joint_controller): open-loop saccades (no vision in
+flight, the head lands on the gaze map's target), the maps queried only at the first pass, the arm driven in joint
+space without IK in the loop, clear errors for a wrong model or mode."""
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from vmtorch.experiments.joint_eval import CONFIGS, _build, _set_up
+
+
+@pytest.fixture(scope="module")
+def rig():
+    suite = OmegaConf.to_container(OmegaConf.load(CONFIGS / "suite" / "reach_joint.yaml"), resolve=True)
+    suite["controller"]["mode"] = "open_loop"
+    robot, scene, ctl = _build(suite)
+    yield suite, robot, scene, ctl
+    robot.close()
+
+
+def test_open_loop_saccade_runs_without_vision_and_lands_on_the_map_target(rig):
+    from vmtorch.experiments.reach_eval import _sample_scenario
+
+    suite, robot, scene, ctl = rig
+    _set_up(ctl, robot, scene, _sample_scenario(np.random.default_rng(3), suite, False), False)
+    calls = []
+    perceive = ctl.perceive
+    ctl.perceive = lambda: (calls.append(ctl.robot.joints("head")), perceive())[1]
+    try:
+        st = ctl.begin_trial()
+        n_begin = len(calls)
+        q0 = robot.joints("head")
+        for _ in range(30):
+            ctl.cycle(st)
+    finally:
+        ctl.perceive = perceive
+    q_t = np.asarray(st.log["q_t"][0])
+    # the saccade: vision ran once before it (the first pass) and never while the head was away from its target
+    assert n_begin == 1
+    assert len(calls) > n_begin  # vision resumed at the fixation (perturbation detection)
+    for q in calls[n_begin:]:
+        assert np.linalg.norm(q - q_t) < ctl.cfg.fixation_tol_rad
+    assert np.linalg.norm(q0 - q_t) > 0.05  # a real saccade
+    assert np.linalg.norm(robot.joints("head") - q_t) < ctl.cfg.fixation_tol_rad
+    # the gaze and gaze-arm maps were queried at the first pass only; no IK in the loop (open-loop mode)
+    assert st.log["events"] == [(0, "first_pass")]
+    assert sum(v > 0 for v in st.timings["arm_map"]) == 1 and max(st.timings["arm_ik"]) == 0.0
+    # the arm moves towards the map's arm target in joint space
+    x_t = np.asarray(st.log["x_t"][0])
+    xa = np.linalg.norm(np.asarray(st.log["x_c"]) - x_t, axis=1)
+    assert xa[-1] < 0.8 * xa[0]
+
+
+def test_wrong_model_and_mode_fail_clearly(rig):
+    from vmtorch.control.joint_controller import JointCDSController
+    from vmtorch.models.cds import load_cds
+
+    suite, robot, scene, ctl = rig
+    vision = OmegaConf.to_container(OmegaConf.load(CONFIGS / "vision" / "full_image.yaml"), resolve=True)
+    with pytest.raises(ValueError, match="joint-space CDS"):
+        JointCDSController(robot, scene, load_cds("checkpoints/cds.pt"), ctl.gaze_map, ctl.gaze_arm_map, vision)
+    with pytest.raises(ValueError, match="mode"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, config={"mode": "fast"})

@@ -1,0 +1,272 @@
+"""The neuroscience-grounded controller of thesis chapter 4 (Algorithm 2) on the simulated iCub.
+
+Every control cycle (``dt`` = 40 ms, like Algorithm 1):
+
+* **gaze target** (first pass, and when a perturbation is detected): the biretinal error of the target
+  (Eq. 4.3; the stereo target estimate projected into both cameras at the current head joints) goes through the
+  IMLE gaze map, ``q_t = q_c - f_g^-1(xi_g*; q_c)`` (Eqs. 4.5-4.6, ``checkpoints/imle_gaze.pt``);
+* **gaze DS in head-joint coordinates**: ``xi_e = q_c - q_t`` (6D) is stepped by the joint-space CDS
+  (``checkpoints/cds_joint.pt``) and the head is commanded to ``q_c' = q_t + xi_e'``: OPEN LOOP, no vision in
+  flight. Vision is read only at fixations (``|xi_e| < fixation_tol_rad``, every ``fixation_vision_every``
+  cycles) to detect a perturbation of the target (a change of the estimate by more than ``jump_m``), which starts
+  a new gaze target and a new arm target;
+* **arm target in joint coordinates** (first pass and on perturbation only): ``x_t = f_ga(q_t)`` (Eq. 4.7, the
+  IMLE gaze-arm map ``checkpoints/imle_gaze_arm.pt``, best branch);
+* **arm DS in joint space** ``xi_a = x_c - x_t`` (7D, ``x_c`` read from the arm encoders), **hand DS**
+  ``xi_h = h_c - h_t`` (9D, the commanded hand as in Algorithm 1), FULL-state couplings (6D gaze error -> 7D arm
+  error -> 9D hand error); the arm is commanded to ``x_t + xi_a'`` (position targets): no IK in the loop.
+
+``mode`` (the switch of the issue): ``open_loop`` is Algorithm 2 as written (vision only at fixations, the arm
+target only from the gaze-arm map); ``feedback`` adds visual and proprioceptive feedback: the arm target from the
+map is refined once (first pass, perturbation) by the arm IK to the side-grasp pose of the visual target estimate
+(started from the map's solution), and vision runs every ``vision_every`` cycles, the arm target being refined
+again when the estimate changes by more than ``refine_m``. The gaze-arm map reaches the fixated point with ~1.5 cm
+error and an arbitrary palm orientation (it was learned from uniformly drawn arm postures), which a side grasp of
+the glass does not tolerate; the thesis' Algorithm 2 ends with feedback as well.
+
+The grasp is declared when ``|xi_a| <= arm_tol_rad`` and the arm-hand coupling asks for a closing hand; then the
+chapter-3 controller's scripted grasp reflex, lift and hold run (:meth:`CDSController.grasp_and_lift`, reused
+unchanged: it finishes the last millimetres to the visual grasp position). Perception, the approach yaw and the
+trial bookkeeping are the chapter-3 controller's too (this class derives from :class:`CDSController`).
+Timings per cycle (``timings_ms``): vision, cds, gaze_map (IMLE gaze inverse), arm_map (IMLE gaze-arm inverse),
+arm_ik (the feedback refinements), all 0 in the cycles where they do not run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from vmtorch.control.cds_controller import CDSController, ControllerConfig, Segment, TrialResult, TrialState
+from vmtorch.data.demos import _rz
+from vmtorch.sim import joints as J
+
+__all__ = ["JointCDSController", "JointControllerConfig", "MODES"]
+
+MODES = ("open_loop", "feedback")
+
+
+@dataclass
+class JointControllerConfig(ControllerConfig):
+    """:class:`ControllerConfig` plus the Algorithm-2 settings (``configs/suite/reach_joint.yaml`` ``controller:``)."""
+
+    mode: str = "feedback"  # open_loop | feedback (module docstring)
+    arm_tol_rad: float = 0.03  # |xi_a| (joint error) at which the grasp may be declared
+    fixation_tol_rad: float = 0.01  # |xi_e| below which the gaze is at its target (a fixation: vision may run)
+    fixation_vision_every: int = 5  # vision every n-th cycle during fixations (perturbation detection)
+    refine_m: float = 0.004  # feedback mode: re-refine the arm target when the estimate moves this much
+    map_refine_steps: int = 0  # Gauss-Newton polish of the IMLE inverse predictions
+    efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
+    efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
+
+
+class JointCDSController(CDSController):
+    """Algorithm 2 on pybullet (module docstring).
+
+    Args:
+        robot, scene, vision, kinematics: as :class:`CDSController`.
+        model: the joint-space :class:`~vmtorch.models.cds.CDS` (``JOINT_STATE_REPRESENTATION``).
+        gaze_map, gaze_arm_map: IMLE models (``vmtorch.models.imle_training.load_map``) and the gaze map's context
+            joints ``gaze_context``.
+        config: :class:`JointControllerConfig` or a mapping of its fields.
+    """
+
+    def __init__(self, robot, scene, model, gaze_map, gaze_arm_map, vision: Mapping[str, Any], config=None,
+                 kinematics=None, gaze_context: Sequence[int] = (0, 2, 3, 4, 5)):
+        from vmtorch.models.cds import JOINT_STATE_REPRESENTATION
+
+        if model.state_representation != JOINT_STATE_REPRESENTATION:
+            raise ValueError(f"JointCDSController needs the joint-space CDS ({JOINT_STATE_REPRESENTATION}), got "
+                             f"{model.state_representation}: train it with task=cds_joint")
+        cfg = config if isinstance(config, JointControllerConfig) else JointControllerConfig(**dict(config or {}))
+        if cfg.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
+        if cfg.efference_pulse is not None and np.asarray(cfg.efference_pulse).shape != (6,):
+            raise ValueError(f"efference_pulse must give 6 head-joint offsets [rad], got {cfg.efference_pulse}")
+        super().__init__(robot, scene, model, vision, config=cfg, kinematics=kinematics)
+        self.gaze_map, self.gaze_arm_map = gaze_map, gaze_arm_map
+        self.gaze_context = [int(c) for c in gaze_context]
+        self.lo_head, self.hi_head = J.limits("head")
+        self.lo_arm, self.hi_arm = J.limits("arm")
+
+    # ------------------------------------------------------------------ the reference-frame maps (Eqs. 4.5-4.7)
+    def biretinal_error(self, est: np.ndarray, q_head: np.ndarray) -> np.ndarray:
+        """``xi_g = p_c - p_t`` (4: left u, v, right u, v; Eq. 4.3) of the target estimate at head joints q_head."""
+        uv = self.gaze.pixels(est, self.q_torso, q_head)[0]  # (2, 2): right, left
+        il, ir = self.robot.intrinsics["left"], self.robot.intrinsics["right"]
+        return np.r_[np.array([il.cx, il.cy]) - uv[1], np.array([ir.cx, ir.cy]) - uv[0]]
+
+    def gaze_target(self, est: np.ndarray, q_head: np.ndarray) -> np.ndarray:
+        """``q_t = q_c - f_g^-1(xi_g; q_c)`` (Eqs. 4.5-4.6), inside the head limits, neck roll 0."""
+        from vmtorch.models.imle_training import gaze_inverse
+
+        q_c = np.array(q_head, float)
+        q_c[1] = 0.0  # the map has no neck roll (the iCub gaze keeps the head upright)
+        xi = self.biretinal_error(est, q_c)
+        _, q_t, _ = gaze_inverse(self.gaze_map, xi[None], q_c[None], int(self.cfg.map_refine_steps), self.gaze_context)
+        q_t = np.clip(q_t[0].numpy(), self.lo_head, self.hi_head)
+        q_t[1] = 0.0
+        return q_t
+
+    def arm_target(self, q_t: np.ndarray) -> np.ndarray:
+        """``x_t = f_ga(q_t)`` (Eq. 4.7, best branch), inside the arm limits."""
+        from vmtorch.models.imle_training import gaze_arm_inverse
+
+        x_t, _ = gaze_arm_inverse(self.gaze_arm_map, q_t[None], int(self.cfg.map_refine_steps))
+        return np.clip(x_t[0].numpy(), self.lo_arm, self.hi_arm)
+
+    def refine_arm_target(self, x_t: np.ndarray, est: np.ndarray, yaw: float) -> np.ndarray:
+        """Feedback mode: the arm IK from the map's solution to the side-grasp pose of the visual estimate."""
+        from vmtorch.data.demos import grasp_frame
+
+        g, R = grasp_frame(est, yaw)
+        return self.arm.solve(g, R, self.q_torso, x_t, max_iter=60).q_arm
+
+    def _fixation_error(self, q_t: np.ndarray, est: np.ndarray) -> float:
+        """Distance of the fixation point of the gaze target joints from the target estimate [m] (NaN: no fixation)."""
+        p = self._gaze_point(q_t)
+        return float(np.linalg.norm(p - est)) if p is not None else float("nan")
+
+    def palm_of(self, q_arm: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            T = self.kin.palm(torch.as_tensor(self.q_torso[None]), torch.as_tensor(np.asarray(q_arm, float)[None]))
+        return T[0, :3, 3].numpy()
+
+    # ------------------------------------------------------------------ one cycle of Algorithm 2
+    def begin_trial(self, dropout_cycles: Sequence[int] = (), record_images: bool = False):
+        st = super().begin_trial(dropout_cycles, record_images)
+        if isinstance(st, TrialResult):
+            return st
+        for k in ("gaze_map", "arm_map"):
+            st.timings[k] = []
+        for k in ("q_head", "q_t", "x_c", "x_t", "xi_e_q", "xi_a_q", "reach_err_m", "gaze_target_err_m", "efference"):
+            st.log[k] = []
+        st.log["events"] = []
+        self._pending = "first_pass"
+        self._q_t = self._x_t = None
+        self._est_at_target = st.est.copy()
+        return st
+
+    def cycle(self, state: TrialState, segment=None) -> dict:
+        """One cycle of Algorithm 2 (module docstring); ``segment`` must be None (the grasp of the target)."""
+        if segment is not None and segment != Segment():
+            raise ValueError("the joint-space controller reaches the grasp of the target only (segment=None)")
+        cfg, robot, scene, tm = self.cfg, self.robot, self.scene, state.timings
+        k = state.k
+        dt_t = self.model.dtype
+        q_head = robot.joints("head")
+        x_c = robot.joints("arm")
+        at_fixation = self._q_t is not None and float(np.linalg.norm(q_head - self._q_t)) < cfg.fixation_tol_rad
+        # 1. vision: first pass; at fixations (perturbation detection); every vision_every cycles in feedback mode
+        t0 = time.perf_counter()
+        ok = False
+        if cfg.mode == "feedback":
+            look = k > 0 and k % max(1, cfg.vision_every) == 0
+        else:
+            look = k > 0 and at_fixation and k % max(1, cfg.fixation_vision_every) == 0
+        if look and k not in state.dropouts:
+            new, state.uv_r = self.perceive()
+            if new is not None:
+                ok = True
+                jump = float(np.linalg.norm(new - state.est)) > cfg.jump_m
+                near = float(np.linalg.norm(robot.palm_pose()[0] - state.est)) < cfg.near_m
+                if jump:
+                    state.est = new
+                    self._pending = "perturbation"
+                elif not near:
+                    state.est = state.est + cfg.smoothing * (new - state.est)
+        ok = ok or k == 0
+        tm["vision"].append(1000 * (time.perf_counter() - t0))
+        # 2. targets in joint coordinates: first pass and on perturbation only
+        t_gm = t_am = t_ik = 0.0
+        if self._pending is not None:
+            t0 = time.perf_counter()
+            self._q_t = self.gaze_target(state.est, q_head)
+            t_gm = 1000 * (time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            x_map = self.arm_target(self._q_t)
+            t_am = 1000 * (time.perf_counter() - t0)
+            self._x_map = x_map
+            self._x_t = x_map
+            if cfg.mode == "feedback":
+                t0 = time.perf_counter()
+                self._x_t = self.refine_arm_target(x_map, state.est, state.yaw)
+                t_ik = 1000 * (time.perf_counter() - t0)
+            self._est_at_target = state.est.copy()
+            state.log["events"].append((k, self._pending))
+            self._pending = None
+        elif cfg.mode == "feedback" and float(np.linalg.norm(state.est - self._est_at_target)) > cfg.refine_m:
+            t0 = time.perf_counter()
+            self._x_t = self.refine_arm_target(self._x_t, state.est, state.yaw)
+            t_ik = 1000 * (time.perf_counter() - t0)
+            self._est_at_target = state.est.copy()
+        tm["gaze_map"].append(t_gm)
+        tm["arm_map"].append(t_am)
+        tm["arm_ik"].append(t_ik)
+        tm["gaze_ik"].append(0.0)
+        q_t, x_t, h_t = self._q_t, self._x_t, self.q_grasp
+        # 3. states and the CDS (full couplings)
+        xi_e = q_head - q_t
+        xi_a = x_c - x_t
+        xi_h = state.q_hand_cmd - h_t
+        t0 = time.perf_counter()
+        e_, a_, h_ = (torch.as_tensor(np.asarray(x, float)[None], dtype=dt_t) for x in (xi_e, xi_a, xi_h))
+        pulse = None
+        if cfg.efference_pulse is not None and k in set(int(c) for c in cfg.efference_pulse_cycles):
+            pulse = torch.as_tensor(np.asarray(cfg.efference_pulse, float)[None], dtype=dt_t)
+        for _ in range(cfg.cds_substeps):
+            out = self.fz.step(e_, a_, h_, cfg.dt / cfg.cds_substeps, check=False, efference=pulse)
+            e_, a_, h_ = out["xi_e"], out["xi_a"], out["xi_h"]
+        tm["cds"].append(1000 * (time.perf_counter() - t0))
+        xi_e_n, xi_a_n, xi_h_n = (out[n][0].numpy() for n in ("xi_e", "xi_a", "xi_h"))
+        # 4. commands: head (open loop, kinematic like the chapter-3 controller), arm and hand position targets
+        q_head_cmd = np.clip(q_t + xi_e_n, self.lo_head, self.hi_head)
+        q_head_cmd[1] = q_head[1]
+        (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", q_head_cmd)
+        state.q_arm_cmd = np.clip(x_t + xi_a_n, self.lo_arm, self.hi_arm)
+        robot.set_targets("arm", state.q_arm_cmd)
+        lo, hi = J.limits("hand")
+        state.q_hand_cmd = np.clip(h_t + xi_h_n, lo, hi)
+        xi_h_new = state.q_hand_cmd - h_t
+        robot.set_targets("hand", state.q_hand_cmd)
+        # log (the chapter-3 keys with Cartesian states for the comparison, plus the joint-space ones)
+        true_c = scene.object_position(cfg.target)
+        palm = robot.palm_pose()[0]
+        seg = self.resolve_segment(None, state)
+        c0 = state.c0
+        xi_e_px = self.gaze.pixels(state.est, self.q_torso, q_head)[0][0] - c0
+        xi_a_m = (palm - seg.palm_position) @ _rz(seg.yaw)
+        fix = self._gaze_point(q_head)
+        xi_a_des, xi_h_des = out["xi_a_des"][0].numpy(), out["xi_h_des"][0].numpy()
+        for key, v in (("t", k * cfg.dt), ("xi_e", xi_e_px), ("xi_a", xi_a_m), ("xi_h", xi_h_new),
+                       ("xi_a_des", xi_a_des), ("xi_h_des", xi_h_des), ("target_est", state.est),
+                       ("target_true", true_c), ("palm", palm), ("vision_ok", ok),
+                       ("gaze_dist_m", float(np.linalg.norm(fix - true_c)) if fix is not None else np.nan),
+                       ("q_hand_cmd", state.q_hand_cmd), ("gaze_point", state.est.copy()), ("segment", 0),
+                       ("q_head", q_head), ("q_t", q_t.copy()), ("x_c", x_c), ("x_t", x_t.copy()), ("xi_e_q", xi_e),
+                       ("xi_a_q", xi_a),
+                       ("reach_err_m", float(np.linalg.norm(self.palm_of(self._x_map) - state.est))),
+                       ("gaze_target_err_m", self._fixation_error(q_t, state.est)),
+                       ("efference", pulse is not None)):
+            state.log[key].append(v)
+        if state.record_images and k % 5 == 0:
+            from vmtorch.sim.scene import external_view
+
+            state.frames.append(external_view(robot.client, 320, 240, target=true_c.tolist(), **self.view))
+        # 5. physics
+        scene.step(self.n_sub)
+        state.k += 1
+        reached = bool(np.linalg.norm(xi_a) <= cfg.arm_tol_rad and np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad)
+        return {"reached": reached, "segment": seg, "xi_e": xi_e, "xi_a": xi_a, "xi_h": xi_h_new,
+                "xi_a_des": xi_a_des, "xi_h_des": xi_h_des}
+
+    def run_trial(self, dropout_cycles: Sequence[int] = (), record_images: bool = False,
+                  segments=None) -> TrialResult:
+        """:meth:`CDSController.run_trial` with the Algorithm-2 cycle (no via-point segments)."""
+        if segments:
+            raise ValueError("the joint-space controller reaches the grasp of the target only (no segments)")
+        return super().run_trial(dropout_cycles, record_images)
