@@ -11,7 +11,7 @@ kinematic:
   duration_s: 3.0
   transport_frac: 0.05           # end of the transport: |xi_a| below this fraction of its start
 grasp:                           # closed-loop trials on pybullet (vmtorch.experiments.joint_eval.lesion_grasp_trials)
-  n_trials: 0                    # 0: kinematic profiles only
+  n_trials: 5                    # per condition (0: kinematic profiles only)
   mode: feedback                 # JointCDSController mode (open_loop | feedback)
 plot: true
 out_dir: null
