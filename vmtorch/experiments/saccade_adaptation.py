@@ -30,7 +30,9 @@ Outputs: per-trial landing error and gain (``trials.csv``), the adaptation curve
 step is along the saccade, i.e. ``percent``, else to the landing error), Figure-4.5-like snapshots of the two image
 planes for the first and the last trial, and metrics: ``final_error_px_median`` (last 100 trials),
 ``rate_constant_saccades``, ``gain_change_rate`` (asymptotic fractional gain change of the fit,
-``(g_inf - g_0) / g_0``; Straube et al. 1997: -0.231 for 30 % backward steps, +0.233 forward).
+``(g_inf - g_0) / g_0``; Straube et al. 1997: -0.231 for 30 % backward steps, +0.233 forward; with the fixed
+2.5 cm step, which is not along the saccade, the gain is a weak measure), ``initial_error_px_median`` (first 10
+trials). The fits use an 11-trial running median of the series.
 """
 
 from __future__ import annotations
@@ -77,13 +79,21 @@ def split_rule_posture(pitch, yaw, vergence, eye_share: float = 0.3) -> np.ndarr
     return np.stack([pitch, np.zeros_like(pitch), yaw, k * pitch, k * yaw, vergence], -1)
 
 
-def fit_exponential(y: np.ndarray) -> dict[str, float]:
-    """Least-squares fit of ``y(n) = y_inf + (y_0 - y_inf) exp(-n / tau)`` to a per-trial series (n = 0, 1, ...).
+def running_median(y: np.ndarray, window: int) -> np.ndarray:
+    """Centred running median (the window shrinks at the ends)."""
+    y = np.asarray(y, float)
+    h = max(0, int(window) // 2)
+    return np.array([np.median(y[max(0, i - h):i + h + 1]) for i in range(len(y))])
+
+
+def fit_exponential(y: np.ndarray, smooth: int = 1) -> dict[str, float]:
+    """Least-squares fit of ``y(n) = y_inf + (y_0 - y_inf) exp(-n / tau)`` to a per-trial series (n = 0, 1, ...),
+    after a running median of ``smooth`` trials (single outlying saccades would dominate a least-squares fit).
     Returns ``{y0, y_inf, tau, ok}``; ``ok`` is False when the fit did not converge (then tau = n_trials, the
     series shows no resolvable exponential change)."""
     from scipy.optimize import curve_fit
 
-    y = np.asarray(y, float)
+    y = running_median(y, smooth) if smooth > 1 else np.asarray(y, float)
     n = np.arange(len(y), dtype=float)
     f = lambda n, y0, yi, tau: yi + (y0 - yi) * np.exp(-n / tau)  # noqa: E731
     k = max(1, len(y) // 10)
@@ -255,14 +265,15 @@ def run_saccade_adaptation(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, A
 def _summarise(rows, mode: str, frac: float, rejected: int) -> tuple[dict[str, Any], dict]:
     err = np.array([r["landing_error_px"] for r in rows])
     gain = np.array([r["gain"] for r in rows])
-    fe, fg = fit_exponential(err), fit_exponential(gain)
+    fe, fg = fit_exponential(err, smooth=11), fit_exponential(gain, smooth=11)
     k = min(100, len(rows))
-    g0 = float(np.median(gain[:k]))
+    k0 = min(10, len(rows))  # the map adapts within tens of saccades: "initial" is the first 10
+    g0 = float(np.median(gain[:k0]))
     along = mode == "percent"
     tau = fg["tau"] if along else fe["tau"]
     metrics = {
         "n_trials": len(rows), "step_mode": mode, "step_percent": 100.0 * frac if along else 0.0,
-        "initial_error_px_median": float(np.median(err[:k])), "final_error_px_median": float(np.median(err[-k:])),
+        "initial_error_px_median": float(np.median(err[:k0])), "final_error_px_median": float(np.median(err[-k:])),
         "final_error_px_p90": float(np.quantile(err[-k:], 0.9)),
         "rate_constant_saccades": float(tau), "rate_constant_fit_ok": bool(fg["ok"] if along else fe["ok"]),
         "error_rate_constant_saccades": fe["tau"], "gain_rate_constant_saccades": fg["tau"],
