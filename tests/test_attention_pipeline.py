@@ -146,6 +146,20 @@ def test_pipeline_attended_passes_time_every_stage_and_find_the_target():
     assert full.times_s["infer"] == 0 and full.times_s["process"] > 0 and full.landscapes is None
 
 
+def test_motor_mix_adds_the_peripersonal_gaussian_off_the_path():
+    path = np.array([[0.07, 0.04, 0.0], [0.08, 0.045, 0.0]])  # projects to (122..132, 102..107), far from red
+    pure, imgs = _pipe()
+    r = pure.run(imgs, np.zeros(9), "motor", "keypoints", path)
+    assert r.landscapes[0][62, 52] == 0  # the red square's centre is off the plan's support
+    mixed, _ = _pipe(motor_mix=0.5)
+    r2 = mixed.run(imgs, np.zeros(9), "motor", "keypoints", path)
+    lam = r2.landscapes[0]
+    assert lam[62, 52] > 0 and abs(lam.sum() - 1.0) < 1e-4  # both parts of unit mass
+    assert r2.detections[0]["target"].found
+    with pytest.raises(ValueError, match="motor_mix"):
+        AttentionSettings(motor_mix=1.5)
+
+
 def test_pipeline_fallbacks_and_bad_input():
     pipe, imgs = _pipe()
     q_out = np.r_[np.zeros(3), 0.9, np.zeros(5)]  # neck pitch outside the stand-in's range
@@ -229,3 +243,37 @@ def test_attention_babbling_fixed_torso_head_range_and_in_image_statistics():
         make_generator("attention", {"cloud_size": 10, "stats": "everything"})
     with pytest.raises(BabblingError, match="empty head range"):
         make_generator("attention", {"cloud_size": 10, "head_lo_deg": [10] * 6, "head_hi_deg": [0] * 6})
+
+
+# ------------------------------------------------------------------------------------------------ the suite
+
+
+@pytest.mark.slow
+def test_attention_suite_records_a_short_reach_and_reports_every_key(tmp_path):
+    """End to end on a 0.4 s reach: the recorded path starts at the measured palm (the rollout starts from the
+    cycle's state), the target is visible, and the suite writes finite metrics, the tables and the figures."""
+    from hydra import compose, initialize_config_dir
+
+    from vmtorch.experiments.attention_eval import evaluate_attention
+    from vmtorch.experiments.attention_record import load_frames
+
+    configs = str((__import__("pathlib").Path(__file__).resolve().parents[1] / "configs"))
+    frames = tmp_path / "frames.npz"
+    with initialize_config_dir(configs, version_base="1.3"):
+        cfg = compose("evaluate", overrides=["suite=attention", f"suite.frames={frames}", f"out_dir={tmp_path}",
+                                             "suite.timing_repeats=1", "suite.progress=false",
+                                             "suite.record.n_trials=1", "suite.record.every=2",
+                                             "+suite.record.controller.timeout_s=0.4"])  # fmt: skip
+    m, obj = evaluate_attention(cfg)
+    d = load_frames(frames)
+    assert len(d["rgb"]) == m["n_frames"] >= 4
+    np.testing.assert_allclose(d["path"][:, 0], d["palm"], atol=1e-6)
+    assert (d["boxes"][:, :, 0, 4] > 100).all()  # the target is in view of both eyes
+    for mode in ("peripersonal", "motor"):
+        for det in ("histogram", "keypoints"):
+            assert m[f"speedup_{mode}_{det}"] > 0
+            assert 0 <= m[f"recall_rate_target_{mode}_{det}"] <= 1
+            assert m[f"false_positive_rate_{mode}_{det}"] is None or 0 <= m[f"false_positive_rate_{mode}_{det}"] <= 1
+    assert "Table 5.4" in obj["tables"] and (tmp_path / "attention_tables.md").is_file()
+    for f in ("fig_5_2.png", "fig_5_5.png", "fig_5_6.png"):
+        assert (tmp_path / f).stat().st_size > 10_000

@@ -40,6 +40,7 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   threshold_subsample: 1
   n_chains: 1
   range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback
+  motor_mix: null        # weight of the peripersonal Gaussian mixed into the motor landscape (null: thesis, path only)
   lost_after: 5
 progress: true
 plot: true               # tables (attention_tables.md), fig_5_2.png, fig_5_6.png, overlay strip

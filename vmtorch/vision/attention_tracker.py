@@ -50,7 +50,9 @@ class AttentionSettings:
     keypoint detector's time budget as a fraction of its measured full-image time (thesis: 30 % of the pixels);
     threshold_subsample: grid step of the threshold selection; n_chains: Gibbs chains; range_tol_rad: tolerance of
     the head range check; out_of_range: ``full`` (fall back to full-image processing for a head configuration
-    outside the training range) or ``flag`` (use the network's extrapolation, flagged in the pass); lost_after: tracker cycles without the target before it returns to peripersonal."""
+    outside the training range) or ``flag`` (use the network's extrapolation, flagged in the pass); motor_mix:
+    weight of the peripersonal Gaussian mixed into the motor plans landscape (None: the pure motor landscape of the
+    thesis; both parts normalised to unit mass first; attends objects off the planned path); lost_after: tracker cycles without the target before it returns to peripersonal."""
 
     n_windows: int = 50
     mix: float | None = 0.2
@@ -62,9 +64,12 @@ class AttentionSettings:
     n_chains: int = 1
     range_tol_rad: float = 0.02
     out_of_range: str = "full"
+    motor_mix: float | None = None
     lost_after: int = 5
 
     def __post_init__(self):
+        if self.motor_mix is not None and not 0.0 <= float(self.motor_mix) <= 1.0:
+            raise ValueError(f"motor_mix must be in [0, 1] or None, got {self.motor_mix}")
         if self.out_of_range not in ("full", "flag"):
             raise ValueError(f"out_of_range must be 'full' (fall back to full-image processing) or 'flag' (use the "
                              f"extrapolated landscape, flagged), got {self.out_of_range!r}")
@@ -203,6 +208,20 @@ class AttentionPipeline:
         times["infer"] += t1 - t0
         times["landscape"] += t2 - t1
         out.path_uv = uv.permute(1, 0, 2).numpy()
+        w = self.s.motor_mix
+        if w:
+            q_head = q[3:][None]
+            out.out_of_range = bool(self.att.out_of_range(q_head, self.s.range_tol_rad)[0])
+            if not out.out_of_range or self.s.out_of_range == "flag":
+                peri = self._peripersonal(q_head, "keypoints", times)  # pure Gaussians (no uniform part)
+                t3 = time.perf_counter()
+                for j in range(2):
+                    m, g = lams[j].sum(), peri[j].sum()
+                    if m > 0 and g > 0:
+                        lams[j] = (1.0 - w) * lams[j] / m + w * peri[j] / g
+                    elif g > 0:
+                        lams[j] = peri[j]
+                times["landscape"] += time.perf_counter() - t3
         return lams
 
     def _attended(self, out: StereoPass, images: np.ndarray, lams: list[np.ndarray], detector: str) -> list[int]:
