@@ -219,3 +219,54 @@ def test_context_inverse_matches_a_known_linear_map():
     assert inv.solutions.shape[-1] == 2
     err = (inv.best - Zt[:, :2]).abs()
     assert err.median() < 0.005 and err.max() < 0.05
+
+
+def _compare_inverse(a, b, i, n_atol=1e-9):
+    n = int(a.n_solutions[0])
+    assert n == int(b.n_solutions[i]) >= 1
+    assert torch.allclose(a.solutions[0, :n], b.solutions[i, :n], atol=n_atol)
+    assert torch.allclose(a.weights[0], b.weights[i], atol=1e-10)
+    assert torch.allclose(a.support[0], b.support[i], atol=1e-10)
+    assert bool(a.valid[0].eq(b.valid[i]).all()) and bool(a.in_domain[0] == b.in_domain[i])
+    assert torch.allclose(a.residual[0, :n], b.residual[i, :n], atol=1e-8)
+    assert bool(a.solutions[0, n:].isnan().all())
+
+
+@pytest.mark.parametrize("with_context", [False, True])
+def test_single_query_numpy_path_matches_batched_torch_path(with_context):
+    """One query takes the numpy path (``IMLE._predict_inverse_one``); it must give the batched torch path's
+    solutions, weights, supports, residuals, with and without context and refine steps, and so must the torch
+    path run on one query (``fast_single`` off)."""
+    g = torch.Generator().manual_seed(7)
+    Z = torch.rand(1500, 4, generator=g, dtype=F64) * 2 - 1
+    X = torch.stack([torch.sin(2 * Z[:, 0]) + Z[:, 1] * Z[:, 3], torch.cos(Z[:, 1] + Z[:, 2]) - Z[:, 0] ** 2], 1)
+    m = IMLE(4, 2, sigma0=0.4, psi0=1e-3).fit(Z, X, batch_size=25)
+    assert m.K > 5  # several experts: grouping and candidate selection are exercised
+    Zq = torch.rand(6, 4, generator=g, dtype=F64) * 1.6 - 0.8
+    Xq = torch.stack([torch.sin(2 * Zq[:, 0]) + Zq[:, 1] * Zq[:, 3], torch.cos(Zq[:, 1] + Zq[:, 2]) - Zq[:, 0] ** 2], 1)
+    C = Zq[:, 3:] if with_context else None
+    for refine, n_cand in ((0, 32), (2, 5)):
+        batch = m.predict_inverse(Xq, context=C, refine_steps=refine, n_candidates=n_cand)
+        for i in range(Xq.shape[0]):
+            ci = None if C is None else C[i]
+            one = m.predict_inverse(Xq[i], context=ci, refine_steps=refine, n_candidates=n_cand)
+            _compare_inverse(one, batch, i)
+            m.fast_single = False
+            try:
+                one_t = m.predict_inverse(Xq[i : i + 1], context=ci, refine_steps=refine, n_candidates=n_cand)
+            finally:
+                m.fast_single = True
+            _compare_inverse(one_t, batch, i)
+    # the numpy path's cache follows the model: after an update it must not serve stale experts
+    before = m.predict_inverse(Xq[0], context=None if C is None else C[0]).best.clone()
+    m.update(Z[:200] * 0.5, X[:200] + 0.5)
+    after = m.predict_inverse(Xq[0], context=None if C is None else C[0])
+    m.fast_single = False
+    ref = m.predict_inverse(Xq[:1], context=None if C is None else C[:1])
+    m.fast_single = True
+    assert torch.allclose(after.best, ref.best, atol=1e-9) and not torch.allclose(before, after.best)
+    # bad single queries still raise the torch path's clear errors
+    with pytest.raises(ValueError, match="NaN"):
+        m.predict_inverse(torch.tensor([float("nan"), 0.0], dtype=F64), context=None if C is None else C[0])
+    with pytest.raises(ValueError, match="shape"):
+        m.predict_inverse(torch.zeros(3, dtype=F64))

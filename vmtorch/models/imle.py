@@ -121,6 +121,14 @@ class InversePrediction:
         return self.solutions[:, 0]
 
 
+def _gammaincc_np(a: float, x):
+    from scipy.special import gammaincc
+
+    global _gammaincc_np
+    _gammaincc_np = gammaincc  # resolve the import once
+    return gammaincc(a, x)
+
+
 def _chi2_sf(x: Tensor, dof: int) -> Tensor:
     """Survival function of chi^2(dof) at x (regularised upper incomplete gamma)."""
     return torch.special.gammaincc(torch.full_like(x, 0.5 * dof), (0.5 * x).clamp_min(0.0))
@@ -191,6 +199,7 @@ class IMLE(nn.Module):
         self.significance, self.max_solutions = float(significance), int(max_solutions)
         self.support_min, self.max_experts = float(support_min), int(max_experts)
         self.refine_damping = 1e-2  # damping of refine steps (standardised output units squared)
+        self.fast_single = True  # single inverse queries take the numpy path (_predict_inverse_one)
         f64 = dict(dtype=torch.float64)
         self.register_buffer("psi0", psi0_t)
         self.register_buffer("z_mean", torch.zeros(self.d, **f64))
@@ -643,6 +652,11 @@ class IMLE(nn.Module):
                 solution; ``residual`` is NaN when False).
         """
         self._require_experts("predict_inverse")
+        if self.fast_single:  # one query: numpy path (same results, see _predict_inverse_one)
+            one = self._predict_inverse_one(X, context, int(max_solutions or self.max_solutions), refine_steps,
+                                            n_candidates, with_residual)  # fmt: skip
+            if one is not None:
+                return one
         Xq = self._check("x", X, self.D)
         B = Xq.shape[0]
         C = None
@@ -738,6 +752,188 @@ class IMLE(nn.Module):
         return InversePrediction(
             solutions=Zs, weights=sol_w, valid=valid, n_solutions=n_sol, support=sol_p,
             in_domain=sol_p[:, 0] >= self.support_min, residual=res,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------------------------------------------
+    # single-query fast path (numpy): the same computation as the batched torch path, without per-op overhead
+    # ------------------------------------------------------------------------------------------------------
+    def _np_static(self, n_c: int) -> dict[str, Any]:
+        """Per-expert arrays of the single-query inverse (numpy, normalised units), cached until the next M-step.
+
+        The query enters only through matrix-vector products with stacked (K * D, D) / (K * D, n_c) matrices:
+        the whitened residual ``L_m^-1 (x - mu_f(c)) = P x - Q_c c - q0`` with ``mu_f(c) = mu_off + B_c c``
+        (``B_c = Lambda_f A + Lambda_c``), the context's whitened deviation ``L_cc^-1 c - l0``, and the free
+        inputs' prior mean ``nu_f(c) = nu_off + A c``. Also the forward mixture's factors (refine, residual)."""
+        key = f"np{n_c}"
+        if key in self._cache:
+            return self._cache[key]
+        st = self._inverse_static(n_c)
+        K, D, f = self.K, self.D, self.d - n_c
+        Lm_inv = st["L_m_inv"]  # (K, D, D)
+        out: dict[str, Any] = {}
+        if n_c:
+            A, nu_c = st["A"], self.nu[:, f:]
+            Bc = self.Lambda[:, :, :f] @ A + self.Lambda[:, :, f:]  # (K, D, n_c)
+            mu_off = self.mu - torch.einsum("kDc,kc->kD", Bc, nu_c)
+            nu_off = self.nu[:, :f] - torch.einsum("kfc,kc->kf", A, nu_c)
+            out.update(
+                A=A.numpy(), nu_off=nu_off.numpy(), Bc=Bc.numpy(), mu_off=mu_off.numpy(),
+                Qc=(Lm_inv @ Bc).reshape(K * D, n_c).numpy(),
+                Lcc=st["L_cc_inv"].reshape(K * n_c, n_c).numpy(),
+                l0=torch.einsum("kij,kj->ki", st["L_cc_inv"], nu_c).numpy(),
+                logdet_c=st["logdet_c"].numpy(),
+            )  # fmt: skip
+        else:
+            mu_off = self.mu
+            out.update(nu_off=self.nu.numpy(), mu_off=self.mu.numpy())
+        f_ = self._factors()
+        L_sig_inv = torch.linalg.solve_triangular(
+            f_["L_sigma"], torch.eye(self.d, dtype=torch.float64).expand(K, self.d, self.d), upper=False
+        )  # fmt: skip
+        Sig_inv = L_sig_inv.transpose(1, 2) @ L_sig_inv
+        out.update(
+            P=Lm_inv.reshape(K * D, D).numpy(), q0=torch.einsum("kij,kj->ki", Lm_inv, mu_off).numpy(),
+            G=st["G"].numpy(), L_sf_inv=st["L_sf_inv"].numpy(), logw0=(-0.5 * st["logdet_m"] + self._log_pi()).numpy(),
+            # forward mixture
+            Ls=L_sig_inv.reshape(K * self.d, self.d).numpy(), ls0=torch.einsum("kij,kj->ki", L_sig_inv, self.nu).numpy(),
+            Si=Sig_inv.numpy(), nu=self.nu.numpy(), Lam=self.Lambda.numpy(),
+            Lam_flat=self.Lambda.reshape(K * D, self.d).numpy(),
+            x0=(self.mu - torch.einsum("kDd,kd->kD", self.Lambda, self.nu)).numpy(),
+            logw_fwd=(-0.5 * f_["logdet_sigma"] + self._log_pi()).numpy(),
+            z_mean=self.z_mean.numpy(), z_std=self.z_std.numpy(), x_mean=self.x_mean.numpy(), x_std=self.x_std.numpy(),
+        )  # fmt: skip
+        self._cache[key] = out
+        return out
+
+    def _np_forward(self, Zn, s: dict, jacobian: bool):
+        """Forward mixture at a few normalised inputs Zn (S, d) in numpy: mean (S, D), Jacobian (S, D, d) or None."""
+        import numpy as np
+
+        K, d, D = self.K, self.d, self.D
+        S = Zn.shape[0]
+        wz = (s["Ls"] @ Zn.T).reshape(K, d, S) - s["ls0"][:, :, None]  # (K, d, S)
+        logw = s["logw_fwd"][:, None] - 0.5 * (wz**2).sum(1)  # (K, S)
+        logw -= logw.max(0)
+        w = np.exp(logw)
+        w /= w.sum(0)
+        xhat = (s["Lam_flat"] @ Zn.T).reshape(K, D, S) + s["x0"][:, :, None]  # (K, D, S)
+        mean = np.einsum("ks,kDs->sD", w, xhat)
+        if not jacobian:
+            return mean, None
+        dz = Zn[None, :, :] - s["nu"][:, None, :]  # (K, S, d)
+        g = -np.einsum("kij,ksj->ksi", s["Si"], dz)  # (K, S, d)
+        gbar = np.einsum("ks,ksd->sd", w, g)
+        dw = w[:, :, None] * (g - gbar[None])  # (K, S, d)
+        dev = xhat - mean.T[None]  # (K, D, S)
+        J = np.einsum("ks,kDd->sDd", w, s["Lam"]) + np.einsum("kDs,ksd->sDd", dev, dw)
+        return mean, J
+
+    def _predict_inverse_one(self, X, context, S_max: int, refine_steps: int, n_candidates: int, with_residual: bool):
+        """``predict_inverse`` for ONE query in numpy (same rules and results as the batched torch path, which
+        ``tests/test_imle.py`` checks); returns None when the input is not a single plain query."""
+        import numpy as np
+
+        x = X.detach().numpy() if isinstance(X, Tensor) else np.asarray(X)
+        if x.dtype.kind != "f":
+            x = x.astype(np.float64)
+        x = x.reshape(-1) if x.ndim == 2 and x.shape[0] == 1 else x
+        if x.shape != (self.D,):
+            return None
+        c = None
+        if context is not None:
+            c = context.detach().numpy() if isinstance(context, Tensor) else np.asarray(context)
+            c = c.reshape(-1) if c.ndim == 2 and c.shape[0] == 1 else c
+            if c.ndim != 1 or not 0 < c.shape[0] < self.d:
+                return None
+            if c.dtype.kind != "f":
+                c = c.astype(np.float64)
+        if not np.isfinite(x).all() or (c is not None and not np.isfinite(c).all()):
+            return None  # the torch path raises the detailed error
+        x = x.astype(np.float64)
+        n_c = 0 if c is None else c.shape[0]
+        f = self.d - n_c
+        s = self._np_static(n_c)
+        K, D = self.K, self.D
+        xn = (x - s["x_mean"]) / s["x_std"]
+        wr = (s["P"] @ xn).reshape(K, D) - s["q0"]  # (K, D) whitened residual
+        m2c = 0.0
+        if n_c:
+            cn = (c.astype(np.float64) - s["z_mean"][f:]) / s["z_std"][f:]
+            wr -= (s["Qc"] @ cn).reshape(K, D)
+            wc = (s["Lcc"] @ cn).reshape(K, n_c) - s["l0"]
+            m2c = np.einsum("ij,ij->i", wc, wc)
+            logw = s["logw0"] - 0.5 * (np.einsum("ij,ij->i", wr, wr) + m2c + s["logdet_c"] + n_c * _LOG_2PI)
+        else:
+            logw = s["logw0"] - 0.5 * np.einsum("ij,ij->i", wr, wr)  # (K,)
+        M = min(int(n_candidates), K)
+        idx = np.argpartition(logw, K - M)[K - M :] if M < K else np.arange(K)
+        idx = idx[np.argsort(-logw[idx], kind="stable")]
+        lmax = logw[idx[0]]
+        w_all = np.exp(logw - lmax)
+        w_top = w_all[idx] / w_all.sum()
+        # candidates' estimates: zhat = nu_f(c) + G (x - mu_f(c))
+        mu_f = s["mu_off"][idx] + (np.einsum("mDc,c->mD", s["Bc"][idx], cn) if n_c else 0.0)
+        nu_f = s["nu_off"][idx] + (np.einsum("mfc,c->mf", s["A"][idx], cn) if n_c else 0.0)
+        z_top = nu_f + (s["G"][idx] @ (xn - mu_f)[:, :, None])[:, :, 0]  # (M, f)
+        wr_top = wr[idx]
+        m2_top = np.einsum("ij,ij->i", wr_top, wr_top) + (m2c[idx] if n_c else 0.0)
+        p_top = _gammaincc_np(0.5 * (D + n_c), 0.5 * np.maximum(m2_top, 0.0))
+        # greedy grouping, best weight first, on the pairwise seed metric |L_a (z_b - z_a)|^2 (a = seed candidate)
+        Lt = s["L_sf_inv"][idx]  # (M, f, f)
+        wz = Lt @ z_top.T  # (a, f, b): L_a z_b
+        wz -= np.einsum("aia->ai", wz).copy()[:, :, None]  # minus L_a z_a
+        D2 = np.einsum("aib,aib->ab", wz, wz).tolist()
+        thr = _chi2_ppf(self.significance, f)
+        seeds: list[int] = []
+        label = [-1] * M
+        wl = w_top.tolist()
+        for m in range(M):
+            best, dmin = -1, math.inf
+            for k, a in enumerate(seeds):
+                dist = D2[a][m]
+                if dist < dmin:
+                    best, dmin = k, dist
+            if dmin < thr:
+                label[m] = best
+            elif len(seeds) < S_max and wl[m] > 1e-12:
+                label[m] = len(seeds)
+                seeds.append(m)
+        n = len(seeds)
+        lab = np.asarray(label)
+        take = lab >= 0
+        onehot = np.zeros((S_max, M))
+        onehot[lab[take], np.nonzero(take)[0]] = 1.0
+        sol_w = onehot @ w_top
+        sol_sum = onehot @ (w_top[:, None] * z_top)
+        sol_p = (onehot * p_top[None]).max(1)
+        order = np.argsort(-np.where(np.arange(S_max) < n, sol_w, -1.0), kind="stable")
+        sols = sol_sum[order] / np.maximum(sol_w[order], 1e-300)[:, None]
+        sol_w, sol_p = sol_w[order], sol_p[order]
+        valid = np.arange(S_max) < n  # sorted by weight, the n valid ones come first
+        sol_w = np.where(valid, sol_w, 0.0)
+        sol_w = sol_w / max(sol_w.sum(), 1e-300)
+        # refine (Gauss-Newton on the forward mixture, normalised units) and residual
+        zn_c = np.zeros(0) if not n_c else cn
+        Zs = sols[:n]
+        for _ in range(int(refine_steps)):
+            Zfull = np.concatenate([Zs, np.broadcast_to(zn_c, (n, n_c))], 1)
+            mean, J = self._np_forward(Zfull, s, jacobian=True)
+            Js = J[:, :, :f]
+            Gm = Js @ Js.transpose(0, 2, 1) + self.refine_damping * np.eye(D)
+            step = np.einsum("sDf,sD->sf", Js, np.linalg.solve(Gm, (xn[None] - mean)[..., None])[..., 0])
+            Zs = Zs + step
+        res = np.full((S_max, D), np.nan)
+        if with_residual:
+            Zfull = np.concatenate([Zs, np.broadcast_to(zn_c, (n, n_c))], 1)
+            mean, _ = self._np_forward(Zfull, s, jacobian=False)
+            res[:n] = (mean - xn[None]) * s["x_std"]
+        out = np.full((S_max, f), np.nan)
+        out[:n] = Zs * s["z_std"][:f] + s["z_mean"][:f]
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None]  # noqa: E731
+        sol_p = np.where(valid, sol_p, 0.0)
+        return InversePrediction(
+            solutions=t(out), weights=t(sol_w), valid=t(valid), n_solutions=torch.tensor([n]), support=t(sol_p),
+            in_domain=torch.tensor([bool(sol_p[0] >= self.support_min)]), residual=t(res),
         )  # fmt: skip
 
     @staticmethod
