@@ -18,6 +18,7 @@ Recorded once and cached as ``data/attention/reach_frames.npz`` (not committed);
 from __future__ import annotations
 
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -25,7 +26,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["record_reach_frames", "load_frames", "FRAMES_VERSION"]
+__all__ = ["record_reach_frames", "load_frames", "setup_world", "start_trial", "World", "texture_png", "FRAMES_VERSION"]
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 FRAMES_VERSION = 1
@@ -144,6 +145,92 @@ def _place(scene, name, spec, pos, robot_reach, texture: Mapping[str, Any] | Non
                          "by the arm; distractors must stand outside the reachable space")  # fmt: skip
 
 
+@dataclass
+class World:
+    """A robot, the scene with the obstacle and distractors, and a controller (see :func:`setup_world`)."""
+
+    robot: Any
+    scene: Any
+    ctl: Any
+    suite: dict
+    rec: dict
+    names: tuple
+    roles: tuple
+    tmp: str
+
+    def close(self) -> None:
+        self.robot.close()
+
+
+def setup_world(rec: Mapping[str, Any], cds_ckpt: str, controller_cls=None, hide_distractors: bool = True,
+                **controller_kw) -> World:  # fmt: skip
+    """Robot, scene (target of ``rec["scene"]``, textured objects, distractors checked unreachable) and a controller
+    of class ``controller_cls`` (default: the recording controller) with the reach suite's settings.
+    ``hide_distractors``: the controller's images are rendered without the distractors (see :class:`_RecordingRobot`)."""
+    import cv2
+    import pybullet as p
+    from hydra.utils import instantiate
+
+    from vmtorch.models.cds import load_cds
+    from vmtorch.sim.robot import ICub
+
+    rec = _plain(rec)
+    suite = _plain(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    robot = ICub()
+    ctl_cfg = {**dict(suite["controller"]), **dict(rec.get("controller") or {})}
+    robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
+    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{rec['scene']}.yaml"), robot=robot)
+    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{rec['vision']}.yaml"))
+    rrobot = _RecordingRobot(robot, scene)
+    cls = controller_cls or _make_controller_class()
+    ctl = cls(rrobot, scene, load_cds(cds_ckpt), vision, config=ctl_cfg, **controller_kw)
+    target = ctl.cfg.target
+    reachable = lambda c: ctl.choose_yaw(np.asarray(c, float)) is not None  # noqa: E731
+    distractors = dict(rec["distractors"])
+    texture = rec.get("texture")
+    tmp = tempfile.mkdtemp(prefix="vmtorch_tex_")
+    if texture:  # the target of the scene file: textured in place
+        png = texture_png(scene.objects[target].rgba, Path(tmp) / "target.png", **dict(texture))
+        tex = p.loadTexture(str(png), physicsClientId=scene.client)
+        p.changeVisualShape(scene.objects[target].body_id, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
+                            physicsClientId=scene.client)  # fmt: skip
+    for name, spec in distractors.items():
+        _place(scene, name, spec, spec["position"], reachable, texture, tmp)
+    rrobot.hidden = tuple(distractors) if hide_distractors else ()
+    names = (target, "obstacle", *distractors)
+    roles = ("target", "obstacle", *[str(sp["role"]) for sp in distractors.values()])
+    return World(robot, scene, ctl, suite, rec, names, roles, tmp)
+
+
+def start_trial(w: World, i: int, seed: int) -> dict:
+    """Pose the robot and place the target and the obstacle for trial ``i`` (the reach suite's scenario sampler,
+    seed ``seed + i``); returns the scenario."""
+    from vmtorch.data.demos import HAND_REST, grasp_frame
+    from vmtorch.experiments.reach_eval import _sample_scenario
+
+    robot, scene, ctl, rec = w.robot, w.scene, w.ctl, w.rec
+    rng = np.random.default_rng(int(seed) + int(i))
+    sc = _sample_scenario(rng, w.suite, perturb=False)
+    if "obstacle" in scene.objects:
+        scene.remove_object("obstacle")
+    robot.reset_home()
+    robot.reset_joints("torso", ctl.q_torso)
+    scene.move_object(ctl.cfg.target, sc["target"])
+    c = scene.object_position(ctl.cfg.target)
+    obstacle = dict(rec["obstacle"])
+    _place(scene, "obstacle", obstacle["spec"], c[:2] + np.asarray(obstacle["offset_m"], float), None,
+           rec.get("texture"), w.tmp)
+    g, R = grasp_frame(c, 0.0)
+    ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
+    robot.reset_joints("arm", ik.q_arm)
+    robot.reset_joints("hand", HAND_REST)
+    gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
+    robot.reset_joints("head", gz.q_head)
+    return sc
+
+
 def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, progress: bool = True) -> dict:
     """Run ``rec["n_trials"]`` reach trials and return the recorded frames (see the module docstring).
 
@@ -155,69 +242,21 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
     positions (N, K, 3), trial (N,), cycle (N,), xi_a (N, 3), palm (N, 3), objects (K,) names, roles (K,),
     outcomes (n_trials,).
     """
-    import cv2
-    from hydra.utils import instantiate
     from tqdm.auto import tqdm
 
-    from vmtorch.data.demos import HAND_REST, grasp_frame, _rz
-    from vmtorch.experiments.reach_eval import _sample_scenario
-    from vmtorch.models.cds import load_cds
-    from vmtorch.sim.robot import ICub
+    from vmtorch.data.demos import grasp_frame, _rz
 
-    rec = _plain(rec)
-    suite = _plain(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))
-    torch.set_num_threads(1)
-    robot = ICub()
-    ctl_cfg = {**dict(suite["controller"]), **dict(rec.get("controller") or {})}
-    robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
-    cv2.setNumThreads(1)
-    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{rec['scene']}.yaml"), robot=robot)
-    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{rec['vision']}.yaml"))
-    model = load_cds(cds_ckpt)
-    rrobot = _RecordingRobot(robot, scene)
-    ctl = _make_controller_class()(rrobot, scene, model, vision, config=ctl_cfg)
-    target = ctl.cfg.target
-    reachable = lambda c: ctl.choose_yaw(np.asarray(c, float)) is not None  # noqa: E731
-    obstacle = dict(rec["obstacle"])
-    distractors = dict(rec["distractors"])
-    texture = rec.get("texture")
-    tmp = tempfile.mkdtemp(prefix="vmtorch_tex_")
-    if texture:  # the target of the scene file: textured in place
-        spec_t = {"rgba": scene.objects[target].rgba}
-        import pybullet as p
-
-        tex = p.loadTexture(str(texture_png(spec_t["rgba"], Path(tmp) / "target.png", **dict(texture))),
-                            physicsClientId=scene.client)
-        p.changeVisualShape(scene.objects[target].body_id, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
-                            physicsClientId=scene.client)  # fmt: skip
-    for name, spec in distractors.items():
-        _place(scene, name, spec, spec["position"], reachable, texture, tmp)
-    rrobot.hidden = tuple(distractors)
-    names = (target, "obstacle", *distractors)
+    w = setup_world(rec, cds_ckpt)
+    rec, robot, ctl, names, roles = w.rec, w.robot, w.ctl, w.names, w.roles
+    model = ctl.model
     ctl.objects = names
-    roles = ("target", "obstacle", *[str(s["role"]) for s in distractors.values()])
     plan = dict(rec["plan"])
     keys = ("rgb", "boxes", "q_proj", "positions", "path", "trial", "cycle", "xi_a", "palm")
     out: dict[str, list] = {k: [] for k in keys}
     outcomes = []
     try:
         for i in tqdm(range(int(rec["n_trials"])), desc="reach trials", disable=not progress):
-            rng = np.random.default_rng(int(seed) + int(i))
-            sc = _sample_scenario(rng, suite, perturb=False)
-            if "obstacle" in scene.objects:
-                scene.remove_object("obstacle")
-            robot.reset_home()
-            robot.reset_joints("torso", ctl.q_torso)
-            scene.move_object(target, sc["target"])
-            c = scene.object_position(target)
-            _place(scene, "obstacle", obstacle["spec"], c[:2] + np.asarray(obstacle["offset_m"], float), None,
-                   texture, tmp)
-            g, R = grasp_frame(c, 0.0)
-            ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
-            robot.reset_joints("arm", ik.q_arm)
-            robot.reset_joints("hand", HAND_REST)
-            gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
-            robot.reset_joints("head", gz.q_head)
+            start_trial(w, i, seed)
             ctl.frames = []
             r = ctl.run_trial()
             outcomes.append(r.outcome)
