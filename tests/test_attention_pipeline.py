@@ -204,6 +204,26 @@ def test_tracker_bootstraps_with_peripersonal_switches_to_motor_and_falls_back_w
     assert tr.target_uv(tr.step(blank, np.zeros(9), None)) == [None, None]
 
 
+def test_clusters_and_the_robust_target_estimate_ignore_a_same_colour_object_elsewhere():
+    from vmtorch.vision.attention_tracker import StereoPass, clusters
+
+    rng = np.random.default_rng(0)
+    big = rng.normal((60, 50), 4, (12, 2))
+    small = rng.normal((140, 20), 4, (5, 2))
+    cl = clusters(np.r_[small, big], 15, 3)
+    assert [n for _, n in cl] == [12, 5] and np.linalg.norm(cl[0][0] - big.mean(0)) < 1e-9
+    pts = np.r_[small, big]
+    det = Detection(True, pts.mean(0), 1.0, pts, 17)
+    res = StereoPass("motor", "histogram", [{"target": det}, {"target": det}], {})
+    pipe, _ = _pipe()
+    robust, plain = AttentionTracker(pipe, robust_px=15), AttentionTracker(pipe)
+    assert np.linalg.norm(robust.target_uv(res)[0] - big.mean(0)) < 1e-9  # the distractor cluster is ignored
+    assert np.linalg.norm(plain.target_uv(res)[0] - big.mean(0)) > 20  # the weighted mean is pulled towards it
+    assert [len(c) for c in robust.target_candidates(res)] == [2, 2]
+    with pytest.raises(ValueError, match="robust_px"):
+        AttentionTracker(pipe, robust_px=0)
+
+
 def test_object_hits_needs_a_detection_with_a_positive_inside_the_grown_box():
     box = np.array([10.0, 20.0, 30.0, 40.0, 300.0])
     det = lambda pts, found=True: Detection(found, np.zeros(2), 1.0, np.array(pts, float).reshape(-1, 2), 5)  # noqa: E731

@@ -36,7 +36,7 @@ import torch
 from vmtorch.vision.attention import EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget
 from vmtorch.vision.detectors import Detection, MultiHistogramDetector, MultiKeypointDetector, check_image
 
-__all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "StereoPass", "KINDS", "DETECTORS"]
+__all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "StereoPass", "clusters", "KINDS", "DETECTORS"]
 
 KINDS = ("full", "peripersonal", "motor")
 DETECTORS = ("histogram", "keypoints")
@@ -260,10 +260,14 @@ class AttentionTracker:
         target: name of the target object's model in the detector.
     """
 
-    def __init__(self, pipeline: AttentionPipeline, detector: str = "histogram", target: str = "target"):
+    def __init__(self, pipeline: AttentionPipeline, detector: str = "histogram", target: str = "target",
+                 robust_px: float | None = None):  # fmt: skip
         if detector not in DETECTORS:
             raise ValueError(f"detector must be one of {DETECTORS}, got {detector!r}")
+        if robust_px is not None and not float(robust_px) > 0:
+            raise ValueError(f"robust_px must be > 0 or None, got {robust_px}")
         self.p, self.detector, self.target = pipeline, detector, target
+        self.robust_px = None if robust_px is None else float(robust_px)
         self.reset()
 
     def reset(self) -> None:
@@ -284,5 +288,40 @@ class AttentionTracker:
         return res
 
     def target_uv(self, res: StereoPass) -> list[np.ndarray | None]:
-        """Per camera (left, right): the target's pixel estimate, or None."""
-        return [d[self.target].uv if self.target in d and d[self.target].found else None for d in res.detections]
+        """Per camera (left, right): the target's pixel estimate, or None. With ``robust_px`` the mean of the
+        positives within ``robust_px`` of the densest one (the positive with the most others that close), so that
+        positives on a same-colour object elsewhere do not pull the estimate; else the detection's own estimate."""
+        out = []
+        for d in res.detections:
+            det = d.get(self.target)
+            if det is None or not det.found:
+                out.append(None)
+            elif self.robust_px is None or len(det.positives) < 3:
+                out.append(det.uv)
+            else:
+                out.append(clusters(det.positives, self.robust_px, 1)[0][0])
+        return out
+
+    def target_candidates(self, res: StereoPass, max_k: int = 3) -> list[list[tuple[np.ndarray, int]]]:
+        """Per camera: up to ``max_k`` clusters ``(centre, size)`` of the target's positives (see :func:`clusters`;
+        radius ``robust_px``, 30 px if unset), biggest first; empty where the target was not detected."""
+        r = self.robust_px or 30.0
+        return [clusters(d[self.target].positives, r, max_k) if self.target in d and d[self.target].found else []
+                for d in res.detections]  # fmt: skip
+
+
+def clusters(points: np.ndarray, radius: float, max_k: int = 3) -> list[tuple[np.ndarray, int]]:
+    """Greedy clusters of positives (K, 2): the point with the most others within ``radius``, the mean of those, then
+    the same among the rest; up to ``max_k`` ``(centre (2,), size)``, biggest first."""
+    p = np.asarray(points, float).reshape(-1, 2)
+    out = []
+    left = np.ones(len(p), bool)
+    while left.any() and len(out) < int(max_k):
+        q = p[left]
+        near = np.linalg.norm(q[:, None] - q[None], axis=-1) <= radius  # (K, K)
+        i = int(near.sum(1).argmax())
+        members = near[i]
+        out.append((q[members].mean(0), int(members.sum())))
+        idx = np.flatnonzero(left)
+        left[idx[members]] = False
+    return out
