@@ -35,5 +35,8 @@ imle:              # sections=[imle]: needs a gaze_arm babbling folder not used 
   n_single: 50
   n_batched: 1000
   n_candidates: 16
-  pybullet: {max_iter: 100, residual: 1.0e-4}
+  refine_steps: 0                        # as configs/suite/gaze_arm.yaml
+  gaze_ckpt: checkpoints/imle_gaze.pt    # gaze map latency (one inverse with the posture as context), same run
+  pybullet: {max_iter: 100, residual: 1.0e-4}          # its default accuracy (a few mm)
+  pybullet_matched: {max_iter: 10, residual: 1.0e-4}   # stopped at about IMLE's accuracy (~1.5 cm): comparable accuracy
   pk: {max_iterations: 50, num_retries: 4, pos_tolerance: 1.0e-3, lr: 0.5}

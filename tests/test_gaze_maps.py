@@ -24,11 +24,12 @@ CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
 
 
-def test_kinematic_gaze_samples_match_pybullet():
+@pytest.mark.parametrize("start", ["random", "fixation"])
+def test_kinematic_gaze_samples_match_pybullet(start):
     """q_t fixates the target and xi is the target's retinal error at q_c, both measured in pybullet."""
     from vmtorch.sim.robot import ICub
 
-    d = sample_gaze_kinematic(30, seed=3, chunk=500)
+    d = sample_gaze_kinematic(30, seed=3, chunk=500, start=start)
     assert d["xi"].shape == (30, 4) and d["dq"].shape == (30, 6)
     assert np.allclose(d["dq"], d["q_c"] - d["q_t"]) and np.all(d["dq"][:, 1] == 0)
     intr = CameraIntrinsics()
@@ -43,7 +44,29 @@ def test_kinematic_gaze_samples_match_pybullet():
             px = [project_np(d["target"][b], robot.camera_pose(s), intr)[0] for s in ("left", "right")]
             assert np.allclose(d["xi"][b], (c[None] - np.stack(px)).reshape(4), atol=1e-3)  # pybullet: float32
     # seeded
-    assert np.array_equal(sample_gaze_kinematic(5, seed=3, chunk=500)["xi"], d["xi"][:5])
+    assert np.array_equal(sample_gaze_kinematic(5, seed=3, chunk=500, start=start)["xi"], d["xi"][:5])
+
+
+def test_fixation_start_postures_follow_the_gaze_strategy():
+    """start=fixation: q_c is itself a fixation posture of the split rule (an earlier saccade's end point), so its
+    optical axes meet at a point that projects onto both principal points; start=random: q_c is any posture."""
+    from vmtorch.sim.kinematics import ICubKinematics
+
+    k = 0.3 / 0.7  # eye_share 0.3
+    d = sample_gaze_kinematic(300, seed=4, chunk=2000, start="fixation", split_jitter=(0.0, 0.0))
+    for q in (d["q_c"], d["q_t"]):
+        assert np.allclose(q[:, 3], k * q[:, 0]) and np.allclose(q[:, 4], k * q[:, 2]) and np.all(q[:, 1] == 0)
+    kin = ICubKinematics(dtype=torch.float64)
+    q_c = torch.as_tensor(d["q_c"])
+    p, ok = kin.fixation_point(torch.zeros(300, 3, dtype=torch.float64), q_c, on_parallel="nan", return_valid=True)
+    assert bool(ok.all())
+    from vmtorch.models.imle_training import retinal_error_px
+
+    assert float(retinal_error_px(kin, p, q_c).max()) < 0.05
+    r = sample_gaze_kinematic(300, seed=4, chunk=2000, start="random", split_jitter=(0.0, 0.0))
+    assert np.abs(r["q_c"][:, 3] - k * r["q_c"][:, 0]).max() > 0.1  # arbitrary postures off the split
+    with pytest.raises(ValueError, match="start"):
+        sample_gaze_kinematic(5, seed=0, start="anywhere")
 
 
 def _compose(config_name: str, overrides: list[str]):

@@ -6,7 +6,10 @@
 gives ``q_t = q_c - f_g^-1(xi; q_c)`` (Eqs. 4.5-4.6), the head is set to ``q_t`` in ONE open-loop move (no visual
 feedback; joints outside the limits saturate at the limit, counted in ``out_of_limits_rate``), and the residual
 retinal error is the distance of the target's projection from the principal point in each eye (px).
-``fixation_error_px_median`` is the median over targets and eyes.
+``fixation_error_px_median`` is the median over targets and eyes. Kinematic targets come from the map's own
+sampler settings (the checkpoint's ``task.kinematic``; for the shipped map ``start=fixation``: every saccade starts
+from a fixation posture, the thesis' protocol) with seed ``KINEMATIC_SEED_OFFSET + seed``; a ``gaze`` babbling
+folder gives saccades from random head postures (``in_domain_rate`` says how many the map considers learned).
 
 ``suite=gaze_arm``: for every target (a ``gaze_arm`` babbling folder: head joints ``q_t`` fixating a palm position
 that the arm can reach), the map gives the arm joints ``x_t = f_ga(q_t)`` (Eq. 4.7, best branch), the arm is set
@@ -58,7 +61,7 @@ def load_gaze_targets(source: str, n: int, seed: int, intr=None, sampler: dict |
     if str(source) == "kinematic":
         from vmtorch.models.imle_training import sample_gaze_kinematic
 
-        kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter") if sampler and k in sampler}
+        kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter", "start") if sampler and k in sampler}
         d = sample_gaze_kinematic(n, KINEMATIC_SEED_OFFSET + seed, intr=intr, **kw)
         return {"q_c": d["q_c"], "target": d["target"]}
     from vmtorch.data.shards import load_arrays
@@ -224,7 +227,7 @@ def _changed_robot_samples(n: int, seed: int, intr, offsets: np.ndarray, sampler
     the training sampler's settings (checkpoint ``task.kinematic``); seeds are offset from the training streams."""
     from vmtorch.models.imle_training import sample_gaze_kinematic
 
-    kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter") if sampler and k in sampler}
+    kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter", "start") if sampler and k in sampler}
     d = sample_gaze_kinematic(n, KINEMATIC_SEED_OFFSET + seed, intr=intr, **kw)
     d["q_c_true"] = d["q_c"]
     d["q_c"] = d["q_c"] - offsets

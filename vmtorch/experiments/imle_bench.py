@@ -5,13 +5,18 @@ The arm target of the gaze-arm map (thesis 4.3.2, Eq. 4.7): IMLE gives arm joint
 need) and solve position-only IK of the 7 arm joints (torso at zero):
 
 * pybullet ``calculateInverseKinematics`` (C++ damped least squares, one query per call; the non-arm joints are
-  frozen by a large joint damping), ``max_iter`` / ``residual`` from the section config;
+  frozen by a large joint damping), ``max_iter`` / ``residual`` from the section config (``pybullet``: its default
+  accuracy, a few mm; ``pybullet_matched``: fewer iterations, stopped at about IMLE's accuracy, the fair
+  "comparable accuracy" reference). Every call starts from the same posture (the solver's seed is the current joint
+  state, which ``calculateInverseKinematics`` does not change);
 * pytorch-kinematics ``PseudoInverseIK`` (batched damped least squares with random restarts) on the arm chain
   (torso_yaw's child link -> r_palm), orientation weight 0.
 
-Times are medians over ``repeats`` interleaved repetitions (``bench_speed._median_times`` style) of ``n_single``
+Times are medians over ``repeats`` interleaved repetitions (``bench_speed._median_times``) of ``n_single``
 single queries (per-query latency) and of one batch of ``n_batched`` queries. Accuracy of every solver is the palm
-error measured in pybullet on the same targets (so "comparable accuracy" can be checked in the same table).
+error measured in pybullet on the same targets (so "comparable accuracy" can be checked in the same table). The
+IMLE query is the gaze-arm suite's (``refine_steps``). The gaze map's latency (``gaze_ckpt``: one inverse with the
+posture as context, Eq. 4.5) is timed in the same run; it has no numerical reference here.
 
 Register in ``scripts/bench_speed.py``: ``from vmtorch.experiments.imle_bench import bench_imle`` and
 ``SECTIONS["imle"] = bench_imle``; config node ``imle:`` (keys of :data:`DEFAULTS`).
@@ -34,19 +39,12 @@ DEFAULTS: dict[str, Any] = {
     "n_single": 50,
     "n_batched": 1000,
     "n_candidates": 16,       # experts considered per IMLE inverse query
+    "refine_steps": 0,        # as the gaze_arm suite
+    "gaze_ckpt": "checkpoints/imle_gaze.pt",
     "pybullet": {"max_iter": 100, "residual": 1.0e-4},
+    "pybullet_matched": {"max_iter": 10, "residual": 1.0e-4},
     "pk": {"max_iterations": 50, "num_retries": 4, "pos_tolerance": 1.0e-3, "lr": 0.5},
 }
-
-
-def _median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, float]:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), min(ts)
 
 
 def _targets(folder: str, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -89,30 +87,57 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         return e
 
     # --- IMLE ---------------------------------------------------------------------------------------------
-    Qh = torch.as_tensor(q_head)
-    nc = int(s["n_candidates"])
+    Qf = torch.as_tensor(q_head)[:, [0, 2, 3, 4, 5]].contiguous()  # the map's inputs (neck roll is not learned)
+    Qf_rows = [Qf[b] for b in range(len(Qf))]
+    nc, rs = int(s["n_candidates"]), int(s["refine_steps"])
 
     def imle_one(b: int) -> np.ndarray:
-        inv = model.predict_inverse(Qh[b : b + 1, [0, 2, 3, 4, 5]], n_candidates=nc, with_residual=False)
+        inv = model.predict_inverse(Qf_rows[b], n_candidates=nc, refine_steps=rs, with_residual=False)
         return inv.best[0].numpy()
 
     def imle_batch() -> np.ndarray:
-        return model.predict_inverse(Qh[:nb, [0, 2, 3, 4, 5]], n_candidates=nc, with_residual=False).best.numpy()
+        return model.predict_inverse(Qf[:nb], n_candidates=nc, refine_steps=rs, with_residual=False).best.numpy()
+
+    # gaze map (Eq. 4.5): one inverse with the posture as context, on gaze samples of its own sampler
+    from vmtorch.models.imle_training import GAZE_KIND, sample_gaze_kinematic
+
+    gmodel, gpay = load_map(s["gaze_ckpt"], GAZE_KIND)
+    kc = gpay["config"]["task"]["kinematic"]
+    gctx = [int(c) for c in gpay["config"]["task"]["context_joints"]]
+    gd = sample_gaze_kinematic(max(n1, nb), int(cfg.seed) + 20_000, depth_m=kc["depth_m"], dq_max=kc["dq_max"],
+                               eye_share=kc["eye_share"], split_jitter=kc.get("split_jitter", [0, 0]),
+                               start=kc.get("start", "random"))  # fmt: skip
+    G_xi, G_c = torch.as_tensor(gd["xi"]), torch.as_tensor(gd["q_c"][:, gctx]).contiguous()
+    G_rows = [(G_xi[b], G_c[b]) for b in range(n1)]
+
+    def gaze_one(b: int) -> np.ndarray:
+        return gmodel.predict_inverse(G_rows[b][0], context=G_rows[b][1], with_residual=False).best[0].numpy()
+
+    def gaze_batch() -> np.ndarray:
+        return gmodel.predict_inverse(G_xi[:nb], context=G_c[:nb], with_residual=False).best.numpy()
 
     # --- pybullet --------------------------------------------------------------------------------------------
-    pb = s["pybullet"]
     robot.reset_joints("arm", np.clip(np.zeros(7), lo, hi))
     rest = [p.getJointState(robot.id, i, physicsClientId=robot.client)[0] for i in movable]
 
-    def pb_one(b: int) -> np.ndarray:
-        for i, v in zip(movable, rest):  # every query starts from the same posture
+    def pb_reset() -> None:  # the seed posture of every query (calculateInverseKinematics does not move joints)
+        for i, v in zip(movable, rest):
             p.resetJointState(robot.id, i, v, physicsClientId=robot.client)
-        sol = p.calculateInverseKinematics(
-            robot.id, palm_link, list(map(float, palm[b])), jointDamping=damping,
-            maxNumIterations=int(pb["max_iter"]), residualThreshold=float(pb["residual"]),
-            physicsClientId=robot.client,
-        )  # fmt: skip
-        return np.asarray(sol)[pos_in_movable]
+
+    targets = [list(map(float, x)) for x in palm]
+
+    def pb_solver(pb):
+        it, res = int(pb["max_iter"]), float(pb["residual"])
+
+        def one(b: int) -> np.ndarray:
+            sol = p.calculateInverseKinematics(robot.id, palm_link, targets[b], jointDamping=damping,
+                                               maxNumIterations=it, residualThreshold=res, physicsClientId=robot.client)  # fmt: skip
+            return np.asarray(sol)[pos_in_movable]
+
+        return one
+
+    pb_one, pbm_one = pb_solver(s["pybullet"]), pb_solver(s["pybullet_matched"])
+    pb_reset()
 
     # --- pytorch-kinematics ----------------------------------------------------------------------------------
     tree = pk.build_chain_from_urdf(robot.urdf_path.read_bytes())
@@ -141,52 +166,81 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         q = sol.solutions[torch.arange(P.shape[0]), best]  # (B, DOF) chain order
         return q[:, order].numpy()
 
-    # --- timing (interleaved) --------------------------------------------------------------------------------
+    # --- timing (interleaved: one call of each per repetition, so load changes hit all alike) --------------------
     ids = list(range(n1))
-    fns = {
-        "imle_single": lambda: [imle_one(b) for b in ids],
-        "pybullet_single": lambda: [pb_one(b) for b in ids],
-        "pk_single": lambda: [pk_solve(slice(b, b + 1)) for b in ids],
-        "imle_batched": imle_batch,
-        "pybullet_batched": lambda: [pb_one(b) for b in range(nb)],
-        "pk_batched": lambda: pk_solve(slice(0, nb)),
+    single = {
+        "imle": lambda: [imle_one(b) for b in ids],
+        "pybullet": lambda: [pb_one(b) for b in ids],
+        "pybullet_matched": lambda: [pbm_one(b) for b in ids],
+        "pk": lambda: [pk_solve(slice(b, b + 1)) for b in ids],
+        "gaze": lambda: [gaze_one(b) for b in ids],
     }
-    t = {}
-    for k, fn in fns.items():
-        reps = R if "single" in k or k == "imle_batched" else max(1, R // 3)
-        med, best = _median_time(fn, reps)
-        per = n1 if "single" in k else 1
-        t[k] = (med / per, best / per)
+    batched = {
+        "imle": imle_batch,
+        "pybullet": lambda: [pb_one(b) for b in range(nb)],
+        "pybullet_matched": lambda: [pbm_one(b) for b in range(nb)],
+        "pk": lambda: pk_solve(slice(0, nb)),
+        "gaze": gaze_batch,
+    }
+    t1_med, t1_min = _interleaved(single, R)
+    tb_med, tb_min = _interleaved(batched, max(1, R // 2))
+    t = {f"{k}_single": (t1_med[k] / n1, t1_min[k] / n1) for k in single}
+    t.update({f"{k}_batched": (tb_med[k], tb_min[k]) for k in batched})
     # --- accuracy on the batched targets ---------------------------------------------------------------------
     e_imle = palm_error(imle_batch(), palm[:nb])
-    e_pb = palm_error(np.stack([pb_one(b) for b in range(nb)]), palm[:nb])
+    pb_reset()
+    sol_pb = np.stack([pb_one(b) for b in range(nb)])
+    sol_pbm = np.stack([pbm_one(b) for b in range(nb)])
+    e_pb, e_pbm = palm_error(sol_pb, palm[:nb]), palm_error(sol_pbm, palm[:nb])
     e_pk = palm_error(pk_solve(slice(0, nb)), palm[:nb])
     robot.close()
     ms = lambda v: v * 1e3  # noqa: E731
+    sp = lambda ref, k="imle", i=0: t[f"{ref}_{k}"][i] / t[f"imle_{k}"][i]  # noqa: E731  speedup over a reference
     metrics = {
         "imle_single_ms": ms(t["imle_single"][0]),
         "imle_batched_ms": ms(t["imle_batched"][0]),
         "imle_pybullet_ik_single_ms": ms(t["pybullet_single"][0]),
         "imle_pybullet_ik_batched_ms": ms(t["pybullet_batched"][0]),
+        "imle_pybullet_ik_matched_single_ms": ms(t["pybullet_matched_single"][0]),
         "imle_pk_ik_single_ms": ms(t["pk_single"][0]),
         "imle_pk_ik_batched_ms": ms(t["pk_batched"][0]),
-        "imle_vs_pybullet_ik_speedup": t["pybullet_single"][0] / t["imle_single"][0],
-        "imle_vs_pk_ik_speedup": t["pk_single"][0] / t["imle_single"][0],
-        "imle_vs_pybullet_ik_batched_speedup": t["pybullet_batched"][0] / t["imle_batched"][0],
-        "imle_vs_pk_ik_batched_speedup": t["pk_batched"][0] / t["imle_batched"][0],
+        "imle_vs_pybullet_ik_speedup": sp("pybullet", "single"),
+        "imle_vs_pybullet_ik_matched_speedup": sp("pybullet_matched", "single"),
+        "imle_vs_pk_ik_speedup": sp("pk", "single"),
+        "imle_vs_pybullet_ik_batched_speedup": sp("pybullet", "batched"),
+        "imle_vs_pybullet_ik_matched_batched_speedup": sp("pybullet_matched", "batched"),
+        "imle_vs_pk_ik_batched_speedup": sp("pk", "batched"),
         "imle_reach_error_m_median": float(np.median(e_imle)),
         "imle_pybullet_ik_reach_error_m_median": float(np.median(e_pb)),
+        "imle_pybullet_ik_matched_reach_error_m_median": float(np.median(e_pbm)),
         "imle_pk_ik_reach_error_m_median": float(np.median(e_pk)),
         "imle_n_experts": model.K,
+        "imle_gaze_single_ms": ms(t["gaze_single"][0]),
+        "imle_gaze_batched_ms": ms(t["gaze_batched"][0]),
+        "imle_gaze_n_experts": gmodel.K,
     }
-    rows = [
-        ["imle gaze-arm vs pybullet IK, single", ms(t["imle_single"][0]), ms(t["pybullet_single"][0]),
-         t["pybullet_single"][0] / t["imle_single"][0], t["pybullet_single"][1] / t["imle_single"][1], "ms/query"],
-        ["imle gaze-arm vs pk PseudoInverseIK, single", ms(t["imle_single"][0]), ms(t["pk_single"][0]),
-         t["pk_single"][0] / t["imle_single"][0], t["pk_single"][1] / t["imle_single"][1], "ms/query"],
-        [f"imle vs pybullet IK, {nb} queries", ms(t["imle_batched"][0]), ms(t["pybullet_batched"][0]),
-         t["pybullet_batched"][0] / t["imle_batched"][0], t["pybullet_batched"][1] / t["imle_batched"][1], "ms"],
-        [f"imle vs pk PseudoInverseIK, {nb} queries", ms(t["imle_batched"][0]), ms(t["pk_batched"][0]),
-         t["pk_batched"][0] / t["imle_batched"][0], t["pk_batched"][1] / t["imle_batched"][1], "ms"],
-    ]  # fmt: skip
+    it_m = int(s["pybullet_matched"]["max_iter"])
+    rows = []
+    for k, unit in (("single", "ms/query"), ("batched", "ms")):
+        what = "single" if k == "single" else f"{nb} queries"
+        for ref, name in (("pybullet", "pybullet IK"), ("pybullet_matched", f"pybullet IK {it_m} it. (~IMLE accuracy)"),
+                          ("pk", "pk PseudoInverseIK")):  # fmt: skip
+            rows.append([f"imle gaze-arm vs {name}, {what}", ms(t[f"imle_{k}"][0]), ms(t[f"{ref}_{k}"][0]),
+                         sp(ref, k), sp(ref, k, 1), unit])  # fmt: skip
+        g = t[f"gaze_{k}"]
+        rows.append([f"imle gaze map (no reference), {what}", ms(g[0]), float("nan"), float("nan"), float("nan"), unit])
     return metrics, rows
+
+
+def _interleaved(fns: dict[str, Callable[[], Any]], repeats: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Median and minimum wall time (s) of each function over ``repeats`` interleaved repetitions, after one
+    warm-up call each (as ``scripts/bench_speed.py``'s ``_median_times``)."""
+    for fn in fns.values():
+        fn()
+    ts: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in ts.items()}, {k: min(v) for k, v in ts.items()}

@@ -796,7 +796,8 @@ class IMLE(nn.Module):
             G=st["G"].numpy(), L_sf_inv=st["L_sf_inv"].numpy(), logw0=(-0.5 * st["logdet_m"] + self._log_pi()).numpy(),
             # forward mixture
             Ls=L_sig_inv.reshape(K * self.d, self.d).numpy(), ls0=torch.einsum("kij,kj->ki", L_sig_inv, self.nu).numpy(),
-            Si=Sig_inv.numpy(), nu=self.nu.numpy(), Lam=self.Lambda.numpy(),
+            Si_flat=Sig_inv.reshape(K * self.d, self.d).numpy(), si0=torch.einsum("kij,kj->ki", Sig_inv, self.nu).numpy(),
+            nu=self.nu.numpy(), Lam=self.Lambda.numpy(),
             Lam_flat=self.Lambda.reshape(K * D, self.d).numpy(),
             x0=(self.mu - torch.einsum("kDd,kd->kD", self.Lambda, self.nu)).numpy(),
             logw_fwd=(-0.5 * f_["logdet_sigma"] + self._log_pi()).numpy(),
@@ -820,12 +821,13 @@ class IMLE(nn.Module):
         mean = np.einsum("ks,kDs->sD", w, xhat)
         if not jacobian:
             return mean, None
-        dz = Zn[None, :, :] - s["nu"][:, None, :]  # (K, S, d)
-        g = -np.einsum("kij,ksj->ksi", s["Si"], dz)  # (K, S, d)
-        gbar = np.einsum("ks,ksd->sd", w, g)
-        dw = w[:, :, None] * (g - gbar[None])  # (K, S, d)
+        # d w_j / d z = w_j (g_j - sum_k w_k g_k), g_j = -Sigma_j^-1 (z - nu_j); every sum over experts is a GEMM
+        g = s["si0"][:, :, None] - (s["Si_flat"] @ Zn.T).reshape(K, d, S)  # (K, d, S)
+        gbar = np.einsum("ks,kds->ds", w, g)  # (d, S)
+        dw = w[:, None, :] * (g - gbar[None])  # (K, d, S)
         dev = xhat - mean.T[None]  # (K, D, S)
-        J = np.einsum("ks,kDd->sDd", w, s["Lam"]) + np.einsum("kDs,ksd->sDd", dev, dw)
+        J = (w.T @ s["Lam"].reshape(K, D * d)).reshape(S, D, d)
+        J += np.matmul(dev.transpose(2, 1, 0), dw.transpose(2, 0, 1))  # (S, D, K) @ (S, K, d)
         return mean, J
 
     def _predict_inverse_one(self, X, context, S_max: int, refine_steps: int, n_candidates: int, with_residual: bool):

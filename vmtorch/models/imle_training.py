@@ -16,7 +16,16 @@ IMLE learns the single-valued direction ``q_t = g(x_t)`` (arm joints -> head joi
 Data. ``cfg.data`` is a babbling folder (``scripts/babble.py dataset=gaze|gaze_arm``), or ``kinematic`` for the
 gaze map: :func:`sample_gaze_kinematic` draws the same fields without the fixation solver (fixation first: ``q_t``
 with the babbling's eye/neck split rule, its fixation point from the kinematics, checked by projection; then
-``q_c = q_t + Delta q`` with the target visible to both eyes), thousands of samples per second instead of a few.
+``q_c`` with the target visible to both eyes), thousands of samples per second instead of a few.
+
+Which postures ``q_c`` a saccade starts from (``task.kinematic.start``) decides how hard the map is to learn:
+``fixation`` (the shipped map) follows the thesis' protocol (4.3.2: the robot fixates a target with its gaze
+strategy, the target moves, the robot fixates it again: ``q_c`` is itself a fixation posture of the same eye/neck
+split, as after every saccade of the controller); ``random`` starts from any head posture (``q_c = q_t + Delta q``,
+what the ``gaze`` babbling data set draws). The map's inputs then fill 6 (fixation) instead of 8-10 (random)
+dimensions, and local linear experts reach about 1 px instead of about 2.7 px with the same data; a map trained on
+fixation starts flags postures off the split as outside its domain (``in_domain`` False) rather than answering
+confidently.
 """
 
 from __future__ import annotations
@@ -91,6 +100,7 @@ def sample_gaze_kinematic(
     split_jitter: Sequence[float] = (0.0, 0.0),
     margin_px: float = 2.0,
     tol_px: float = 0.05,
+    start: str = "random",
     chunk: int = 4000,
     progress: bool = False,
 ) -> dict[str, np.ndarray]:
@@ -101,8 +111,11 @@ def sample_gaze_kinematic(
        fixation point of ``q_t`` (``ICubKinematics.fixation_point``) is the target (``split_jitter``: uniform
        deviations +- (tilt, version) [rad] from the split, as the babbling's fixations relax it near the limits); kept when it projects within
        ``tol_px`` of both principal points and the joints are within limits.
-    2. ``q_c = q_t + Delta q``, ``Delta q`` uniform in ``+-dq_max`` (5 free joints, rad), within limits, the target
-       in front of and ``margin_px`` inside both images. ``xi = p_c - p_t`` (Eq. 4.3), ``dq = q_c - q_t`` (Eq. 4.6).
+    2. ``start="random"``: ``q_c = q_t + Delta q``, ``Delta q`` uniform in ``+-dq_max`` (5 free joints, rad);
+       ``start="fixation"``: ``q_c`` is the split-rule fixation posture (own ``split_jitter``) of the gaze direction
+       ``(pitch, yaw, vergence) + Delta`` of ``q_t``, ``Delta`` uniform in ``+-dq_max[[0, 1, 4]]`` (an earlier
+       fixation). Kept within limits, the target in front of and ``margin_px`` inside both images.
+       ``xi = p_c - p_t`` (Eq. 4.3), ``dq = q_c - q_t`` (Eq. 4.6).
 
     Returns arrays ``xi (n, 4)``, ``dq (n, 6)``, ``q_c (n, 6)``, ``q_t (n, 6)``, ``target (n, 3)``; ``acceptance``.
     """
@@ -110,6 +123,8 @@ def sample_gaze_kinematic(
 
     from vmtorch.sim.kinematics import ICubKinematics
 
+    if start not in ("random", "fixation"):
+        raise ValueError(f"start must be 'random' or 'fixation', got {start!r}")
     kin = kin or ICubKinematics(dtype=torch.float64)
     intr = tuple(intr) if intr is not None else (CameraIntrinsics(), CameraIntrinsics())
     g = torch.Generator().manual_seed(int(seed))
@@ -142,8 +157,14 @@ def sample_gaze_kinematic(
             ok &= (retinal_error_px(kin, target, q_t, intr) < tol_px).all(1)
             dq5 = (2 * torch.rand(m, 5, generator=g, dtype=torch.float64) - 1) * dq_max_t
             dq = torch.zeros(m, 6, dtype=torch.float64)
-            dq[:, list(HEAD_FREE)] = dq5
-            q_c = q_t + dq
+            if start == "fixation":  # q_c: the fixation posture (same split rule) of an earlier gaze direction
+                jit_c = (2 * torch.rand(m, 2, generator=g, dtype=torch.float64) - 1) * torch.as_tensor(split_jitter)
+                pc, yc, vc = pitch + dq5[:, 0], yaw + dq5[:, 1], verg + dq5[:, 4]
+                q_c = torch.stack([pc, torch.zeros_like(pc), yc, k * pc + jit_c[:, 0], k * yc + jit_c[:, 1], vc], 1)
+                dq = q_c - q_t
+            else:
+                dq[:, list(HEAD_FREE)] = dq5
+                q_c = q_t + dq
             ok &= ((q_c >= lo) & (q_c <= hi)).all(1)
             px = []
             for side, ii in zip(("left", "right"), intr):
@@ -170,7 +191,7 @@ def load_gaze_data(cfg: DictConfig) -> dict[str, np.ndarray]:
         return sample_gaze_kinematic(
             int(kc.n_samples), int(cfg.seed), intr=_intrinsics(cfg.task.get("camera")), depth_m=list(kc.depth_m),
             dq_max=list(kc.dq_max), eye_share=float(kc.eye_share), split_jitter=list(kc.get("split_jitter", [0, 0])),
-            progress=bool(cfg.task.get("progress", False)),
+            start=str(kc.get("start", "random")), progress=bool(cfg.task.get("progress", False)),
         )  # fmt: skip
     arrays = load_babbling(cfg.data, ["xi", "dq", "q_c", "q_t", "target", "q_torso"], "gaze",
                            bool(cfg.task.get("allow_incomplete", False)))  # fmt: skip
