@@ -1,0 +1,16 @@
+# Attended vision in the closed loop (thesis 5.3.2): the CDS controller with its target estimate from the
+# AttentionTracker (peripersonal bootstrap, then motor plans) against the unchanged full-image segmentation, in scenes
+# where the controller SEES same-colour distractors outside the reachable space.
+#   python scripts/evaluate.py suite=attention_loop
+# Keys: success_rate_{full,attended}, target_error_m_median_{full,attended}, vision_ms_median_attended,
+# motor_rate_attended, outcomes_*.
+defaults:
+  - attention     # scenes, detectors, attention settings and checkpoints of configs/suite/attention.yaml
+  - _self_
+run:
+  _target_: vmtorch.experiments.attention_loop.evaluate_attention_loop
+  _partial_: true
+n_trials: 6
+first_trial: 0          # scenario seeds seed + first_trial + i (the recorded trials are 0-3)
+robust_px: 30           # target pixel = mean of the positives within 30 px of the densest one (AttentionTracker)
+refine_px: 45           # colour centroid within 45 px of the densest cluster of positive windows (null: windows' mean)
