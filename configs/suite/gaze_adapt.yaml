@@ -9,7 +9,7 @@ camera:
   left: {fx: 219.1, fy: 219.0, cx: 174.7, cy: 102.9}
   right: {fx: 225.9, fy: 227.0, cx: 157.9, cy: 113.5}
 joint_offsets_deg: [1.0, 0.0, -1.0, 0.5, 0.5, 0.0]   # head encoders read q_true - offset (neck roll stays 0)
-eval_at: [0, 250, 1000, 2500, 5000]                  # samples of the changed robot
+eval_at: [0, 250, 1000, 2500, 5000, 10000, 20000]   # samples of the changed robot
 batch_size: 10
 adapt_alpha: 0.99          # forgetting factor while adapting (the map's own is ~0.9995)
 n_test: 300

@@ -10,9 +10,9 @@ run:
 name: imle_gaze
 imle:                      # vmtorch.models.imle.IMLE hyper-parameters (priors in standardised units)
   alpha: 0.9995            # forgetting factor
-  sigma0: 0.5              # prior input width of an expert
+  sigma0: 0.3              # prior input width of an expert
   w_sigma: 4.0
-  psi0: 1.0e-4             # prior output noise variance (xi std ~65 px: ~0.65 px)
+  psi0: 3.0e-5             # prior output noise variance (xi std ~65 px: ~0.36 px)
   w_psi: 200.0            # strong prior on small output noise: experts split where a linear fit is poor
   w_lambda: 0.01
   p0: 0.01                 # outlier p-value that creates an expert
@@ -32,7 +32,9 @@ kinematic:                 # data=kinematic: vmtorch.models.imle_training.sample
   depth_m: [0.15, 0.6]
   dq_max: [0.6, 0.8, 0.6, 0.7, 0.5]    # |dq| bounds of neck pitch, neck yaw, tilt, version, vergence [rad]
   eye_share: 0.3
-  split_jitter: [0.3, 0.3]             # q_t tilt/version deviate up to this from the eye/neck split [rad]
+  split_jitter: [0.0, 0.0]             # q_t (and q_c) tilt/version deviate up to this from the eye/neck split [rad]
+  start: fixation                      # q_c: fixation (an earlier fixation of the same gaze strategy, thesis 4.3.2
+                                       # protocol) | random (q_t + dq, any posture)
 camera: null               # null: iCub simulator intrinsics for both eyes (configs/camera/*.yaml layout)
 allow_incomplete: false    # true: use the finished shards of a babbling folder that is still being written
 progress: true

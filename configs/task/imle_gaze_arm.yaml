@@ -9,10 +9,10 @@ run:
 name: imle_gaze_arm
 imle:
   alpha: 0.9995
-  sigma0: 0.5
+  sigma0: 0.3              # prior input width of an expert (standardised units)
   w_sigma: 4.0
-  psi0: 1.0e-4
-  w_psi: 10.0
+  psi0: 1.0e-4             # prior output noise variance (standardised)
+  w_psi: 200.0             # strong prior on small output noise: experts split where a linear fit is poor
   w_lambda: 0.01
   p0: 0.01
   significance: 0.99
