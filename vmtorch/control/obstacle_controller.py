@@ -19,7 +19,8 @@ Every control cycle, before :meth:`CDSController.cycle`:
    tagged obstacle the segment is *-> grasp* (gaze, arm and hand to the target);
 4. the **rest posture** of the arm IK's secondary task is ``E[q | x]`` of the learned model (GMR,
    :class:`~vmtorch.models.rest_posture.RestPosture`) at the current palm, so the whole arm swings around the
-   obstacle; only the shoulder pitch and roll parts are applied (the controller of issue 4 holds the torso fixed).
+   obstacle; the shoulder pitch, shoulder roll and elbow parts are applied (the controller of issue 4 holds the torso
+fixed, and the demonstrations keep it there).
 
 An obstacle whose enlarged cylinder contains the grasp position of the palm, or that overlaps the target, makes the
 grasp impossible without touching it: the trial ends as ``"target_blocked"`` before moving (or as soon as it is
@@ -53,12 +54,16 @@ class ObstacleConfig:
     jump_m: float = 0.03  # a larger change of an obstacle estimate: it moved (re-tag at once); the arm occluding
     # part of the obstacle shifts its centroid by up to ~2 cm
     free_rotation: bool = True  # via segments: position-only arm IK (ViaSegment)
-    via_above_top: bool = True  # via-point at least at the enlarged obstacle's top (the forearm rises behind the palm)
+    via_above_top: bool = True  # anterior via-points at least at the enlarged obstacle's top: passing in front of
+    # the obstacle, the forearm trails back over it (posterior: it trails away from it, the path height is kept)
+    gaze_release_m: float = 0.05  # the gaze leaves the obstacle for the target when the palm is this close to the
+    # via-point (humans: the gaze leaves the obstacle before the hand passes it, thesis 2.2.5); 0: at the via-point
     passing_hand_deg: Sequence[float] | None = None  # passing hand configuration; None: the rest-posture model's
     timeout_s: float = 12.0  # whole trial, both segments
     fixation_px: float = 10.0  # the obstacle counts as fixated when its retinal error falls below this
     contact_distance_m: float = 0.0  # closest-point distance counted as contact (0: touching or penetrating)
     moved_m: float = 0.005  # an obstacle displaced this much without a scripted perturbation was touched
+    on_table: bool = True  # obstacles stand on the table: their height from the table top, not from stereo
     vision: bool = True  # False: obstacle positions from the simulator (ground truth), for tests of the scheme
 
 
@@ -183,20 +188,27 @@ class ObstacleController:
         return out
 
     def cylinder(self, name: str, center: np.ndarray) -> Cylinder:
-        r, h = self.scene._get(name).size[:2]
-        return Cylinder.from_center(center, float(r), float(h), name)
+        """The obstacle model (known radius and height) at the estimated position; with ``on_table`` it stands on
+        the table (the stereo height of a tall object whose top the arm occludes jumps by centimetres)."""
+        r, h = (float(v) for v in self.scene._get(name).size[:2])
+        c = np.array(center, float)
+        if self.ocfg.on_table:
+            c[2] = self.scene.table_top_z + h / 2
+        return Cylinder.from_center(c, r, h, name)
 
     # ------------------------------------------------------------------ helpers
     def _rest(self, palm: np.ndarray) -> np.ndarray:
         q = self.ctl.arm.q_rest.copy()
         if self.rest is not None:
-            post = self.rest.predict(palm)  # torso pitch, torso yaw, shoulder roll, shoulder pitch
-            q[0], q[1] = post[3], post[2]  # arm order: shoulder_pitch, shoulder_roll, ...
+            post = self.rest.predict(palm)  # torso pitch, torso yaw, shoulder roll, shoulder pitch, elbow
+            q[0], q[1], q[3] = post[3], post[2], post[4]  # arm order: shoulder_pitch, shoulder_roll, _, elbow
         return q
 
-    def _via_z(self, tag, cyl: Cylinder) -> float:
+    def _via_z(self, tag, cyl: Cylinder, side: str) -> float:
         z = float(tag.closest_point[2])
-        return max(z, cyl.enlarged(self.pcfg.margin_m).z_top) if self.ocfg.via_above_top else z
+        if self.ocfg.via_above_top and side == "anterior":
+            return max(z, cyl.enlarged(self.pcfg.margin_m).z_top)
+        return z
 
     def _via_free(self, v: np.ndarray, name: str, cyls: dict, R: np.ndarray) -> bool:
         for n, c in cyls.items():
@@ -220,8 +232,11 @@ class ObstacleController:
     def plan(self, st) -> tuple[np.ndarray, float]:
         """Predicted palm path (T, 3) of the direct reach from the current state, and its cost [ms]."""
         t0 = time.perf_counter()
-        ctl = self.ctl
-        xi_e = ctl.gaze.pixels(st.est, ctl.q_torso, self.robot.joints("head"))[0][0] - st.c0
+        # retinal error of the target estimate in the right camera (pinhole projection with the camera pose)
+        T = self.robot.camera_pose("right")
+        pc = T[:3, :3].T @ (st.est - T[:3, 3])
+        K = self.robot.intrinsics["right"]
+        xi_e = np.array([K.fx * pc[0] / pc[2] + K.cx, K.fy * pc[1] / pc[2] + K.cy]) - st.c0
         xi_a = arm_state(self.robot.palm_pose()[0], st.est, st.yaw)
         A, _ = self.planner.rollout(xi_e, xi_a)
         path = palm_path(A, grasp_frame(st.est, st.yaw)[0], st.yaw)
@@ -256,7 +271,7 @@ class ObstacleController:
             # 1. obstacle perception (images of the last target perception)
             for n, new in self.perceive_obstacles().items():
                 old = est_obs.get(n)
-                if old is None or np.linalg.norm(new - old) > ocfg.jump_m:
+                if old is None or np.linalg.norm((new - old)[:2]) > ocfg.jump_m:
                     est_obs[n] = new
                     if old is not None:
                         passed.discard(n)  # a moved obstacle is planned for again
@@ -287,7 +302,7 @@ class ObstacleController:
                     R = grasp_frame(st.est, st.yaw)[1]
                     sides = [t.side] + [s for s in ("anterior", "posterior") if s != t.side]
                     for side in sides:
-                        v = via_point(cyls[t.name], side, self.pcfg.d_safety_m, self._via_z(t, cyls[t.name]))
+                        v = via_point(cyls[t.name], side, self.pcfg.d_safety_m, self._via_z(t, cyls[t.name], side))
                         if self._via_free(v, t.name, cyls, R):
                             active = {"name": t.name, "side": side, "kind": t.kind, "via": v,
                                       "switched": side != t.side}
@@ -305,7 +320,11 @@ class ObstacleController:
             palm = robot.palm_pose()[0]
             q_rest = self._rest(palm)
             if active is not None:
-                seg = ViaSegment(gaze_point=est_obs[active["name"]], palm_position=active["via"],
+                # the release is kept once made (hysteresis: the eye-arm coupling moves the palm when the gaze jumps)
+                active["released"] = active.get("released", False) or \
+                    np.linalg.norm(palm - active["via"]) < ocfg.gaze_release_m
+                release = active["released"]
+                seg = ViaSegment(gaze_point=None if release else est_obs[active["name"]], palm_position=active["via"],
                                  hand_posture=self.passing_hand, q_rest=q_rest, grasp=False, tol_m=ocfg.pass_tol_m,
                                  free_rotation=ocfg.free_rotation)
             else:
@@ -331,7 +350,7 @@ class ObstacleController:
             extra["active"].append(active["name"] if active is not None else "")
             extra["speed"].append(float(np.linalg.norm(palm - prev_palm) / cfg.dt))
             prev_palm = palm
-            if active is not None and np.linalg.norm(info["xi_e"]) < ocfg.fixation_px:
+            if active is not None and not release and np.linalg.norm(info["xi_e"]) < ocfg.fixation_px:
                 fixated[active["name"]] = True
             if info["reached"]:
                 if active is not None:

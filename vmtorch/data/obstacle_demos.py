@@ -17,10 +17,11 @@ the palm follows minimum-jerk profiles start -> via-point -> grasp. The *teacher
 sample the arm IK (position only while passing, the grasp orientation for the final third) is solved from a small
 set of candidate rest postures and the one with the largest clearance (pybullet closest points, any arm link vs
 the obstacle) is kept; this supplies the favourable postures that humans' demonstrations encode (thesis 3.2.3).
-The hand passes the obstacle in a flat preshape (fingers extended and together, thumb in the palm plane, the
-iCub version of the subjects' average passing configuration) with seeded variability.
+The hand passes the obstacle in a preshape with the fingers flexed and the thumb in the palm plane
+(:data:`PASSING_HAND_DEG`, with seeded variability): the subjects' hand configurations are not available, and
+the open iCub hand reaches as far beyond the palm centre as ``d_safety`` minus the obstacle radius.
 
-Recorded per sample: ``q`` (4) torso pitch, torso yaw, shoulder roll, shoulder pitch [rad]; ``x`` (3) palm [m];
+Recorded per sample: ``q`` (5) torso pitch, torso yaw, shoulder roll, shoulder pitch, elbow [rad]; ``x`` (3) palm [m];
 ``hand`` (9) [rad]; ``demo`` index; per demo the position index, target, obstacle and side.
 """
 
@@ -31,11 +32,15 @@ from typing import Any, Mapping
 import numpy as np
 from tqdm.auto import tqdm
 
+from vmtorch.sim import joints as J
+
 __all__ = ["protocol_positions", "generate_obstacle_demos", "save_obstacle_demos", "load_obstacle_demos",
            "PASSING_HAND_DEG", "HUMAN_OFFSETS_M"]
 
 HUMAN_OFFSETS_M = np.array([0.12, 0.08, 0.04, 0.0, -0.04, -0.08, -0.12, -0.16])  # obs1..8 from the line, + = body
-PASSING_HAND_DEG = (20.0, 10.0, 5.0, 5.0, 5.0, 10.0, 5.0, 10.0, 15.0)  # flat, fingers together, thumb in palm plane
+# passing preshape: fingers flexed into the palm, thumb in the palm plane (the open iCub hand reaches ~7 cm beyond the
+# palm centre, as far as d_safety minus the obstacle radius: extended fingers touch an obstacle passed at d_safety)
+PASSING_HAND_DEG = (20.0, 12.0, 20.0, 40.0, 85.0, 170.0, 85.0, 170.0, 250.0)
 
 
 def protocol_positions(target_xy, lateral_scale: float = 0.4, offset_scale: float = 0.5,
@@ -85,8 +90,8 @@ def generate_obstacle_demos(cfg: Mapping[str, Any], seed: int = 0, progress: boo
     scene_cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "configs" / "scene" / f"{cfg['scene']}.yaml")
     scene = instantiate(scene_cfg, robot=robot)
     ik = ArmIK(max_iter=80)
-    cands = [(np.radians(p), np.radians(r)) for p in cfg["candidates"]["shoulder_pitch_deg"]
-             for r in cfg["candidates"]["shoulder_roll_deg"]]
+    cands = [np.radians([p, r, e]) for p in cfg["candidates"]["shoulder_pitch_deg"]
+             for r in cfg["candidates"]["shoulder_roll_deg"] for e in cfg["candidates"]["elbow_deg"]]
     r_o, h_o = scene._get("obstacle").size[:2]
     rows = {k: [] for k in ("q", "x", "hand", "demo")}
     meta, closest_hands = [], []
@@ -112,7 +117,8 @@ def generate_obstacle_demos(cfg: Mapping[str, Any], seed: int = 0, progress: boo
                     else "posterior"
                 if pp["offsets_m"][j] == 0:
                     side = tag.side
-                z = max(float(tag.closest_point[2]), cyl.enlarged(pcfg.margin_m).z_top)
+                z = float(tag.closest_point[2])
+                z = max(z, cyl.enlarged(pcfg.margin_m).z_top) if side == "anterior" else z
                 v = via_point(cyl, side, pcfg.d_safety_m, z)
                 path = np.vstack([_min_jerk(start, v, n), _min_jerk(v, g, n)[1:]])
                 i_pass = n - 1
@@ -120,15 +126,17 @@ def generate_obstacle_demos(cfg: Mapping[str, Any], seed: int = 0, progress: boo
                 side, v = None, None
                 path = _min_jerk(start, g, 2 * n - 1)
                 i_pass = int(np.argmin(np.linalg.norm(path[:, :2] - o[None, :2], axis=1)))
-            hand_pass = np.radians(np.asarray(PASSING_HAND_DEG) + rng.normal(0, float(cfg["hand_noise_deg"]), 9))
+            hand_pass = np.clip(np.radians(np.asarray(PASSING_HAND_DEG) + rng.normal(0, float(cfg["hand_noise_deg"]), 9)),
+                                *J.limits("hand"))
             q_arm = ik.solve(start, R, qt, ik.q_rest, max_iter=200).q_arm
             n_fin = len(path) // 3
+            robot.reset_joints("hand", hand_pass)  # the clearance of the teacher counts the preshaped fingers
             for i, x in enumerate(path):
                 rot = R if i >= len(path) - n_fin else None
                 best, best_d = None, -np.inf
-                for sp, sr in cands:
+                for sp, sr, el in cands:
                     qr = ik.q_rest.copy()
-                    qr[0], qr[1] = sp, sr
+                    qr[0], qr[1], qr[3] = sp, sr, el
                     r = ik.solve(x, rot, qt, q_arm, q_rest=qr)
                     if r.position_error_m > 0.005:
                         continue
@@ -140,7 +148,7 @@ def generate_obstacle_demos(cfg: Mapping[str, Any], seed: int = 0, progress: boo
                 if best is None:
                     continue
                 q_arm = best
-                rows["q"].append([qt[0], qt[2], best[1], best[0]])
+                rows["q"].append([qt[0], qt[2], best[1], best[0], best[3]])
                 rows["x"].append(x)
                 rows["hand"].append(hand_pass if (v is not None and abs(i - i_pass) <= 1) else np.full(9, np.nan))
                 rows["demo"].append(di)
@@ -167,10 +175,10 @@ def save_obstacle_demos(path, demos: dict) -> None:
 
 
 def load_obstacle_demos(path) -> dict:
-    """Read :func:`save_obstacle_demos` output (arrays ``q`` (N, 4), ``x`` (N, 3), ``demo`` (N,), ``passing_hand``)."""
+    """Read :func:`save_obstacle_demos` output (arrays ``q`` (N, 5), ``x`` (N, 3), ``demo`` (N,), ``passing_hand``)."""
     with np.load(path, allow_pickle=False) as z:
         out = {k: z[k] for k in z.files}
-    for k, d in (("q", 4), ("x", 3)):
+    for k, d in (("q", 5), ("x", 3)):
         if k not in out or out[k].ndim != 2 or out[k].shape[1] != d or not np.all(np.isfinite(out[k])):
             raise ValueError(f"{path}: {k!r} must be a finite (N, {d}) array")
     return out

@@ -1,7 +1,10 @@
 """Rest posture for obstacle avoidance: ``P(q, x)`` and ``E[q | x]`` by GMR (thesis 3.2.3).
 
-``q`` (4) = torso pitch, torso yaw, shoulder roll, shoulder pitch [rad] (the joints that contribute most to
-obstacle avoidance, thesis 3.2.3); ``x`` (3) = palm position in the root frame [m]. A Gaussian mixture over
+``q`` (5) = torso pitch, torso yaw, shoulder roll, shoulder pitch (the joints that contribute most to obstacle
+avoidance, thesis 3.2.3) and the elbow [rad]; ``x`` (3) = palm position in the root frame [m]. The elbow is an
+addition to the thesis' four joints: the iCub's forearm is long relative to its arm and its height over an
+obstacle the palm passes in front of is set mostly by the elbow flexion (position-only IK at a via-point 7.1 cm in
+front of a 12 cm obstacle: clearance +1.5 cm with the elbow rest at 20 deg, contact with the default 60 deg). A Gaussian mixture over
 ``[q, x]`` is fitted by EM (:class:`vmtorch.models.gmm.GaussianMixture`) on the obstacle demonstrations
 (:mod:`vmtorch.data.obstacle_demos`); every control cycle the controller asks :meth:`RestPosture.predict` for the
 posterior mean ``E[q | x]`` at the palm and hands it to the arm IK as its secondary task. The module also carries
@@ -23,16 +26,17 @@ __all__ = ["RestPosture", "Q_NAMES", "save_rest_posture", "load_rest_posture", "
 
 CHECKPOINT_KIND = "rest_posture"
 CHECKPOINT_VERSION = 1
-Q_NAMES = ("torso_pitch", "torso_yaw", "shoulder_roll", "shoulder_pitch")
+Q_NAMES = ("torso_pitch", "torso_yaw", "shoulder_roll", "shoulder_pitch", "elbow")
+NQ = len(Q_NAMES)
 
 
 class RestPosture(nn.Module):
-    """``P(q, x)`` over 7 features ``[q (4), x (3)]`` and the passing hand configuration (module docstring)."""
+    """``P(q, x)`` over 8 features ``[q (5), x (3)]`` and the passing hand configuration (module docstring)."""
 
     def __init__(self, gmm: GaussianMixture, passing_hand):
         super().__init__()
-        if not isinstance(gmm, GaussianMixture) or gmm.n_features != 7 or len(gmm.batch_shape) != 0:
-            raise ValueError(f"the rest-posture model needs an unbatched GaussianMixture over 7 features [q(4), x(3)], "
+        if not isinstance(gmm, GaussianMixture) or gmm.n_features != NQ + 3 or len(gmm.batch_shape) != 0:
+            raise ValueError(f"the rest-posture model needs an unbatched GaussianMixture over {NQ + 3} features [q({NQ}), x(3)], "
                              f"got {gmm!r}")
         ph = torch.as_tensor(np.asarray(passing_hand, float), dtype=gmm.means.dtype)
         if ph.shape != (9,):
@@ -46,7 +50,7 @@ class RestPosture(nn.Module):
         return self.passing_hand_.numpy().copy()
 
     def predict(self, x) -> np.ndarray:
-        """``E[q | x]``: palm position (3,) or (N, 3) -> (4,) or (N, 4) [rad] (GMR, Eq. 3.5-3.6)."""
+        """``E[q | x]``: palm position (3,) or (N, 3) -> (5,) or (N, 5) [rad] (GMR, Eq. 3.5-3.6)."""
         X = np.asarray(x, float)
         one = X.ndim == 1
         X = X.reshape(-1, 3)
@@ -55,7 +59,7 @@ class RestPosture(nn.Module):
         if self._plan is None:
             g = self.gmm
             with torch.no_grad():
-                self._plan = GMRPlan.build(g.log_priors, g.means, g.scale_tril, [4, 5, 6])
+                self._plan = GMRPlan.build(g.log_priors, g.means, g.scale_tril, [NQ, NQ + 1, NQ + 2])
         with torch.no_grad():
             q = self._plan(torch.as_tensor(X, dtype=self.gmm.means.dtype), check=False).numpy()
         return q[0] if one else q
@@ -105,7 +109,7 @@ def fit_rest_posture_task(cfg) -> tuple[dict, dict]:
     test = (d % int(t.test_every)) == 0 if int(t.test_every) > 0 else np.zeros(len(d), bool)
     train = ~test
     X = torch.as_tensor(np.hstack([q, x])[train], dtype=torch.float64)
-    gmm = GaussianMixture(int(t.n_components), 7, dtype=torch.float64, reg_covar=float(t.reg_covar),
+    gmm = GaussianMixture(int(t.n_components), NQ + 3, dtype=torch.float64, reg_covar=float(t.reg_covar),
                           max_iter=int(t.max_iter), n_init=int(t.n_init))
     gmm.fit(X, seed=int(cfg.seed))
     model = RestPosture(gmm, demos["passing_hand"])

@@ -1,0 +1,16 @@
+# Obstacle moved during the reach (thesis Fig. 3.5 bottom, 3.3.2; vmtorch.experiments.obstacle_eval):
+# the suite obstacle, and the obstacle jumps when the palm comes within a trigger distance of it; it must be
+# re-tagged (re-planning every cycle). Keys as suite obstacle plus perturbation_fired_rate.
+#   python scripts/evaluate.py suite=perturb_obstacle suite.n_trials=50 suite.n_workers=2 seed=0
+defaults:
+  - obstacle
+  - _self_
+run:
+  _target_: vmtorch.experiments.obstacle_eval.evaluate_perturb_obstacle
+  _partial_: true
+name: perturb_obstacle
+perturbation:
+  jump_m: [0.04, 0.08]             # horizontal, random direction
+  min_target_distance_m: 0.075     # keeps it clear of the glass (radius 0.02 + 0.015 + margin 0.025 + 1.5 cm)
+  trigger_distance_m: [0.05, 0.08] # palm - obstacle distance that fires it. The thesis' 0.09-0.15 m is for a palm
+                                   # starting ~0.2 m from the obstacle; here it starts 0.07-0.10 m from it
