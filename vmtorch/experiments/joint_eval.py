@@ -57,6 +57,8 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
     gaze_arm_map, _ = load_map(suite["gaze_arm_map"], GAZE_ARM_KIND)
     ctl = JointCDSController(robot, scene, model, gaze_map, gaze_arm_map, vision, config=ctl_cfg,
                              gaze_context=payload["config"]["task"]["context_joints"])
+    # warm-up: the first inverse query of an IMLE map builds its cached factors; keep that out of the cycle timings
+    ctl.arm_target(ctl.gaze_target(np.array([-0.3, 0.1, 0.0]), np.radians([-25.0, 0, 0, -15.0, 0, 12.0])))
     return robot, scene, ctl
 
 
