@@ -63,6 +63,7 @@ class ObstacleConfig:
     fixation_px: float = 10.0  # the obstacle counts as fixated when its retinal error falls below this
     contact_distance_m: float = 0.0  # closest-point distance counted as contact (0: touching or penetrating)
     moved_m: float = 0.005  # an obstacle displaced this much without a scripted perturbation was touched
+    via_reach_tol_m: float = 0.005  # a via-point the arm IK reaches within this is reachable
     on_table: bool = True  # obstacles stand on the table: their height from the table top, not from stereo
     vision: bool = True  # False: obstacle positions from the simulator (ground truth), for tests of the scheme
 
@@ -217,7 +218,9 @@ class ObstacleController:
                 if np.hypot(v[0] - c.x, v[1] - c.y) <= E.radius and E.z_bottom <= v[2] <= E.z_top:
                     return False
         R = None if self.ocfg.free_rotation else R
-        return self.ctl.arm.solve(v, R, self.ctl.q_torso, self._rest(v), max_iter=150, q_rest=self._rest(v)).success
+        q0 = self.robot.joints("arm")  # from the current posture (a far initial guess can end in a joint limit)
+        return self.ctl.arm.solve(v, R, self.ctl.q_torso, q0, max_iter=200, q_rest=self._rest(v)).position_error_m \
+            < self.ocfg.via_reach_tol_m
 
     def target_blocked(self, est: np.ndarray, yaw: float, cyls: dict) -> str | None:
         """Name of an obstacle that overlaps the target or whose enlarged cylinder holds the grasp position."""

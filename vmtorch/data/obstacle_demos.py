@@ -16,7 +16,7 @@ line (obs1-4) and posteriorly in front of it (obs5-8), through a via-point ``d_s
 the palm follows minimum-jerk profiles start -> via-point -> grasp. The *teacher* of the arm posture: at every
 sample the arm IK (position only while passing, the grasp orientation for the final third) is solved from a small
 set of candidate rest postures and the one with the largest clearance (pybullet closest points, any arm link vs
-the obstacle) is kept; this supplies the favourable postures that humans' demonstrations encode (thesis 3.2.3).
+the obstacle and vs the table) is kept; this supplies the favourable postures that humans' demonstrations encode (thesis 3.2.3).
 The hand passes the obstacle in a preshape with the fingers flexed and the thumb in the palm plane
 (:data:`PASSING_HAND_DEG`, with seeded variability): the subjects' hand configurations are not available, and
 the open iCub hand reaches as far beyond the palm centre as ``d_safety`` minus the obstacle radius.
@@ -141,7 +141,9 @@ def generate_obstacle_demos(cfg: Mapping[str, Any], seed: int = 0, progress: boo
                     if r.position_error_m > 0.005:
                         continue
                     robot.reset_joints("arm", r.q_arm)
-                    cl = scene.robot_contacts("obstacle", 0.3)
+                    # clearance from the obstacle and from the table (a forearm on the table stops the reach)
+                    cl = {**scene.robot_contacts("obstacle", 0.3), **{f"t{k}": v for k, v in
+                                                                     scene.robot_contacts("table", 0.3).items()}}
                     d = min(cl.values()) if cl else 0.3
                     if d > best_d:
                         best, best_d = r.q_arm, d

@@ -1,0 +1,152 @@
+"""Obstacle scheme on the simulated iCub: rest-posture model, protocol geometry, bad input of the segmented
+controller, and a few-trial physics run (slow)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_protocol_positions_hand_computed():
+    from vmtorch.data.obstacle_demos import protocol_positions
+
+    pp = protocol_positions([-0.28, 0.02], lateral_scale=0.4)
+    # human: hand -> obstacle 25 cm, obstacle -> target 20 cm (x 0.4); offsets 12, 8, ..., -16 cm (x 0.5)
+    np.testing.assert_allclose(pp["hand_start"], [-0.28, 0.02 + 0.08 + 0.10])
+    np.testing.assert_allclose(pp["obstacles"][:, 1], 0.02 + 0.08)
+    np.testing.assert_allclose(pp["obstacles"][:, 0] + 0.28, [0.06, 0.04, 0.02, 0.0, -0.02, -0.04, -0.06, -0.08])
+    with pytest.raises(ValueError, match="scales"):
+        protocol_positions([-0.28, 0.02], lateral_scale=0.0)
+
+
+def test_rest_posture_gmr_matches_gmm_condition_and_round_trips(tmp_path):
+    from vmtorch.models.gmm import GaussianMixture
+    from vmtorch.models.rest_posture import RestPosture, load_rest_posture, save_rest_posture
+    from vmtorch.utils.checkpoint import CheckpointError
+
+    g = torch.Generator().manual_seed(0)
+    q = torch.rand(400, 5, generator=g, dtype=torch.float64)
+    x = torch.cat([q[:, 2:3] * 0.1 - 0.3, q[:, 3:4] * 0.1, q[:, 4:5] * 0.05], 1) + 0.01 * torch.randn(
+        400, 3, generator=g, dtype=torch.float64)
+    gmm = GaussianMixture(3, 8, dtype=torch.float64).fit(torch.cat([q, x], 1), seed=0)
+    model = RestPosture(gmm, np.radians(np.arange(9.0)))
+    X = x[:7].numpy()
+    ref = gmm.condition([5, 6, 7], torch.as_tensor(X)).detach().numpy()  # the general GMR path of vmtorch.models.gmm
+    np.testing.assert_allclose(model.predict(X), ref, atol=1e-10)
+    np.testing.assert_allclose(model.predict(X[0]), ref[0], atol=1e-10)
+    save_rest_posture(tmp_path / "rp.pt", model)
+    back = load_rest_posture(tmp_path / "rp.pt")
+    np.testing.assert_allclose(back.predict(X), ref, atol=1e-10)
+    np.testing.assert_allclose(back.passing_hand, np.radians(np.arange(9.0)))
+    from vmtorch.models.cds import load_cds
+
+    with pytest.raises(CheckpointError, match="expected 'rest_posture'"):
+        load_rest_posture(ROOT / "checkpoints" / "cds.pt")
+    with pytest.raises(CheckpointError, match="expected 'cds'"):
+        load_cds(tmp_path / "rp.pt")
+    with pytest.raises(ValueError, match="finite"):
+        model.predict([np.nan, 0, 0])
+    with pytest.raises(ValueError, match="9 motors"):
+        RestPosture(gmm, np.zeros(3))
+
+
+def test_shipped_rest_posture_is_small_and_loads():
+    from vmtorch.models.rest_posture import load_rest_posture
+
+    p = ROOT / "checkpoints" / "rest_posture.pt"
+    assert p.stat().st_size < 1_000_000
+    q = load_rest_posture(p).predict([-0.30, 0.10, 0.05])
+    assert q.shape == (5,) and np.all(np.isfinite(q))
+
+
+@pytest.fixture(scope="module")
+def world():
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from vmtorch.sim.robot import ICub
+
+    robot = ICub()
+    robot.reset_joints("torso", np.radians([15.0, 0.0, 0.0]))
+    scene = instantiate(OmegaConf.load(ROOT / "configs" / "scene" / "obstacle.yaml"), robot=robot)
+    yield robot, scene
+    robot.close()
+
+
+def _controller(robot, scene, **obstacle):
+    from omegaconf import OmegaConf
+
+    from vmtorch.control.obstacle_controller import ObstacleController
+    from vmtorch.models.cds import load_cds
+    from vmtorch.models.rest_posture import load_rest_posture
+
+    s = OmegaConf.to_container(OmegaConf.load(ROOT / "configs" / "suite" / "obstacle.yaml"))
+    vision = OmegaConf.to_container(OmegaConf.load(ROOT / "configs" / "vision" / "full_image.yaml"))
+    return ObstacleController(robot, scene, load_cds(ROOT / "checkpoints" / "cds.pt"), vision,
+                              config=s["controller"], planner=s["planner"],
+                              obstacle={**s["obstacle_controller"], **obstacle},
+                              rest_posture=load_rest_posture(ROOT / "checkpoints" / "rest_posture.pt"))
+
+
+def _start(ctl, robot, scene, target, obstacle, offset=(0.03, 0.15, 0.03)):
+    from vmtorch.data.demos import HAND_REST, grasp_frame
+
+    robot.reset_home()
+    robot.reset_joints("torso", ctl.q_torso)
+    scene.move_object("target", target)
+    scene.move_object("obstacle", obstacle)
+    g, R = grasp_frame(scene.object_position("target"), 0.0)
+    robot.reset_joints("arm", ctl.arm.solve(g + np.array(offset), R, ctl.q_torso, ctl.arm.q_rest, max_iter=200).q_arm)
+    robot.reset_joints("hand", HAND_REST)
+    c = scene.object_position("target")
+    robot.reset_joints("head", ctl.gaze.solve(c, ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]),
+                                              max_iter=30).q_head)
+
+
+def test_obstacle_at_the_grasp_position_ends_as_target_blocked_without_moving(world):
+    robot, scene = world
+    oc = _controller(robot, scene)
+    # the obstacle 5 cm to the right of the glass: its enlarged cylinder (r 4 cm) holds the grasp position (2.1 cm)
+    _start(oc.ctl, robot, scene, [-0.285, 0.09], [-0.285, 0.14])
+    q0 = robot.joints("arm")
+    r = oc.run_trial()
+    assert r.outcome == "target_blocked"
+    assert not r.result.success
+    np.testing.assert_allclose(robot.joints("arm"), q0, atol=1e-3)  # the robot has not moved
+
+
+def test_controller_bad_input(world):
+    robot, scene = world
+    with pytest.raises(ValueError, match="target"):
+        _controller(robot, scene, obstacles=["target"])
+    with pytest.raises(ValueError, match="unknown object"):
+        _controller(robot, scene, obstacles=["vase"])
+
+
+@pytest.mark.slow
+def test_few_trial_physics_run(world):
+    """Two protocol positions (thesis 2.2.2, scaled): obs3 (2 cm behind the hand-target line) is on the predicted
+    path: tagged, fixated, passed through a via-point, and the palm keeps a distance from its axis; obs8 (8 cm in
+    front) is ignored and never fixated."""
+    from vmtorch.data.obstacle_demos import protocol_positions
+
+    robot, scene = world
+    oc = _controller(robot, scene, timeout_s=8.0)
+    t = np.array([-0.28, 0.02])
+    pp = protocol_positions(t)
+    res = {}
+    for j in (3, 8):
+        _start(oc.ctl, robot, scene, t, pp["obstacles"][j - 1], offset=(0.03, 0.18, 0.03))
+        res[j] = oc.run_trial()
+    r3, r8 = res[3], res[8]
+    assert r3.first_tag["obstacle"][0] == "certain"
+    assert any(p.get("via") is not None for p in r3.plans)
+    assert r3.fixated["obstacle"]
+    assert r3.min_palm_obstacle_m > 0.04  # far more than without the via-point (the straight path goes through it)
+    assert r8.first_tag["obstacle"] is None
+    assert not r8.fixated["obstacle"]
+    assert all(p.get("via") is None for p in r8.plans)
+    assert np.median(r3.planning_ms) < 20.0  # a loose bound (loaded machine); the benchmark measures it
