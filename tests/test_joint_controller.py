@@ -35,16 +35,26 @@ def test_open_loop_saccade_runs_without_vision_and_lands_on_the_map_target(rig):
     finally:
         ctl.perceive = perceive
     q_t = np.asarray(st.log["q_t"][0])
+    fix = next((k for k, e in st.log["events"][1:]), len(st.log["q_t"]))  # cycle of the first corrective saccade
     # the saccade: vision ran once before it (the first pass) and never while the head was away from its target
     assert n_begin == 1
     assert len(calls) > n_begin  # vision resumed at the fixation (perturbation detection)
-    for q in calls[n_begin:]:
-        assert np.linalg.norm(q - q_t) < ctl.cfg.fixation_tol_rad
+    q_ts = np.asarray(st.log["q_t"])
+    heads = np.asarray(st.log["q_head"])
+    for q in calls[n_begin:]:  # every later look happened at a fixation of the then current gaze target
+        i = int(np.argmin(np.linalg.norm(heads - q, axis=1)))  # the cycle of the look; its target before the cycle:
+        assert np.linalg.norm(q - q_ts[max(i - 1, 0)]) < ctl.cfg.fixation_tol_rad
     assert np.linalg.norm(q0 - q_t) > 0.05  # a real saccade
-    assert np.linalg.norm(robot.joints("head") - q_t) < ctl.cfg.fixation_tol_rad
-    # the gaze and gaze-arm maps were queried at the first pass only; no IK in the loop (open-loop mode)
-    assert st.log["events"] == [(0, "first_pass")]
-    assert sum(v > 0 for v in st.timings["arm_map"]) == 1 and max(st.timings["arm_ik"]) == 0.0
+    # open loop: the head approaches its target monotonically and lands on it before vision is used again
+    d = np.linalg.norm(heads[:fix + 1] - q_t, axis=1)  # heads are logged at the start of each cycle
+    assert np.all(np.diff(d) <= 1e-9) and d[-1] < ctl.cfg.fixation_tol_rad
+    # the maps are queried at the first pass, the gaze map again for corrective saccades at fixations, both again
+    # when vision at a fixation finds the target moved (perturbation); never in flight; no IK (open-loop mode)
+    ev = st.log["events"]
+    assert ev[0] == (0, "first_pass") and all(e in ("corrective_saccade", "perturbation") for _, e in ev[1:])
+    n_pert = sum(e == "perturbation" for _, e in ev)
+    assert sum(v > 0 for v in st.timings["arm_map"]) == 1 + n_pert and max(st.timings["arm_ik"]) == 0.0
+    assert sum(v > 0 for v in st.timings["gaze_map"]) == len(ev)
     # the arm moves towards the map's arm target in joint space
     x_t = np.asarray(st.log["x_t"][0])
     xa = np.linalg.norm(np.asarray(st.log["x_c"]) - x_t, axis=1)

@@ -9,7 +9,9 @@ Every control cycle (``dt`` = 40 ms, like Algorithm 1):
   (``checkpoints/cds_joint.pt``) and the head is commanded to ``q_c' = q_t + xi_e'``: OPEN LOOP, no vision in
   flight. Vision is read only at fixations (``|xi_e| < fixation_tol_rad``, every ``fixation_vision_every``
   cycles) to detect a perturbation of the target (a change of the estimate by more than ``jump_m``), which starts
-  a new gaze target and a new arm target;
+  a new gaze target and a new arm target. A fixation that still sees the target more than ``corrective_px`` from a
+  fovea issues a corrective saccade (a new gaze target from the gaze map, at most ``max_corrective``; the arm
+  target is kept, as in Algorithm 2);
 * **arm target in joint coordinates** (first pass and on perturbation only): ``x_t = f_ga(q_t)`` (Eq. 4.7, the
   IMLE gaze-arm map ``checkpoints/imle_gaze_arm.pt``, best branch);
 * **arm DS in joint space** ``xi_a = x_c - x_t`` (7D, ``x_c`` read from the arm encoders), **hand DS**
@@ -59,6 +61,8 @@ class JointControllerConfig(ControllerConfig):
     fixation_tol_rad: float = 0.01  # |xi_e| below which the gaze is at its target (a fixation: vision may run)
     fixation_vision_every: int = 5  # vision every n-th cycle during fixations (perturbation detection)
     refine_m: float = 0.004  # feedback mode: re-refine the arm target when the estimate moves this much
+    corrective_px: float = 4.0  # at a fixation, a retinal error above this (either eye) issues a corrective saccade
+    max_corrective: int = 2  # corrective saccades per gaze target
     map_refine_steps: int = 0  # Gauss-Newton polish of the IMLE inverse predictions
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
@@ -100,15 +104,24 @@ class JointCDSController(CDSController):
         il, ir = self.robot.intrinsics["left"], self.robot.intrinsics["right"]
         return np.r_[np.array([il.cx, il.cy]) - uv[1], np.array([ir.cx, ir.cy]) - uv[0]]
 
-    def gaze_target(self, est: np.ndarray, q_head: np.ndarray) -> np.ndarray:
-        """``q_t = q_c - f_g^-1(xi_g; q_c)`` (Eqs. 4.5-4.6), inside the head limits, neck roll 0."""
-        from vmtorch.models.imle_training import gaze_inverse
+    def gaze_target(self, est: np.ndarray, q_head: np.ndarray, smallest: bool = False) -> np.ndarray:
+        """``q_t = q_c - f_g^-1(xi_g; q_c)`` (Eqs. 4.5-4.6), inside the head limits, neck roll 0. The best inverse
+        branch, or with ``smallest`` (corrective saccades) the valid branch with the smallest displacement (a
+        few-pixel correction must not switch the eye/neck split)."""
+        from vmtorch.models.imle_training import HEAD_FREE, gaze_inverse
 
         q_c = np.array(q_head, float)
         q_c[1] = 0.0  # the map has no neck roll (the iCub gaze keeps the head upright)
         xi = self.biretinal_error(est, q_c)
-        _, q_t, _ = gaze_inverse(self.gaze_map, xi[None], q_c[None], int(self.cfg.map_refine_steps), self.gaze_context)
-        q_t = np.clip(q_t[0].numpy(), self.lo_head, self.hi_head)
+        _, q_t, inv = gaze_inverse(self.gaze_map, xi[None], q_c[None], int(self.cfg.map_refine_steps),
+                                   self.gaze_context)
+        q_t = q_t[0].numpy()
+        if smallest and int(inv.n_solutions[0]) > 1:
+            sols = inv.solutions[0][inv.valid[0]].numpy()  # (S, 5) displacements of the free joints
+            dq = np.zeros(6)
+            dq[list(HEAD_FREE)] = sols[int(np.argmin(np.linalg.norm(sols, axis=1)))]
+            q_t = q_c - dq
+        q_t = np.clip(q_t, self.lo_head, self.hi_head)
         q_t[1] = 0.0
         return q_t
 
@@ -147,6 +160,7 @@ class JointCDSController(CDSController):
             st.log[k] = []
         st.log["events"] = []
         self._pending = "first_pass"
+        self._pending_gaze, self._n_corrective = False, 0
         self._q_t = self._x_t = None
         self._est_at_target = st.est.copy()
         return st
@@ -179,14 +193,25 @@ class JointCDSController(CDSController):
                     self._pending = "perturbation"
                 elif not near:
                     state.est = state.est + cfg.smoothing * (new - state.est)
+                if (not jump and at_fixation and self._n_corrective < cfg.max_corrective and
+                        np.abs(self.biretinal_error(state.est, q_head)).reshape(2, 2).max() > cfg.corrective_px):
+                    self._pending_gaze = True  # corrective saccade: a new gaze target, the arm target is kept
         ok = ok or k == 0
         tm["vision"].append(1000 * (time.perf_counter() - t0))
         # 2. targets in joint coordinates: first pass and on perturbation only
         t_gm = t_am = t_ik = 0.0
+        if self._pending is None and self._pending_gaze:
+            t0 = time.perf_counter()
+            self._q_t = self.gaze_target(state.est, q_head, smallest=True)
+            t_gm = 1000 * (time.perf_counter() - t0)
+            self._n_corrective += 1
+            self._pending_gaze = False
+            state.log["events"].append((k, "corrective_saccade"))
         if self._pending is not None:
             t0 = time.perf_counter()
             self._q_t = self.gaze_target(state.est, q_head)
             t_gm = 1000 * (time.perf_counter() - t0)
+            self._n_corrective, self._pending_gaze = 0, False
             t0 = time.perf_counter()
             x_map = self.arm_target(self._q_t)
             t_am = 1000 * (time.perf_counter() - t0)
