@@ -297,3 +297,41 @@ def test_attention_suite_records_a_short_reach_and_reports_every_key(tmp_path):
     assert "Table 5.4" in obj["tables"] and (tmp_path / "attention_tables.md").is_file()
     for f in ("fig_5_2.png", "fig_5_5.png", "fig_5_6.png"):
         assert (tmp_path / f).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_attended_controller_bootstraps_on_the_reachable_glass_despite_same_colour_distractors(tmp_path):
+    """The full-image segmentation locks onto a distractor in trial 0's first view (the trial ends "unreachable");
+    the attended controller's first estimate is the glass (peripersonal bootstrap, reachable candidate)."""
+    from omegaconf import OmegaConf
+
+    from vmtorch.control import CDSController
+    from vmtorch.experiments.attention_eval import build_detectors
+    from vmtorch.experiments.attention_loop import make_attended_controller_class
+    from vmtorch.experiments.attention_record import record_reach_frames, setup_world, start_trial
+    from vmtorch.models.attention import load_attention
+    from vmtorch.models.projection import load_projection
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    s = OmegaConf.to_container(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"), resolve=True)
+    s["record"].update(n_trials=1, controller={"timeout_s": 0.1})
+    frames = record_reach_frames(s["record"], s["cds_ckpt"], seed=0, progress=False)  # templates (frame 0)
+    hist, kp = build_detectors(frames, s["detectors"])
+    pipe = AttentionPipeline(load_attention(s["attention_ckpt"]), load_projection(s["projection_ckpt"]), hist, kp,
+                             s["attention"], seed=0)  # fmt: skip
+    full = setup_world(s["record"], s["cds_ckpt"], CDSController, hide_distractors=False)
+    att = setup_world(s["record"], s["cds_ckpt"], make_attended_controller_class(), hide_distractors=False,
+                      tracker=AttentionTracker(pipe, robust_px=30), plan=s["record"]["plan"])  # fmt: skip
+    try:
+        start_trial(full, 0, 0)
+        start_trial(att, 0, 0)
+        c = att.scene.object_position("target")
+        est_full, _ = full.ctl.perceive()
+        assert np.linalg.norm(est_full - c) > 0.1  # the biggest red blob is a distractor
+        att.ctl.reset_attention()
+        st = att.ctl.begin_trial()
+        assert hasattr(st, "est") and np.linalg.norm(st.est - c) < 0.02
+        assert att.ctl.modes == ["peripersonal"] and att.ctl.planned_path() is not None
+    finally:
+        full.close()
+        att.close()

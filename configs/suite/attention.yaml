@@ -54,8 +54,8 @@ record:                  # vmtorch.experiments.attention_record.record_reach_fra
     spec: {shape: cylinder, size: [0.015, 0.12], rgba: [0.1, 0.8, 0.1, 1.0], role: obstacle}
     offset_m: [-0.03, -0.06]
   distractors:           # same colours, outside the reachable space (checked with the controller's arm IK)
-    red_far:   {shape: cylinder, size: [0.02, 0.10], rgba: [0.9, 0.05, 0.05, 1.0], role: distractor, like: target, mass_kg: 0.0, position: [-0.45, 0.02]}
-    green_far: {shape: cylinder, size: [0.015, 0.12], rgba: [0.1, 0.8, 0.1, 1.0], role: distractor, like: obstacle, mass_kg: 0.0, position: [-0.46, 0.16]}
+    red_far:   {shape: cylinder, size: [0.02, 0.10], rgba: [0.9, 0.05, 0.05, 1.0], role: distractor, like: target, mass_kg: 0.0, position: [-0.52, 0.02]}
+    green_far: {shape: cylinder, size: [0.015, 0.12], rgba: [0.1, 0.8, 0.1, 1.0], role: distractor, like: obstacle, mass_kg: 0.0, position: [-0.52, 0.16]}
     red_left:  {shape: cylinder, size: [0.02, 0.10], rgba: [0.9, 0.05, 0.05, 1.0], role: distractor, like: target, mass_kg: 0.0, position: [-0.27, -0.12]}
   plan:                  # the mentally simulated palm path: CDS rollout from each cycle's state
     dt: 0.01

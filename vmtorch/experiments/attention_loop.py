@@ -76,8 +76,8 @@ def make_attended_controller_class():
             self.tracker.reset()
             self._est, self._yaw, self.modes, self.pass_ms = None, None, [], []
 
-        def choose_yaw(self, c):
-            self._yaw = super().choose_yaw(c)
+        def choose_yaw(self, c, *args, **kw):
+            self._yaw = super().choose_yaw(c, *args, **kw)
             return self._yaw
 
         def planned_path(self) -> np.ndarray | None:

@@ -103,8 +103,8 @@ def _make_controller_class():
             })  # fmt: skip
             return out
 
-        def choose_yaw(self, c):
-            self.yaw = super().choose_yaw(c)
+        def choose_yaw(self, c, *args, **kw):
+            self.yaw = super().choose_yaw(c, *args, **kw)
             return self.yaw
 
     return RecordingController
