@@ -4,6 +4,7 @@ inputs."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -221,6 +222,14 @@ def test_context_inverse_matches_a_known_linear_map():
     assert err.median() < 0.005 and err.max() < 0.05
 
 
+def IMLE_row(inv, i):
+    """Row i of an InversePrediction as a one-query prediction."""
+    from vmtorch.models.imle import InversePrediction
+
+    return InversePrediction(**{k: getattr(inv, k)[i : i + 1] for k in
+                                ("solutions", "weights", "valid", "n_solutions", "support", "in_domain", "residual")})  # fmt: skip
+
+
 def _compare_inverse(a, b, i, n_atol=1e-9):
     n = int(a.n_solutions[0])
     assert n == int(b.n_solutions[i]) >= 1
@@ -247,7 +256,13 @@ def test_single_query_numpy_path_matches_batched_torch_path(with_context):
     C = Zq[:, 3:] if with_context else None
     for refine, n_cand in ((0, 32), (2, 5)):
         batch = m.predict_inverse(Xq, context=C, refine_steps=refine, n_candidates=n_cand)
+        m.inverse_chunk = 4  # large batches are answered block by block: same answers
+        try:
+            blocks = m.predict_inverse(Xq, context=C, refine_steps=refine, n_candidates=n_cand)
+        finally:
+            m.inverse_chunk = 128
         for i in range(Xq.shape[0]):
+            _compare_inverse(IMLE_row(blocks, i), batch, i)
             ci = None if C is None else C[i]
             one = m.predict_inverse(Xq[i], context=ci, refine_steps=refine, n_candidates=n_cand)
             _compare_inverse(one, batch, i)
@@ -270,3 +285,24 @@ def test_single_query_numpy_path_matches_batched_torch_path(with_context):
         m.predict_inverse(torch.tensor([float("nan"), 0.0], dtype=F64), context=None if C is None else C[0])
     with pytest.raises(ValueError, match="shape"):
         m.predict_inverse(torch.zeros(3, dtype=F64))
+
+
+def test_forget_lets_new_data_override_the_old_model():
+    """IMLE.forget(f) scales the statistics by f: after a change of the function, few new samples override the old
+    model, while without it the old samples keep half the say (alpha = 1, as many new as old samples)."""
+    g = torch.Generator().manual_seed(8)
+    Z = torch.rand(400, 1, generator=g, dtype=F64) * 2 - 1
+    old = IMLE(1, 1, sigma0=0.5, psi0=1e-3, alpha=1.0).fit(Z, 2 * Z, batch_size=20)
+    slow, fast = copy.deepcopy(old), copy.deepcopy(old)
+    n_old = float(old.S_h.sum())
+    fast.forget(0.01)
+    assert float(fast.S_h.sum()) == pytest.approx(0.01 * n_old)
+    Zn = torch.rand(400, 1, generator=g, dtype=F64) * 2 - 1
+    for m in (slow, fast):
+        m.update(Zn, 2 * Zn + 0.3)  # the robot changed: an offset of 0.3
+    q = torch.tensor([[-0.5], [0.0], [0.5]], dtype=F64)
+    err_fast = (fast.predict(q).mean - (2 * q + 0.3)).abs().max()
+    err_slow = (slow.predict(q).mean - (2 * q + 0.3)).abs().max()
+    assert err_fast < 0.03 < 0.1 < err_slow
+    with pytest.raises(ValueError, match="forget"):
+        fast.forget(0.0)

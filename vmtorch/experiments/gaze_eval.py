@@ -252,8 +252,9 @@ def _kin_error(model, kin, d: dict, intr, offsets: np.ndarray, context) -> float
 def adapt_gaze(cfg: DictConfig) -> tuple[dict, dict]:
     """Suite ``gaze_adapt``: a map trained on the simulator meets a robot with other camera intrinsics (e.g. the
     calibrated real iCub of ``shared/icub-facts.md``) and head-encoder offsets; online ``update()`` with samples
-    of the changed robot, against a model trained from scratch on the same samples. Error = median residual
-    retinal error after one saccade on held-out targets of the changed robot."""
+    of the changed robot (after ``IMLE.forget(suite.forget)``, 1 = none), against a model trained from scratch on
+    the same samples. Error = median residual retinal error after one saccade on held-out targets of the changed
+    robot."""
     import copy
 
     from vmtorch.models.imle import IMLE
@@ -278,7 +279,9 @@ def adapt_gaze(cfg: DictConfig) -> tuple[dict, dict]:
     metrics: dict[str, Any] = {"sim_robot_error_px_median": _kin_error(base, kin, sim_test, (CameraIntrinsics(),) * 2,
                                                                         np.zeros(6), ctx)}  # fmt: skip
     adapted = copy.deepcopy(base)
-    adapted.alpha = float(s.adapt_alpha)  # faster forgetting while the robot is known to have changed
+    adapted.alpha = float(s.adapt_alpha)  # forgetting factor while adapting
+    if float(s.get("forget", 1.0)) < 1.0:  # the robot is known to have changed: discount the old statistics once
+        adapted.forget(float(s.forget))
     curve = []
     seen = 0
     bs = int(s.batch_size)
@@ -324,3 +327,4 @@ def adapt_gaze(cfg: DictConfig) -> tuple[dict, dict]:
         fig.savefig(out / "gaze_adaptation.png", dpi=120)
         plt.close(fig)
     return metrics, {"curve": curve, "model": adapted}
+

@@ -200,6 +200,7 @@ class IMLE(nn.Module):
         self.support_min, self.max_experts = float(support_min), int(max_experts)
         self.refine_damping = 1e-2  # damping of refine steps (standardised output units squared)
         self.fast_single = True  # single inverse queries take the numpy path (_predict_inverse_one)
+        self.inverse_chunk = 128  # batched inverse queries are answered in blocks of this many
         f64 = dict(dtype=torch.float64)
         self.register_buffer("psi0", psi0_t)
         self.register_buffer("z_mean", torch.zeros(self.d, **f64))
@@ -481,6 +482,19 @@ class IMLE(nn.Module):
         self.n_seen.add_(z.shape[0])
         return {"n_new_experts": K - K_old, "n_experts": K}
 
+    @torch.no_grad()
+    def forget(self, factor: float) -> None:
+        """Discount everything learned so far by ``factor`` in (0, 1]: every expert's sufficient statistics are
+        multiplied by it (what ``alpha ** n`` forgetting does to an expert after n samples), then the M-step. The
+        experts keep their places and models as a starting point but weigh like ``factor`` times their samples,
+        so new data (``update``) overrides them quickly: for a robot known to have changed."""
+        if not 0.0 < float(factor) <= 1.0:
+            raise ValueError(f"forget factor must be in (0, 1], got {factor}")
+        self._require_experts("forget")
+        for name in ("S_h", "S_z", "S_zz", "S_x", "S_xz", "S_xx"):
+            getattr(self, name).mul_(float(factor))
+        self._m_step()
+
     @staticmethod
     def _owner_of(i: int, h_new: list, K_old: int) -> int:
         k = K_old
@@ -674,6 +688,14 @@ class IMLE(nn.Module):
                 raise ValueError(f"context batch {Cq.shape[0]} does not match x batch {B}")
             C = (Cq - self.z_mean[self.d - n_c :]) / self.z_std[self.d - n_c :]
         S_max = int(max_solutions or self.max_solutions)
+        if B > self.inverse_chunk:  # bounded (chunk, K, D) temporaries: the same answers, block by block
+            parts = [
+                self.predict_inverse(Xq[i : i + self.inverse_chunk], None if C is None else Cq[i : i + self.inverse_chunk],
+                                     S_max, refine_steps, n_candidates, with_residual)
+                for i in range(0, B, self.inverse_chunk)
+            ]  # fmt: skip
+            return InversePrediction(**{k: torch.cat([getattr(q, k) for q in parts]) for k in
+                                        ("solutions", "weights", "valid", "n_solutions", "support", "in_domain", "residual")})  # fmt: skip
         x = self._norm_x(Xq)  # (B, D)
         n_c = 0 if C is None else C.shape[1]
         st = self._inverse_static(n_c)
@@ -681,20 +703,21 @@ class IMLE(nn.Module):
         f = self.d - n_c
         # posterior mode of the free inputs given x, per expert: zhat = nu_f + R Lambda_f^T Psi^-1 (x - mu_f)
         r = x[:, None, :] - mu_f  # (B, K, D)
-        zhat = nu_f + torch.einsum("kfD,bkD->bkf", st["G"], r)  # (B, K, f)
         # weights: p(x | c, j) p(c | j) pi_j, output marginal N(mu_f, Psi + Lam Sig Lam^T)
         wr = torch.einsum("kij,bkj->bki", st["L_m_inv"], r)  # (B, K, D) whitened residual
         m2 = (wr**2).sum(-1)  # (B, K)
         logdet_m = st["logdet_m"]
         L_sf_inv = st["L_sf_inv"]
         logw = -0.5 * (m2 + logdet_m[None]) + log_pc + self._log_pi()[None]  # (B, K)
-        pval = _chi2_sf(m2 + m2c, self.D + n_c)  # (B, K) support of (x*, context) under each expert
         w = torch.softmax(logw, dim=1)
-        # greedy grouping, best weight first, vectorised over queries
+        # the best-weighted candidates only: their estimates and supports (the rest carry negligible weight)
         M_c = min(int(n_candidates), self.K)
         w_top, idx = torch.topk(w, M_c, dim=1)  # (B, M)
-        z_top = torch.gather(zhat, 1, idx[..., None].expand(B, M_c, f))  # (B, M, f)
-        p_top = torch.gather(pval, 1, idx)
+        r_top = torch.gather(r, 1, idx[..., None].expand(B, M_c, self.D))  # (B, M, D)
+        nu_top = torch.gather(nu_f.expand(B, self.K, f), 1, idx[..., None].expand(B, M_c, f))
+        z_top = nu_top + (st["G"][idx] @ r_top[..., None])[..., 0]  # (B, M, f)
+        m2c_top = torch.gather(m2c.expand(B, self.K), 1, idx)
+        p_top = _chi2_sf(torch.gather(m2, 1, idx) + m2c_top, self.D + n_c)  # support of (x*, context)
         L_R = L_sf_inv  # (K, f, f) grouping metric: the seed expert's (conditioned) input region, see the docstring
         thr = _chi2_ppf(self.significance, f)
         if B == 1:  # single query: the same greedy grouping on small numpy arrays (per-op overhead)
