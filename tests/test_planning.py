@@ -138,3 +138,20 @@ def test_mental_simulation_converges_and_stops(model):
         planner.rollout([np.nan, 0.0], [0.0, 0.0, 0.0])
     with pytest.raises(TypeError, match="CDS"):
         EyeArmPlanner(object())
+
+
+def test_fingertips_ahead_of_the_palm_tag_an_obstacle_the_palm_misses():
+    """The palm path passes 8 cm behind the obstacle (ignored for a point hand); the fingertips, 9.5 cm ahead of
+    the palm (-x with a hand pointing forward), go through it: certain, and avoided on the palm's side (posterior)."""
+    from vmtorch.control.planning import hand_paths, tag_hand
+
+    cfg = PlannerConfig(margin_m=MARGIN, coronal_x_m=CORONAL)
+    palm = straight(x=-0.25)
+    c = cyl(-0.33, 0.12)
+    assert tag_obstacle(palm, c, MARGIN, CORONAL).kind is None
+    R = np.diag([-1.0, -1.0, 1.0])  # palm-frame x (towards the fingers) = root -x
+    paths = hand_paths(palm, R, cfg.hand_points_m)
+    np.testing.assert_allclose(paths[1][:, 0], -0.25 - 0.095)
+    t = tag_hand(paths, c, cfg)
+    assert (t.kind, t.side) == ("certain", "posterior")
+    assert plan_obstacles(paths, [c], cfg)[0].kind == "certain"

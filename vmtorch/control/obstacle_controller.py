@@ -37,8 +37,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from vmtorch.control.cds_controller import CDSController, Segment, TrialResult
-from vmtorch.control.planning import (Cylinder, EyeArmPlanner, PlannerConfig, plan_obstacles, palm_path,
-                                      segment_point_distance, via_point)
+from vmtorch.control.planning import (Cylinder, EyeArmPlanner, PlannerConfig, hand_paths, plan_obstacles,
+                                      palm_path, segment_point_distance, via_point)
 from vmtorch.data.demos import arm_state, grasp_frame
 
 __all__ = ["ObstacleController", "ObstacleConfig", "ObstacleTrial"]
@@ -224,16 +224,19 @@ class ObstacleController:
 
     def target_blocked(self, est: np.ndarray, yaw: float, cyls: dict) -> str | None:
         """Name of an obstacle that overlaps the target or whose enlarged cylinder holds the grasp position."""
-        g, _ = grasp_frame(est, yaw)
+        g, R = grasp_frame(est, yaw)
+        pts = [P[0] for P in hand_paths(g[None], R, self.pcfg.hand_points_m)]  # the hand points at the grasp
         r_t = float(self.scene._get(self.ctl.cfg.target).size[0])
         for n, c in cyls.items():
             d_axes = np.hypot(est[0] - c.x, est[1] - c.y)
-            if d_axes < r_t + c.radius or np.hypot(g[0] - c.x, g[1] - c.y) < c.radius + self.pcfg.margin_m:
+            if d_axes < r_t + c.radius or any(np.hypot(p[0] - c.x, p[1] - c.y) < c.radius + self.pcfg.margin_m
+                                              for p in pts):
                 return n
         return None
 
-    def plan(self, st) -> tuple[np.ndarray, float]:
-        """Predicted palm path (T, 3) of the direct reach from the current state, and its cost [ms]."""
+    def plan(self, st) -> tuple[list, float]:
+        """Predicted paths (T, 3) of the hand points (the palm first) of the direct reach from the current state,
+        and the cost [ms]."""
         t0 = time.perf_counter()
         # retinal error of the target estimate in the right camera (pinhole projection with the camera pose)
         T = self.robot.camera_pose("right")
@@ -242,8 +245,9 @@ class ObstacleController:
         xi_e = np.array([K.fx * pc[0] / pc[2] + K.cx, K.fy * pc[1] / pc[2] + K.cy]) - st.c0
         xi_a = arm_state(self.robot.palm_pose()[0], st.est, st.yaw)
         A, _ = self.planner.rollout(xi_e, xi_a)
-        path = palm_path(A, grasp_frame(st.est, st.yaw)[0], st.yaw)
-        return path, 1000 * (time.perf_counter() - t0)
+        g, R = grasp_frame(st.est, st.yaw)
+        path = palm_path(A, g, st.yaw)
+        return hand_paths(path, R, self.pcfg.hand_points_m), 1000 * (time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ one trial
     def run_trial(self, record_images: bool = False, perturbed: Sequence[str] = ()) -> ObstacleTrial:
@@ -288,9 +292,10 @@ class ObstacleController:
                 outcome = "target_blocked"
                 break
             # 2. forward planning + tagging (every cycle)
-            path, ms = self.plan(st)
+            paths, ms = self.plan(st)
+            path = paths[0]
             t0 = time.perf_counter()
-            tags = plan_obstacles(path, [c for n, c in cyls.items() if n not in passed], self.pcfg)
+            tags = plan_obstacles(paths, [c for n, c in cyls.items() if n not in passed], self.pcfg)
             planning_ms.append(ms + 1000 * (time.perf_counter() - t0))
             tags_log.append([(t.name, t.kind, t.side) for t in tags])
             for n in cyls:

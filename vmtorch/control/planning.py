@@ -20,6 +20,9 @@ anterior side, like the human subjects for obstacle positions 1-4 (thesis 2.2.5,
 (:func:`via_point`) is displaced from the obstacle axis by ``d_safety_m`` along -x (anterior) or +x (posterior), at
 the height of the predicted palm where it passes closest (human 0.142 +- 0.01 m, halved for the iCub: 0.071 m).
 Several obstacles are tagged in the order in which the predicted path passes them (:func:`plan_obstacles`).
+Besides the palm centre, other points of the hand (the fingertips, ``hand_points_m``) can follow the predicted
+path with the grasp orientation (:func:`hand_paths`, :func:`tag_hand`): the iCub's open fingers reach 9.5 cm
+ahead of the palm centre, four times the margin.
 
 The rollout is done in numpy on the precomputed GMR plans of :class:`~vmtorch.models.cds.FrozenCDS` (three
 blocks, a handful of 10-element arrays per step): torch's per-operation overhead would cost ~30 us per block and
@@ -35,7 +38,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["Cylinder", "PlannerConfig", "EyeArmPlanner", "ObstacleTag", "tag_obstacle", "avoidance_side",
-           "via_point", "plan_obstacles", "palm_path", "segment_point_distance", "benchmark_planning"]
+           "via_point", "plan_obstacles", "tag_hand", "hand_paths", "palm_path", "segment_point_distance", "benchmark_planning"]
 
 SIDES = ("anterior", "posterior")
 
@@ -89,6 +92,10 @@ class PlannerConfig:
     d_safety_m: float = 0.071  # via-point distance from the obstacle axis (thesis 0.142 m halved)
     coronal_x_m: float = -0.05  # the robot's coronal plane (front of the torso), root frame x
     likely: bool = True  # tag obstacles between the path and the coronal plane ("likely collision")
+    # points of the hand, in the palm frame, that follow the predicted path (with the grasp orientation): the palm
+    # centre and the tips of the open fingers, ~9.5 cm ahead of it (measured on the iCub model; a point hand with a
+    # 2.5 cm margin misses the fingers, which touched obstacles 8 cm in front of the palm path)
+    hand_points_m: tuple = ((0.0, 0.0, 0.0), (0.095, 0.0, 0.0))
 
 
 @dataclass
@@ -198,10 +205,32 @@ def via_point(cyl: Cylinder, side: str, d_safety_m: float, z: float) -> np.ndarr
     return np.array([cyl.x + sgn * d_safety_m, cyl.y, float(z)])
 
 
-def plan_obstacles(path: np.ndarray, cylinders: Sequence[Cylinder], cfg: PlannerConfig) -> list[ObstacleTag]:
+_SEVERITY = {"certain": 2, "likely": 1, None: 0}
+
+
+def tag_hand(paths: Sequence[np.ndarray], cyl: Cylinder, cfg: PlannerConfig) -> ObstacleTag:
+    """Tag ``cyl`` against the paths (T, 3) of several points of the hand (the palm first): the most severe tag
+    (certain > likely > ignored; ties go to the earlier path, the palm)."""
+    tags = [tag_obstacle(p, cyl, cfg.margin_m, cfg.coronal_x_m, cfg.likely) for p in paths]
+    t = max(tags, key=lambda t: _SEVERITY[t.kind])  # max keeps the first of equal keys
+    if t is not tags[0] and t.kind == "certain":
+        # the via-point displaces the palm: the side is where the palm passes the axis (fingers 9.5 cm ahead of a
+        # palm passing behind the obstacle reach into it from behind: avoid posteriorly, with the flexed hand)
+        t = replace(t, side=avoidance_side("certain", tags[0].closest_point, cyl))
+    return t
+
+
+def hand_paths(palm: np.ndarray, rotation: np.ndarray, points: Sequence) -> list[np.ndarray]:
+    """Paths (T, 3) of hand points given in the palm frame, the palm (T, 3) moving with a fixed ``rotation``."""
+    R = np.asarray(rotation, float)
+    return [np.asarray(palm, float) + R @ np.asarray(p, float) for p in points]
+
+
+def plan_obstacles(path, cylinders: Sequence[Cylinder], cfg: PlannerConfig) -> list[ObstacleTag]:
     """Tags of all cylinders, in the order in which the predicted path passes them (tagged first by path
-    order, then the ignored ones)."""
-    tags = [tag_obstacle(path, c, cfg.margin_m, cfg.coronal_x_m, cfg.likely) for c in cylinders]
+    order, then the ignored ones). ``path``: the palm path (T, 3) or a list of hand-point paths (palm first)."""
+    paths = [path] if isinstance(path, np.ndarray) else list(path)
+    tags = [tag_hand(paths, c, cfg) for c in cylinders]
     return sorted(tags, key=lambda t: (not t.tagged, t.index))
 
 
@@ -275,19 +304,35 @@ class EyeArmPlanner:
 
 
 def benchmark_planning(model, n_obstacles: int = 1, n_calls: int = 200, seed: int = 0, config=None) -> dict:
-    """Time of one cycle's forward planning + tagging (ms; median, p90 over ``n_calls`` random starts)."""
+    """Time of one cycle's forward planning + tagging (ms; median, p90 over ``n_calls`` random starts), and side
+    by side the same number of steps of the torch reference (``FrozenCDS.rollout``, one scene, all five blocks:
+    what the planner would cost without its numpy eye-arm path). One thread."""
+    import torch
+
+    from vmtorch.models.cds import CDS
+
     rng = np.random.default_rng(seed)
     planner = EyeArmPlanner(model, config)
+    fz = model.frozen() if isinstance(model, CDS) else model
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
     cyls = [Cylinder.from_center([-0.3 + 0.03 * i, 0.15, 0.01], 0.015, 0.12, f"o{i}") for i in range(n_obstacles)]
-    times, steps = [], []
+    times, steps, ref = [], [], []
     for _ in range(n_calls):
         e0 = rng.normal(0, 30, 2)
         a0 = np.array([rng.uniform(0.02, 0.06), rng.uniform(0.07, 0.2), rng.uniform(0.02, 0.05)])
         t0 = time.perf_counter()
         A, _ = planner.rollout(e0, a0)
         path = palm_path(A, np.array([-0.3, 0.1, 0.0]), 0.0)
-        plan_obstacles(path, cyls, planner.cfg)
+        plan_obstacles(hand_paths(path, np.eye(3), planner.cfg.hand_points_m), cyls, planner.cfg)
         times.append(1000 * (time.perf_counter() - t0))
         steps.append(len(A))
+        t0 = time.perf_counter()
+        dt = fz.dtype
+        fz.rollout(torch.as_tensor(e0[None], dtype=dt), torch.as_tensor(a0[None], dtype=dt),
+                   torch.zeros(1, 9, dtype=dt), planner.cfg.dt, len(A) - 1)
+        ref.append(1000 * (time.perf_counter() - t0))
+    torch.set_num_threads(prev)
     return {"planning_ms_median": float(np.median(times)), "planning_ms_p90": float(np.percentile(times, 90)),
+            "torch_rollout_ms_median": float(np.median(ref)),
             "planning_steps_median": float(np.median(steps)), "n_obstacles": n_obstacles}

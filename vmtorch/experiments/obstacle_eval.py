@@ -309,6 +309,7 @@ def _evaluate(cfg: DictConfig, kind: str) -> tuple[dict, dict]:
                                config=_plain(s.planner))
     metrics["planning_bench_ms_median"] = bench["planning_ms_median"]
     metrics["planning_bench_ms_p90"] = bench["planning_ms_p90"]
+    metrics["planning_bench_torch_rollout_ms_median"] = bench["torch_rollout_ms_median"]
     if kind == "perturb":
         metrics["perturbation_fired_rate"] = float(np.mean([r.get("perturbation_fired", False) for r in rows]))
     extra = {}
