@@ -86,6 +86,11 @@ def test_multi_keypoint_detector_restricted_to_the_mask_bounding_box():
     other = img.copy()
     other[:, 90:] = np.random.default_rng(2).integers(0, 256, (H, W - 90, 3))  # outside the mask's box
     np.testing.assert_allclose(kp.features(other, mask)[0], pts)
+    wide = MultiKeypointDetector({"target": red}, min_matches=3, margin=8)  # context around the box
+    pts_w, _ = wide.features(img, mask)
+    assert len(pts_w) and mask[pts_w[:, 1].astype(int), pts_w[:, 0].astype(int)].all()
+    with pytest.raises(ValueError, match="margin"):
+        MultiKeypointDetector({"target": red}, margin=-1)
     with pytest.raises(ValueError, match="no pixel"):
         kp.detect(img, np.zeros((H, W), bool))
     with pytest.raises(ValueError, match="mask shape"):

@@ -249,11 +249,12 @@ class MultiKeypointDetector:
     """Several objects' keypoint models sharing one feature extraction per image (SIFT default, ORB option).
 
     Args:
-        templates: name -> RGB template patch of the object; the rest as :class:`KeypointDetector`.
+        templates: name -> RGB template patch of the object; margin: pixels of context added around the mask's
+            bounding box in cropped mode (keypoints stay restricted to the mask); the rest as :class:`KeypointDetector`.
     """
 
     def __init__(self, templates: dict[str, np.ndarray], method: str = "sift", ratio: float = 0.75,
-                 min_matches: int = 4, crop: bool = True, **detector_kw: Any):  # fmt: skip
+                 min_matches: int = 4, crop: bool = True, margin: int = 0, **detector_kw: Any):  # fmt: skip
         if not templates:
             raise ValueError("need at least one object template")
         self.dets = {n: KeypointDetector(t, method, ratio, min_matches, crop, **detector_kw)
@@ -261,10 +262,14 @@ class MultiKeypointDetector:
         ref = next(iter(self.dets.values()))
         self.detector, self.matcher, self.crop = ref.detector, ref.matcher, bool(crop)
         self.ratio, self.min_matches = float(ratio), int(min_matches)
+        if int(margin) < 0:
+            raise ValueError(f"margin must be >= 0 px, got {margin}")
+        self.margin = int(margin)
 
     def features(self, image_rgb: np.ndarray, mask: np.ndarray | None = None):
         """Keypoints (as an (K, 2) array of image pixels) and descriptors of the image, or of the ``mask`` pixels only
-        (the detector runs on the mask's bounding box: the scale space is not built for the rest of the image)."""
+        (the detector runs on the mask's bounding box grown by ``margin``: the scale space is not built for the rest
+        of the image)."""
         image_rgb = check_image(image_rgb)
         gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY) if mask is None else None
         off, m8 = np.zeros(2), None
@@ -277,7 +282,9 @@ class MultiKeypointDetector:
             m8 = mask.view(np.uint8) if mask.dtype == bool else (mask != 0).view(np.uint8)
             if self.crop:
                 rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-                v0, v1, u0, u1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+                g, (H, W) = self.margin, mask.shape  # context around the box: whole descriptors at its border
+                v0, v1 = max(0, rows[0] - g), min(H, rows[-1] + 1 + g)
+                u0, u1 = max(0, cols[0] - g), min(W, cols[-1] + 1 + g)
                 gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[v0:v1, u0:u1]), cv2.COLOR_RGB2GRAY)
                 m8, off = np.ascontiguousarray(m8[v0:v1, u0:u1]), np.array([u0, v0], dtype=float)
             else:
