@@ -1,7 +1,8 @@
 """Evaluation suites of the joint-space controller (Algorithm 2): ``suite=reach_joint``, ``suite=perturb_target_joint``.
 
 The scenarios are those of the chapter-3 suites (``vmtorch.experiments.reach_eval``: the same sampler, the same
-start postures, trial i seeded with ``seed + i``), run with :class:`vmtorch.control.joint_controller.
+glass, palm and hand start, trial i seeded with ``seed + i``; the gaze starts fixating the same point, but with the
+babbling's eye/neck split (``vmtorch.sim.fixation``) instead of the gaze IK, the posture family of the gaze map), run with :class:`vmtorch.control.joint_controller.
 JointCDSController` and, in the same run and on the same scenarios, with the chapter-3
 :class:`~vmtorch.control.CDSController` (``compare_cartesian: true``; its keys carry the prefix ``cartesian_``).
 The issue-4 keys (``success_rate``, ``time_to_grasp_s_median``, ``gaze_lead_ms_median``,
@@ -57,6 +58,9 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
     gaze_arm_map, _ = load_map(suite["gaze_arm_map"], GAZE_ARM_KIND)
     ctl = JointCDSController(robot, scene, model, gaze_map, gaze_arm_map, vision, config=ctl_cfg,
                              gaze_context=payload["config"]["task"]["context_joints"])
+    from vmtorch.sim.fixation import Fixator
+
+    ctl.fixator = Fixator(kinematics=ctl.kin, intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]))
     # warm-up: the first inverse query of an IMLE map builds its cached factors; keep that out of the cycle timings
     ctl.arm_target(ctl.gaze_target(np.array([-0.3, 0.1, 0.0]), np.radians([-25.0, 0, 0, -15.0, 0, 12.0])))
     return robot, scene, ctl
@@ -75,8 +79,15 @@ def _set_up(ctl, robot, scene, sc: Mapping[str, Any], perturb: bool):
     ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
     robot.reset_joints("arm", ik.q_arm)
     robot.reset_joints("hand", HAND_REST)
-    gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
-    robot.reset_joints("head", gz.q_head)
+    # the gaze starts fixating the scenario's gaze point with the eye/neck split of the babbling (the posture family
+    # the IMLE gaze map was learned from; the chapter-3 suites use the gaze IK, whose eye-heavy postures the map
+    # reports as out of its domain); the gaze IK posture if the fixation fails
+    fx = ctl.fixator.solve(sc["gaze_point"], ctl.q_torso)
+    if bool(fx.success):
+        robot.reset_joints("head", fx.q_head.numpy())
+    else:
+        gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
+        robot.reset_joints("head", gz.q_head)
     if perturb:
         scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
     return c, bool(ik.success)
