@@ -10,15 +10,18 @@ n_trials: 50
 n_workers: 1           # trial processes (each its own pybullet client); trial i is seeded with seed + i
 scene: reach           # configs/scene/<scene>.yaml
 vision: full_image     # configs/vision/<vision>.yaml
-workspace:             # glass centres, root frame [m]. The glass stands on the table, so z does not vary; in x the
-  center: [-0.285, 0.095, 0.0]   # side grasp reaches 10 cm with the torso leaning 15 deg (see the report)
-  size: [0.10, 0.15, 0.0]
-start_offset_m: {x: [0.02, 0.06], y: [0.07, 0.11], z: [0.02, 0.05]}   # palm start minus grasp position
+workspace:             # glass centres, root frame [m]: a 15 x 15 cm square on the table (a jumping glass cannot
+  center: [-0.30, 0.10, 0.0]     # take its support column along, so perturb_target keeps the glass on the table)
+  size: [0.15, 0.15, 0.0]
+support: null
+start_offset_m: {x: [0.0, 0.06], y: [0.12, 0.18], z: [0.06, 0.12]}   # palm start minus grasp position (target
+                                                                    # frame): the palm starts ~0.16-0.24 m from the glass
+start_orientation: free  # relaxed start orientation (position-only IK); grasp: the grasp orientation from the start
 gaze_start_offset_m: [0.05, 0.12]
 perturbation:
   jump_m: [0.05, 0.10]          # horizontal jump, random direction, kept inside the workspace box
-  trigger_distance_m: [0.07, 0.10]   # palm-glass distance that fires it (thesis 0.09-0.15 m on a start ~0.2 m
-                                     # away; here the palm starts 0.10-0.14 m from the glass)
+  max_cos_to_hand: 0.5          # ... and at least 60 deg away from the direction of the approaching hand
+  trigger_distance_m: [0.09, 0.15]   # palm-glass distance that fires it (thesis 0.09-0.15 m)
 batch_scenes: 10000    # batched kinematic rollout for batched_scene_steps_per_s
 plot: true             # states.png, targets.png, trial.gif (first trial)
 progress: true
@@ -39,3 +42,8 @@ controller:            # vmtorch.control.ControllerConfig
   jump_m: 0.015
   near_m: 0.06
   cds_substeps: 4
+  torso_dofs: [0]      # the arm IK may lean the torso (pitch) towards near/far targets (rest: q_torso_deg)
+  torso_cost: 4.0
+  torso_range_deg: null  # e.g. [[0.0, 40.0]]: tighter torso pitch limits
+  check_lift: true     # an approach yaw must reach the lifted pose too
+  orient_near_m: 0.05  # palm orientation coupled to |xi_a|: start orientation -> grasp orientation at 5 cm

@@ -39,6 +39,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from vmtorch.data.demos import arm_state, grasp_frame, _rz
 from vmtorch.models.cds import CDS, FrozenCDS
@@ -48,7 +49,7 @@ from vmtorch.sim.hand import hand_posture
 __all__ = ["CDSController", "ControllerConfig", "TrialResult", "TrialState", "Segment", "ResolvedSegment", "LOG_KEYS"]
 
 LOG_KEYS = ("t", "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des", "target_est", "target_true", "palm", "vision_ok",
-            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment")
+            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment", "target_moved")
 
 
 @dataclass
@@ -77,6 +78,12 @@ class ControllerConfig:
     occlusion_frac: float = 0.8  # blob area ratio below which a detection counts as occluded (see perceive)
     occlusion_max_cycles: int = 12
     arm_iters: int = 15
+    torso_dofs: Sequence[int] = ()  # torso joints the arm IK may move too (0 = pitch): a lean towards near/far targets
+    torso_cost: float = 4.0  # cost of torso motion relative to an arm joint's in the arm IK
+    torso_range_deg: Sequence[Sequence[float]] | None = None  # [lo, hi] per torso dof (None: the joint limits)
+    check_lift: bool = True  # an approach yaw must also reach the lifted pose (grasp + lift_m up)
+    orient_near_m: float | None = None  # palm orientation coupled to the arm state (None: the attractor's orientation
+    # throughout): slerp from the start orientation (|xi_a| >= its start value) to the attractor's (|xi_a| <= this)
 
 
 @dataclass
@@ -144,6 +151,7 @@ class TrialState:
     yaw: float  # approach yaw of the grasp
     q_hand_cmd: np.ndarray  # (9,) last hand command
     q_arm_cmd: np.ndarray  # (7,) last arm command
+    q_torso_cmd: np.ndarray  # (3,) last torso command (moves only in ControllerConfig.torso_dofs)
     c0: np.ndarray  # (2,) right principal point
     obj_z0: float  # target height at the start
     dropouts: set
@@ -152,6 +160,8 @@ class TrialState:
     timings: dict
     frames: list = field(default_factory=list)
     segment_index: int = 0
+    palm_rotation0: np.ndarray | None = None  # (3, 3) palm orientation at the start (orientation coupling)
+    xi_a0_norm: float = float("nan")  # |xi_a| at the first cycle
 
 
 def _check_vec(name: str, v, n: int) -> np.ndarray:
@@ -194,7 +204,9 @@ class CDSController:
         self.min_ray_angle = float(dict(vision.get("stereo") or {}).get("min_ray_angle_rad", 1e-3))
         self.gaze = GazeIK(kinematics=kinematics, intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]),
                            max_iter=self.cfg.gaze_iters, tol_px=0.05)
-        self.arm = ArmIK(kinematics=kinematics, max_iter=self.cfg.arm_iters)
+        self.arm = ArmIK(kinematics=kinematics, max_iter=self.cfg.arm_iters, torso_dofs=self.cfg.torso_dofs,
+                         torso_cost=self.cfg.torso_cost,
+                         torso_range=None if self.cfg.torso_range_deg is None else np.radians(self.cfg.torso_range_deg))
         self.q_torso = np.radians(np.asarray(self.cfg.q_torso_deg, float))
         self.q_grasp = hand_posture("power_grasp")
         self.n_sub = max(1, int(round(self.cfg.dt / robot.timestep_s)))
@@ -231,11 +243,17 @@ class CDSController:
             return None, uv_r
         return np.asarray(est.point_root, float), uv_r
 
-    def choose_yaw(self, c: np.ndarray) -> float | None:
-        """First approach yaw whose grasp pose the arm IK reaches (None: unreachable)."""
+    def choose_yaw(self, c: np.ndarray, q_torso: np.ndarray | None = None) -> float | None:
+        """First approach yaw whose grasp pose (and, with ``check_lift``, the pose ``lift_m`` above it) the arm IK
+        reaches from the torso ``q_torso`` (default the configured one); None: unreachable."""
+        qt = self.q_torso if q_torso is None else np.asarray(q_torso, float)
         for yaw_deg in self.cfg.yaw_candidates_deg:
             g, R = grasp_frame(c, np.radians(yaw_deg))
-            if self.arm.solve(g, R, self.q_torso, self.arm.q_rest, max_iter=200).success:
+            r = self.arm.solve(g, R, qt, self.arm.q_rest, max_iter=200, q_torso_rest=self.q_torso)
+            if r.success and self.cfg.check_lift:
+                r = self.arm.solve(g + np.array([0.0, 0.0, self.cfg.lift_m]), R, r.q_torso, r.q_arm, max_iter=200,
+                                   q_torso_rest=self.q_torso)
+            if r.success:
                 return float(np.radians(yaw_deg))
         return None
 
@@ -277,14 +295,17 @@ class CDSController:
         est, uv_r = self.perceive()
         if est is None:
             return TrialResult("not_visible", False, float("nan"), float("nan"), 0.0)
-        yaw = self.choose_yaw(est)
+        q_torso = robot.joints("torso") if self.cfg.torso_dofs else self.q_torso
+        yaw = self.choose_yaw(est, q_torso)
         if yaw is None:
             return TrialResult("unreachable", False, float("nan"), float("nan"), 0.0, log={"target_est": est})
         log: dict[str, list] = {k: [] for k in LOG_KEYS}
         return TrialState(k=0, est=est, uv_r=uv_r, yaw=yaw, q_hand_cmd=robot.joints("hand"),
-                          q_arm_cmd=robot.joints("arm"), c0=np.array([intr_r.cx, intr_r.cy]), obj_z0=obj_z0,
+                          q_arm_cmd=robot.joints("arm"), q_torso_cmd=np.array(q_torso, float), c0=np.array([intr_r.cx, intr_r.cy]), obj_z0=obj_z0,
                           dropouts=set(int(i) for i in dropout_cycles), record_images=bool(record_images), log=log,
-                          timings={"vision": [], "cds": [], "gaze_ik": [], "arm_ik": []})
+                          timings={"vision": [], "cds": [], "gaze_ik": [], "arm_ik": []},
+                          palm_rotation0=(Rotation.from_quat(robot.palm_pose()[1]).as_matrix()
+                                          if self.cfg.orient_near_m is not None else None))
 
     def cycle(self, state: "TrialState", segment: "Segment | None" = None) -> dict:
         """One control cycle of Algorithm 1 (vision, states, five CDS blocks, gaze/arm/hand commands, physics for
@@ -321,7 +342,8 @@ class CDSController:
         # ~0.5 px as the hand occludes the glass, which the steep eye-arm coupling would turn into mm of arm
         # error; the triangulated estimate is what the arm uses too, so both states refer to the same target
         q_head = robot.joints("head")
-        uv_now = self.gaze.pixels(seg.gaze_point, self.q_torso, q_head)[0]  # (2, 2) right, left
+        qt = state.q_torso_cmd
+        uv_now = self.gaze.pixels(seg.gaze_point, qt, q_head)[0]  # (2, 2) right, left
         xi_e = uv_now[0] - c0
         palm = robot.palm_pose()[0]
         Rz = _rz(seg.yaw)
@@ -342,15 +364,21 @@ class CDSController:
         il = robot.intrinsics["left"]
         cl = np.array([il.cx, il.cy])
         uv_l_des = cl + (uv_now[1] - cl) * min(shrink, 1.0)
-        g = self.gaze.solve(seg.gaze_point, self.q_torso, q_head, uv_right=c0 + xi_e_n, uv_left=uv_l_des)
+        g = self.gaze.solve(seg.gaze_point, qt, q_head, uv_right=c0 + xi_e_n, uv_left=uv_l_des)
         (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", g.q_head)
         tm["gaze_ik"].append(1000 * (time.perf_counter() - t0))
         # arm command
         t0 = time.perf_counter()
-        ik = self.arm.solve(seg.palm_position + Rz @ xi_a_n, seg.palm_rotation, self.q_torso, state.q_arm_cmd,
-                            q_rest=seg.q_rest)
+        if k == 0:
+            state.xi_a0_norm = float(np.linalg.norm(xi_a))
+        R_cmd = self.palm_rotation(state, seg, float(np.linalg.norm(xi_a_n)))
+        ik = self.arm.solve(seg.palm_position + Rz @ xi_a_n, R_cmd, qt, state.q_arm_cmd,
+                            q_rest=seg.q_rest, q_torso_rest=self.q_torso)
         state.q_arm_cmd = ik.q_arm
         robot.set_targets("arm", state.q_arm_cmd)
+        if cfg.torso_dofs:
+            state.q_torso_cmd = ik.q_torso
+            robot.set_targets("torso", ik.q_torso)
         tm["arm_ik"].append(1000 * (time.perf_counter() - t0))
         # hand command (limits are physical: the command is saturated there, reported in the log)
         lo, hi = J.limits("hand")
@@ -359,7 +387,7 @@ class CDSController:
         robot.set_targets("hand", state.q_hand_cmd)
         # log
         true_c = scene.object_position(cfg.target)
-        fix = self._gaze_point(q_head)
+        fix = self._gaze_point(q_head, qt)
         xi_a_des, xi_h_des = out["xi_a_des"][0].numpy(), out["xi_h_des"][0].numpy()
         for key, v in (("t", k * cfg.dt), ("xi_e", xi_e), ("xi_a", xi_a), ("xi_h", xi_h_new),
                        ("xi_a_des", xi_a_des), ("xi_h_des", xi_h_des),
@@ -372,13 +400,29 @@ class CDSController:
             from vmtorch.sim.scene import external_view
 
             state.frames.append(external_view(robot.client, 320, 240, target=true_c.tolist(), **self.view))
-        # 5. physics
-        scene.step(self.n_sub)
+        # 5. physics (a perturbation that fires in it is logged at this cycle)
+        state.log["target_moved"].append(cfg.target in scene.step(self.n_sub))
         state.k += 1
         reached = bool(np.linalg.norm(xi_a) <= seg.tol_m and
                        (not seg.grasp or np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad))
         return {"reached": reached, "segment": seg, "xi_e": xi_e, "xi_a": xi_a, "xi_h": xi_h_new,
                 "xi_a_des": xi_a_des, "xi_h_des": xi_h_des}
+
+    def palm_rotation(self, state: "TrialState", seg: "ResolvedSegment", xi_a_norm: float) -> np.ndarray:
+        """Palm orientation command for an arm state of norm ``xi_a_norm``: the attractor's orientation, or with
+        ``orient_near_m`` the orientation coupled to the arm state (a scripted coupling, not learned: the CDS
+        states carry positions only), ``slerp(R_attractor, R_start, w)`` with
+        ``w = clip((|xi_a| - near) / (|xi_a|_0 - near), 0, 1)``, so the hand turns into the grasp orientation
+        during the transport and back out of it when the target moves away."""
+        near = self.cfg.orient_near_m
+        if near is None or state.palm_rotation0 is None:
+            return seg.palm_rotation
+        span = max(state.xi_a0_norm - near, 1e-6)
+        w = float(np.clip((xi_a_norm - near) / span, 0.0, 1.0))
+        if w == 0.0:
+            return seg.palm_rotation
+        rel = Rotation.from_matrix(seg.palm_rotation.T @ state.palm_rotation0).as_rotvec()
+        return seg.palm_rotation @ Rotation.from_rotvec(w * rel).as_matrix()
 
     def grasp_and_lift(self, state: "TrialState", segment: "Segment | None" = None) -> tuple[str, float]:
         """The scripted grasp reflex, lift and hold after a grasp segment was reached (module docstring);
@@ -389,15 +433,17 @@ class CDSController:
         # palm plane), the palm completes its approach (xi_a -> 0), the thumb opposes (pre-grasp), the hand
         # closes to the power grasp (the fingers stop on the object)
         gpos, R = seg.palm_position, seg.palm_rotation
-        q_arm_cmd = state.q_arm_cmd
+        q_arm_cmd, qt = state.q_arm_cmd, state.q_torso_cmd
         robot.set_targets("hand", hand_posture("open"))
         scene.step(int(round(0.2 / robot.timestep_s)))
         n_app = max(1, int(round(0.5 * cfg.close_extra_s / cfg.dt)))
         palm_now = robot.palm_pose()[0]
         for i in range(1, n_app + 1):
-            ik = self.arm.solve(palm_now + (i / n_app) * (gpos - palm_now), R, self.q_torso, q_arm_cmd)
-            q_arm_cmd = ik.q_arm
+            ik = self.arm.solve(palm_now + (i / n_app) * (gpos - palm_now), R, qt, q_arm_cmd, q_torso_rest=self.q_torso)
+            q_arm_cmd, qt = ik.q_arm, ik.q_torso
             robot.set_targets("arm", q_arm_cmd)
+            if cfg.torso_dofs:
+                robot.set_targets("torso", qt)
             scene.step(self.n_sub)
         robot.move_to("hand", hand_posture("pre_grasp"), max_steps=int(round(0.6 / robot.timestep_s)))
         robot.set_targets("hand", hand_posture("power_grasp"))
@@ -406,11 +452,14 @@ class CDSController:
         palm0 = robot.palm_pose()[0]
         n_lift = max(1, int(round(cfg.lift_s / cfg.dt)))
         for i in range(1, n_lift + 1):
-            ik = self.arm.solve(palm0 + np.array([0.0, 0.0, cfg.lift_m * i / n_lift]), R, self.q_torso, q_arm_cmd)
-            q_arm_cmd = ik.q_arm
+            ik = self.arm.solve(palm0 + np.array([0.0, 0.0, cfg.lift_m * i / n_lift]), R, qt, q_arm_cmd,
+                                q_torso_rest=self.q_torso)
+            q_arm_cmd, qt = ik.q_arm, ik.q_torso
             robot.set_targets("arm", q_arm_cmd)
+            if cfg.torso_dofs:
+                robot.set_targets("torso", qt)
             scene.step(self.n_sub)
-        state.q_arm_cmd = q_arm_cmd
+        state.q_arm_cmd, state.q_torso_cmd = q_arm_cmd, qt
         scene.step(int(round(cfg.hold_s / robot.timestep_s)))
         c_end = scene.object_position(cfg.target)
         lift = float(c_end[2] - state.obj_z0)
@@ -456,9 +505,10 @@ class CDSController:
         fe = float(np.linalg.norm(arrays["xi_a"][-1])) if len(arrays["xi_a"]) else float("nan")
         return TrialResult(outcome, outcome == "success", ttg, fe, lift, log=arrays, timings_ms=st.timings)
 
-    def _gaze_point(self, q_head: np.ndarray) -> np.ndarray | None:
+    def _gaze_point(self, q_head: np.ndarray, q_torso: np.ndarray | None = None) -> np.ndarray | None:
         """Fixation point of the two optical axes (None when they are parallel/divergent)."""
+        qt = self.q_torso if q_torso is None else np.asarray(q_torso, float)
         with torch.no_grad():
-            pt, valid = self.kin.fixation_point(torch.as_tensor(self.q_torso[None]), torch.as_tensor(q_head[None]),
+            pt, valid = self.kin.fixation_point(torch.as_tensor(qt[None]), torch.as_tensor(q_head[None]),
                                                 on_parallel="nan", return_valid=True)
         return pt[0].numpy() if bool(valid[0]) else None

@@ -51,25 +51,72 @@ def _sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], perturb: bo
     if perturb:
         p = s["perturbation"]
         lo, hi = c - size / 2, c + size / 2
-        # the target jumps away from the approaching hand (it starts behind and to the right of the glass): a jump
-        # towards the hand would put the glass inside it (the scene refuses that placement)
-        # (near a corner of the box no jump points away: then the in-box jump pointing least towards the hand)
+        # horizontal jump in a random direction that stays in the workspace box and does not point at the
+        # approaching hand (it starts behind and to the right of the glass): the angle between the jump and the
+        # glass->hand direction is at least max_angle_to_hand_deg... i.e. cos <= max_cos_to_hand (a jump onto the
+        # hand would put the glass inside it, which the scene refuses). Sideways, forward, backward-left jumps all occur.
         v = off[:2] / np.linalg.norm(off[:2])
-        best, best_dot = None, np.inf
-        for _ in range(1000):
+        max_cos = float(p.get("max_cos_to_hand", 0.5))
+        new = None
+        for _ in range(2000):
             a, d = rng.uniform(0, 2 * np.pi), rng.uniform(*p["jump_m"])
             u = np.array([np.cos(a), np.sin(a)])
-            new = target + d * np.array([u[0], u[1], 0.0])
-            if np.all(new[:2] >= lo[:2] - 1e-9) and np.all(new[:2] <= hi[:2] + 1e-9) and u @ v < best_dot:
-                best, best_dot = new, float(u @ v)
-                if best_dot <= -0.2:
-                    break
-        if best is None:  # pragma: no cover - the box is wide enough for the default jumps
-            raise ValueError(f"no jump of {p['jump_m']} m keeps the target inside the workspace {c}, {size}")
-        new = best
+            cand = target + d * np.array([u[0], u[1], 0.0])
+            if np.all(cand[:2] >= lo[:2] - 1e-9) and np.all(cand[:2] <= hi[:2] + 1e-9) and u @ v <= max_cos:
+                new = cand
+                break
+        if new is None:
+            raise ValueError(f"no jump of {p['jump_m']} m keeps the target inside the workspace {c.tolist()}, "
+                             f"{size.tolist()} without pointing at the hand (max_cos_to_hand {max_cos})")
+        out["jump_cos_to_hand"] = float(u @ v)
         out["new_target"] = new
         out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
     return out
+
+
+def _place_target(scene, name: str, target: np.ndarray, support: Mapping[str, Any] | None) -> np.ndarray:
+    """Put the glass centre at ``target`` (3,): on the table when its height is that of a glass standing there,
+    else on a thin static support column (a pedestal standing on the table, ``support`` config, low-saturation
+    grey so that the target segmentation ignores it). Returns the glass centre."""
+    if "support" in scene.objects:
+        scene.remove_object("support")
+    obj = scene.objects[name]
+    z_table = scene.table_top_z + obj.half_height
+    h = float(target[2] - z_table)
+    if h < -1e-6:
+        raise ValueError(f"target height {target[2]:.3f} is below a glass standing on the table ({z_table:.3f})")
+    if h < 2e-3 or not support:
+        return scene.move_object(name, target[:2])
+    c = scene.move_object(name, [target[0], target[1], z_table + h])
+    scene.add_object("support", shape="cylinder", size=[float(support["radius_m"]), h],
+                     position=[target[0], target[1], scene.table_top_z + h / 2], rgba=list(support["rgba"]),
+                     mass_kg=0.0, friction=1.0)
+    return c
+
+
+def set_up_trial(ctl, robot, scene, sc: Mapping[str, Any], suite: Mapping[str, Any], perturb: bool):
+    """Start of a trial: glass (on the table or a support), palm at the start offset from the grasp pose (arm IK
+    with the controller's torso joints), relaxed hand, gaze on the start point; the perturbation. Returns
+    ``(glass centre, start IK success)``."""
+    from vmtorch.data.demos import HAND_REST, grasp_frame
+
+    scene.perturbations.clear()
+    robot.reset_home()
+    robot.reset_joints("torso", ctl.q_torso)
+    c = _place_target(scene, ctl.cfg.target, np.asarray(sc["target"], float), suite.get("support"))
+    g, R = grasp_frame(c, 0.0)
+    # start posture: the palm at the start offset; with start_orientation "free" a relaxed hand orientation (arm IK
+    # on the position only, near the rest posture) that the controller turns into the grasp orientation on the way
+    R0 = None if suite.get("start_orientation", "grasp") == "free" else R
+    ik = ctl.arm.solve(g + sc["start_offset"], R0, ctl.q_torso, ctl.arm.q_rest, max_iter=300, q_torso_rest=ctl.q_torso)
+    robot.reset_joints("torso", ik.q_torso)
+    robot.reset_joints("arm", ik.q_arm)
+    robot.reset_joints("hand", HAND_REST)
+    gz = ctl.gaze.solve(sc["gaze_point"], ik.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
+    robot.reset_joints("head", gz.q_head)
+    if perturb:
+        scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
+    return c, bool(ik.success)
 
 
 def _worker(args) -> list[dict]:
@@ -79,7 +126,6 @@ def _worker(args) -> list[dict]:
     from hydra.utils import instantiate
 
     from vmtorch.control import CDSController
-    from vmtorch.data.demos import HAND_REST, grasp_frame
     from vmtorch.models.cds import load_cds
     from vmtorch.sim.robot import ICub
 
@@ -95,19 +141,8 @@ def _worker(args) -> list[dict]:
         for i in indices:
             rng = np.random.default_rng(int(seed) + int(i))
             sc = _sample_scenario(rng, suite, perturb)
-            scene.perturbations.clear()
-            robot.reset_home()
-            robot.reset_joints("torso", ctl.q_torso)
-            scene.move_object(ctl.cfg.target, sc["target"])
-            c = scene.object_position(ctl.cfg.target)
-            g, R = grasp_frame(c, 0.0)
-            ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
-            robot.reset_joints("arm", ik.q_arm)
-            robot.reset_joints("hand", HAND_REST)
-            gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
-            robot.reset_joints("head", gz.q_head)
-            if perturb:
-                scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
+            c, start_ok = set_up_trial(ctl, robot, scene, sc, suite, perturb)
+            d0 = float(np.linalg.norm(robot.palm_pose()[0] - c))
             try:
                 r = ctl.run_trial(record_images=keep_logs and i == indices[0])
             except ValueError as err:  # e.g. a perturbation that would put the glass inside the robot
@@ -116,11 +151,12 @@ def _worker(args) -> list[dict]:
                             "final_palm_error_m": float("nan"), "lift_m": 0.0})
                 continue
             summ = trial_summary(r, ctl.cfg.dt)
-            summ.update({"trial": int(i), "target": c.tolist(), "start_ok": bool(ik.success)})
+            summ.update({"trial": int(i), "target": c.tolist(), "start_ok": start_ok, "start_distance_m": d0})
             if perturb:
                 pert = scene.perturbations[0]
                 summ["perturbation_fired"] = bool(pert.fired)
                 summ.update(_reopen(r, pert, robot.timestep_s, ctl.n_sub))
+                summ["jump_cos_to_hand"] = sc["jump_cos_to_hand"]
             if keep_logs:
                 summ["log"] = {k: v for k, v in r.log.items()}
             out.append(summ)
@@ -132,10 +168,16 @@ def _worker(args) -> list[dict]:
 def _reopen(r, pert, timestep_s: float, n_sub: int) -> dict:
     """Increase of the desired hand distance from the grasp configuration after the jump."""
     h = np.linalg.norm(r.log["xi_h_des"], axis=1) if len(r.log.get("xi_h_des", [])) else np.zeros(0)
-    if not pert.fired or len(h) == 0:
+    moved = np.asarray(r.log.get("target_moved", []), bool)
+    if not pert.fired or len(h) == 0 or not moved.any():
         return {"hand_reopen_rad": float("nan")}
-    k = min(int(pert.fired_at_step // n_sub), len(h) - 1)
-    return {"hand_reopen_rad": float(h[k:].max() - h[k]), "jump_cycle": k}
+    # the cycle in whose physics the target jumped (the scene's step counter runs over all trials of a worker,
+    # so it is not used: regression, the previous version read the jump cycle from it)
+    k = int(np.argmax(moved))
+    a = np.linalg.norm(r.log["xi_a"], axis=1)
+    return {"hand_reopen_rad": float(h[k:].max() - h[k]), "jump_cycle": k,
+            "trigger_palm_distance_m": float(np.linalg.norm(r.log["palm"][k] - r.log["target_true"][k])),
+            "xi_a_at_jump_m": float(a[k])}
 
 
 def trial_summary(r, dt: float, frac: float = 0.1) -> dict:
@@ -260,8 +302,17 @@ def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
         **cds_latency(model, batch_scenes=int(s.batch_scenes)),
     }
     if perturb:
+        reo = np.array([r.get("hand_reopen_rad", np.nan) for r in rows], float)
+        fin = np.isfinite(reo)
+        metrics["hand_reopen_rate"] = float(np.mean(reo[fin] > 0.1)) if fin.any() else float("nan")
+        metrics["trigger_palm_distance_m_median"] = _median(rows, "trigger_palm_distance_m")
         metrics["perturbation_fired_rate"] = float(np.mean([r.get("perturbation_fired", False) for r in rows]))
         metrics["hand_reopen_rad_median"] = _median(rows, "hand_reopen_rad")
+    metrics["start_distance_m_median"] = _median(rows, "start_distance_m")
+    dropped = sorted(k for k, v in metrics.items() if isinstance(v, float) and not np.isfinite(v))
+    if dropped:  # e.g. no trial succeeded: no time to grasp
+        print(f"metrics left out (no finite value over the trials): {dropped}")
+        metrics = {k: v for k, v in metrics.items() if k not in dropped}
     import json
 
     (out / "trials.json").write_text(json.dumps([{k: v for k, v in r.items() if k != "log"} for r in rows], indent=1))

@@ -143,6 +143,34 @@ class Scene:
         names = {i: n for n, i in self.robot._link_index.items()}
         return [names.get(i, str(i)) for i in self._penetrating(self.robot.id, body)]
 
+    def set_table_height(self, top_z: float) -> None:
+        """Move the table (kinematically) so that its top is at ``top_z`` [m] (e.g. a table height varied per trial).
+        Objects are not moved: place them again (``move_object`` with ``(x, y)``). Raises ``ValueError`` (and
+        leaves the table where it was) when the table would overlap the robot."""
+        top_z = float(top_z)
+        if not np.isfinite(top_z):
+            raise ValueError(f"top_z must be finite, got {top_z}")
+        pos, orn = p.getBasePositionAndOrientation(self.table_id, physicsClientId=self.client)
+        new = [pos[0], pos[1], pos[2] + top_z - self.table_top_z]
+        p.resetBasePositionAndOrientation(self.table_id, new, orn, physicsClientId=self.client)
+        hit = self._robot_contacts(self.table_id)
+        if hit:
+            p.resetBasePositionAndOrientation(self.table_id, pos, orn, physicsClientId=self.client)
+            raise ValueError(f"a table top at z = {top_z:.3f} overlaps the robot (links {hit})")
+        self.table_top_z = top_z
+
+    def robot_contacts(self, what: str, distance: float = 0.0) -> dict[str, float]:
+        """Robot links within ``distance`` [m] of the object ``what`` (a scene object name or ``"table"``):
+        ``{link name: smallest signed distance [m]}`` (negative: penetration; pybullet closest points, so it
+        works after kinematic resets too). Empty when nothing is that close."""
+        body = self.table_id if what == "table" else self._get(what).body_id
+        names = {i: n for n, i in self.robot._link_index.items()}
+        out: dict[str, float] = {}
+        for pt in p.getClosestPoints(self.robot.id, body, float(distance), physicsClientId=self.client):
+            n = names.get(pt[3], str(pt[3]))
+            out[n] = min(out.get(n, np.inf), float(pt[8]))
+        return out
+
     def _resolve_position(self, obj: SceneObject, position: Any) -> np.ndarray:
         pos = _vec(f"position of {obj.name}", position, (2, 3))
         if pos.shape[0] == 2:
