@@ -183,6 +183,7 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         "gaze": gaze_batch,
     }
     t1_med, t1_min = _interleaved(single, R)
+    cpu1 = {k: v / n1 for k, v in _interleaved.cpu.items()}
     tb_med, tb_min = _interleaved(batched, max(1, R // 2))
     t = {f"{k}_single": (t1_med[k] / n1, t1_min[k] / n1) for k in single}
     t.update({f"{k}_batched": (tb_med[k], tb_min[k]) for k in batched})
@@ -215,6 +216,11 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         "imle_pybullet_ik_matched_reach_error_m_median": float(np.median(e_pbm)),
         "imle_pk_ik_reach_error_m_median": float(np.median(e_pk)),
         "imle_n_experts": model.K,
+        "imle_single_cpu_ms": ms(cpu1["imle"]),
+        "imle_pybullet_ik_single_cpu_ms": ms(cpu1["pybullet"]),
+        "imle_vs_pybullet_ik_speedup_cpu": cpu1["pybullet"] / cpu1["imle"],
+        "imle_vs_pybullet_ik_matched_speedup_cpu": cpu1["pybullet_matched"] / cpu1["imle"],
+        "imle_vs_pk_ik_speedup_cpu": cpu1["pk"] / cpu1["imle"],
         "imle_gaze_single_ms": ms(t["gaze_single"][0]),
         "imle_gaze_batched_ms": ms(t["gaze_batched"][0]),
         "imle_gaze_n_experts": gmodel.K,
@@ -234,13 +240,18 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
 
 def _interleaved(fns: dict[str, Callable[[], Any]], repeats: int) -> tuple[dict[str, float], dict[str, float]]:
     """Median and minimum wall time (s) of each function over ``repeats`` interleaved repetitions, after one
-    warm-up call each (as ``scripts/bench_speed.py``'s ``_median_times``)."""
+    warm-up call each (as ``scripts/bench_speed.py``'s ``_median_times``). The median CPU time of this process
+    (s) lands in ``_interleaved.cpu`` (every solver here is single-threaded: on a machine shared with other jobs
+    it is the load-independent figure; the wall time stays the headline)."""
     for fn in fns.values():
         fn()
     ts: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             ts[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    _interleaved.cpu = {k: statistics.median(v) for k, v in cpu.items()}
     return {k: statistics.median(v) for k, v in ts.items()}, {k: min(v) for k, v in ts.items()}

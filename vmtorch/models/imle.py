@@ -954,11 +954,11 @@ class IMLE(nn.Module):
             res[:n] = (mean - xn[None]) * s["x_std"]
         out = np.full((S_max, f), np.nan)
         out[:n] = Zs * s["z_std"][:f] + s["z_mean"][:f]
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None]  # noqa: E731
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a)[None])  # noqa: E731  (numpy indexing: no torch op)
         sol_p = np.where(valid, sol_p, 0.0)
         return InversePrediction(
-            solutions=t(out), weights=t(sol_w), valid=t(valid), n_solutions=torch.tensor([n]), support=t(sol_p),
-            in_domain=torch.tensor([bool(sol_p[0] >= self.support_min)]), residual=t(res),
+            solutions=t(out), weights=t(sol_w), valid=t(valid), n_solutions=torch.from_numpy(np.array([n])),
+            support=t(sol_p), in_domain=torch.from_numpy(np.array([sol_p[0] >= self.support_min])), residual=t(res),
         )  # fmt: skip
 
     @staticmethod
