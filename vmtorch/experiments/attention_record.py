@@ -246,16 +246,19 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
 
     from vmtorch.data.demos import grasp_frame, _rz
 
-    w = setup_world(rec, cds_ckpt)
-    rec, robot, ctl, names, roles = w.rec, w.robot, w.ctl, w.names, w.roles
-    model = ctl.model
-    ctl.objects = names
+    rec = _plain(rec)
     plan = dict(rec["plan"])
     keys = ("rgb", "boxes", "q_proj", "positions", "path", "trial", "cycle", "xi_a", "palm")
     out: dict[str, list] = {k: [] for k in keys}
     outcomes = []
-    try:
-        for i in tqdm(range(int(rec["n_trials"])), desc="reach trials", disable=not progress):
+    names = roles = ()
+    for i in tqdm(range(int(rec["n_trials"])), desc="reach trials", disable=not progress):
+        # a fresh world per trial: a trial can leave state behind (a lifted or dropped glass)
+        w = setup_world(rec, cds_ckpt)
+        robot, ctl, names, roles = w.robot, w.ctl, w.names, w.roles
+        model = ctl.model
+        ctl.objects = names
+        try:
             start_trial(w, i, seed)
             ctl.frames = []
             r = ctl.run_trial()
@@ -285,8 +288,8 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
                 out["cycle"].append(k)
                 out["xi_a"].append(L["xi_a"][k])
                 out["palm"].append(L["palm"][k])
-    finally:
-        robot.close()
+        finally:
+            robot.close()
     res = {k: np.stack(v) if v else np.zeros(0) for k, v in out.items()}
     res.update(objects=np.array(names), roles=np.array(roles), outcomes=np.array(outcomes),
                version=np.array(FRAMES_VERSION))  # fmt: skip
