@@ -169,13 +169,15 @@ def evaluate_attention_loop(cfg: DictConfig) -> tuple[dict, dict]:
     tracker = AttentionTracker(pipe, "histogram", "target", robust_px=s.get("robust_px"))
     res: dict[str, list] = {m: [] for m in ("full", "attended")}
     extra: dict[str, list] = {"vision_ms": [], "motor_rate": []}
-    worlds = {
-        "full": setup_world(s["record"], s["cds_ckpt"], CDSController, hide_distractors=False),
-        "attended": setup_world(s["record"], s["cds_ckpt"], make_attended_controller_class(), hide_distractors=False,
-                                tracker=tracker, plan=s["record"]["plan"], refine_px=s.get("refine_px")),
-    }  # fmt: skip
-    try:
-        for i in tqdm(range(int(s["n_trials"])), desc="closed-loop trials", disable=not s.get("progress", True)):
+    for i in tqdm(range(int(s["n_trials"])), desc="closed-loop trials", disable=not s.get("progress", True)):
+        # fresh worlds per trial: state left by a trial (a lifted or dropped glass) must not reach the next one
+        worlds = {
+            "full": setup_world(s["record"], s["cds_ckpt"], CDSController, hide_distractors=False),
+            "attended": setup_world(s["record"], s["cds_ckpt"], make_attended_controller_class(),
+                                    hide_distractors=False, tracker=tracker, plan=s["record"]["plan"],
+                                    refine_px=s.get("refine_px")),
+        }  # fmt: skip
+        try:
             for mode, w in worlds.items():
                 start_trial(w, int(s.get("first_trial", 0)) + i, seed)
                 if mode == "attended":
@@ -187,10 +189,11 @@ def evaluate_attention_loop(cfg: DictConfig) -> tuple[dict, dict]:
                 res[mode].append({"outcome": r.outcome, "success": bool(r.success), "target_error_m": err})
                 if mode == "attended":
                     extra["vision_ms"] += w.ctl.pass_ms
-                    extra["motor_rate"].append(float(np.mean([m == "motor" for m in w.ctl.modes])) if w.ctl.modes else 0.0)
-    finally:
-        for w in worlds.values():
-            w.close()
+                    extra["motor_rate"].append(float(np.mean([m == "motor" for m in w.ctl.modes]))
+                                               if w.ctl.modes else 0.0)  # fmt: skip
+        finally:
+            for w in worlds.values():
+                w.close()
     m: dict[str, Any] = {"n_trials": int(s["n_trials"])}
     for mode, rows in res.items():
         m[f"success_rate_{mode}"] = float(np.mean([r["success"] for r in rows]))
