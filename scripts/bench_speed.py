@@ -9,6 +9,11 @@ run; the float32 deviation from the package's float64 results; one CDS-sized ste
 eye DS -> eye-arm coupling -> arm DS -> arm-hand coupling -> hand DS, five GMR calls) against the same
 step with the package. Every time is the median over ``repeats`` repetitions.
 
+Section ``imle`` (issue 6, ``vmtorch.experiments.imle_bench``): the IMLE gaze-arm inverse, single query and 1000
+batched, against pybullet ``calculateInverseKinematics`` (default and stopped at IMLE-like accuracy) and
+pytorch-kinematics ``PseudoInverseIK``, interleaved in one run, plus the gaze map's latency; palm errors measured
+in pybullet. Needs a ``gaze_arm`` babbling folder not used for training (``imle.targets``).
+
 A later issue adds a section by writing ``def bench_<name>(cfg, section_cfg) -> dict`` and registering it in
 ``SECTIONS``; each section returns flat metrics (prefixed with its name) and table rows.
 """

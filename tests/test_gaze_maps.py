@@ -148,3 +148,23 @@ def test_gaze_map_bad_inputs(tmp_path):
     q0 = torch.as_tensor(d["q_c"][[0, 0]])
     _, _, inv = gaze_inverse(m, torch.tensor([[3000.0, 0, 3000.0, 0], list(d["xi"][0])]), q0)
     assert not bool(inv.in_domain[0]) and bool(inv.in_domain[1])
+
+
+def test_speed_bench_imle_section_runs(tmp_path):
+    """The ``imle`` section of scripts/bench_speed.py on a tiny run (shipped maps, 8 babbled targets): every solver
+    answers, the metrics the issue names are there, and the accuracies are the palm errors measured in pybullet."""
+    from vmtorch.data.runner import babble
+    from vmtorch.experiments.imle_bench import bench_imle
+
+    bcfg = _compose("babble", ["dataset=gaze_arm", "n_samples=8", "shard_size=8", "seed=3", f"out_dir={tmp_path / 'ga'}",
+                               "progress=false", "plot=false"])  # fmt: skip
+    babble(bcfg)
+    cfg = _compose("bench_speed", ["sections=[imle]", "repeats=1", f"imle.targets={tmp_path / 'ga'}",
+                                   "imle.n_single=2", "imle.n_batched=4", "imle.pk.num_retries=1"])  # fmt: skip
+    metrics, rows = bench_imle(cfg, cfg.imle)
+    for key in ("imle_vs_pybullet_ik_speedup", "imle_vs_pk_ik_speedup", "imle_vs_pybullet_ik_matched_speedup",
+                "imle_gaze_single_ms", "imle_reach_error_m_median"):  # fmt: skip
+        assert np.isfinite(metrics[key]) and metrics[key] > 0, key
+    assert metrics["imle_pk_ik_reach_error_m_median"] < 0.01  # the numerical solver reaches the exact target
+    assert metrics["imle_reach_error_m_median"] < 0.1
+    assert len(rows) == 8
