@@ -168,3 +168,13 @@ def test_speed_bench_imle_section_runs(tmp_path):
     assert metrics["imle_pk_ik_reach_error_m_median"] < 0.01  # the numerical solver reaches the exact target
     assert metrics["imle_reach_error_m_median"] < 0.1
     assert len(rows) == 8
+
+
+def test_demo_gaze_saccades_with_the_shipped_map(tmp_path):
+    """The make-demo entry point: the shipped gaze map fixates kinematic targets (pybullet) to a few pixels."""
+    from vmtorch.experiments.gaze_eval import demo_gaze_saccades
+
+    m = demo_gaze_saccades(tmp_path, n_targets=8, seed=1)
+    assert m["imle_demo_n_targets"] == 8 and (tmp_path / "imle_saccades.png").is_file()
+    assert m["imle_demo_initial_error_px_median"] > 10 * m["imle_demo_fixation_error_px_median"]
+    assert m["imle_demo_fixation_error_px_median"] < 4.0

@@ -31,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from vmtorch.sim.camera import CameraIntrinsics, project_np
 from vmtorch.sim.joints import limits
 
-__all__ = ["evaluate_gaze", "evaluate_gaze_arm", "adapt_gaze", "saccade_errors_px", "load_gaze_targets"]
+__all__ = ["evaluate_gaze", "evaluate_gaze_arm", "adapt_gaze", "saccade_errors_px", "load_gaze_targets", "demo_gaze_saccades"]
 
 
 def _intr_pair(camera_cfg: Any | None) -> tuple[CameraIntrinsics, CameraIntrinsics]:
@@ -328,3 +328,43 @@ def adapt_gaze(cfg: DictConfig) -> tuple[dict, dict]:
         plt.close(fig)
     return metrics, {"curve": curve, "model": adapted}
 
+
+
+def demo_gaze_saccades(out_dir: str | Path = "outputs/demo", n_targets: int = 30, seed: int = 0,
+                       ckpt: str | Path = "checkpoints/imle_gaze.pt", plot: bool = True) -> dict:  # fmt: skip
+    """For ``make demo``: ``n_targets`` one-saccade fixations with the shipped gaze map (suite ``gaze`` on kinematic
+    targets of the map's own sampler, measured in pybullet; no data folder needed, a few seconds). Returns flat
+    metrics (``imle_demo_*``) and writes ``imle_saccades.png`` (retinal error before vs after) into ``out_dir``."""
+    from vmtorch.models.imle_training import GAZE_KIND, load_map
+
+    model, payload = load_map(ckpt, GAZE_KIND)
+    intr = (CameraIntrinsics(), CameraIntrinsics())
+    task = payload["config"]["task"]
+    tg = load_gaze_targets("kinematic", int(n_targets), int(seed), intr, task.get("kinematic"))
+    r = saccade_errors_px(model, tg["q_c"], tg["target"], intr, 0, context=[int(c) for c in task["context_joints"]])
+    e = r["err_px"]
+    before = np.linalg.norm(r["xi"].reshape(-1, 2, 2), axis=2)  # (n, 2) px
+    metrics = {
+        "imle_demo_fixation_error_px_median": float(np.median(e)),
+        "imle_demo_initial_error_px_median": float(np.median(before)),
+        "imle_demo_in_domain_rate": float(r["in_domain"].mean()),
+        "imle_demo_n_targets": int(e.shape[0]),
+    }
+    if plot:
+        import matplotlib.pyplot as plt
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        fig, ax = plt.subplots(figsize=(4.5, 3.4))
+        for k, (side, mk) in enumerate((("left", "o"), ("right", "s"))):
+            ax.scatter(before[:, k], e[:, k], s=14, marker=mk, label=f"{side} eye")
+        ax.axhline(2.0, color="k", ls=":", lw=0.8, label="2 px")
+        ax.set_yscale("log")
+        ax.set_xlabel("retinal error before the saccade [px]")
+        ax.set_ylabel("after ONE open-loop saccade [px]")
+        ax.set_title(f"IMLE gaze map, median {metrics['imle_demo_fixation_error_px_median']:.2f} px", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "imle_saccades.png", dpi=110)
+        plt.close(fig)
+    return metrics
