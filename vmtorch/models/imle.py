@@ -59,6 +59,12 @@ Predictions (batched over queries)
   ``zhat <- zhat + J^T (J J^T + l I)^-1 (x* - f(zhat))`` (standardised units, the free inputs only) polish each
   solution.
 
+Cost: one query is answered by a numpy path (:meth:`IMLE._predict_inverse_one`: the query enters through stacked
+mat-vec products with per-expert matrices cached until the next M-step, estimates only for the ``n_candidates``
+best-weighted experts; the same rules and results as the batched torch path, ``IMLE.fast_single = False`` turns it
+off); batches are answered in blocks of ``inverse_chunk`` queries, also with estimates for the candidates only.
+:meth:`IMLE.forget` discounts all statistics once (a robot known to have changed, ``suite=gaze_adapt``).
+
 Normalisation: inputs and outputs are standardised with buffers (``set_normalization``, from data); priors
 (``sigma0``, ``psi0``) are in those normalised units. All state is float64 buffers, ``state_dict()`` carries it
 and the expert count; :meth:`IMLE.load_state_dict` resizes the expert buffers to the stored count.
