@@ -41,6 +41,7 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   fixation_px: 10.0
   gaze_release_m: 0.05
   free_rotation: true
+  hold_passing_hand: true
   via_above_top: true
   on_table: true
   vision: true

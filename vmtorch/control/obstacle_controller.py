@@ -54,6 +54,9 @@ class ObstacleConfig:
     jump_m: float = 0.03  # a larger change of an obstacle estimate: it moved (re-tag at once); the arm occluding
     # part of the obstacle shifts its centroid by up to ~2 cm
     free_rotation: bool = True  # via segments: position-only arm IK (ViaSegment)
+    hold_passing_hand: bool = True  # via segments: the hand holds the passing preshape. The arm-hand coupling of
+    # cds.pt was learned on grasps only: with the passing configuration as the hand DS' attractor it still opens
+    # the hand to the grasp aperture while |xi_a| is large, and the open fingers (9.5 cm) touched the obstacle
     via_above_top: bool = True  # anterior via-points at least at the enlarged obstacle's top: passing in front of
     # the obstacle, the forearm trails back over it (posterior: it trails away from it, the path height is kept)
     gaze_release_m: float = 0.05  # the gaze leaves the obstacle for the target when the palm is this close to the
@@ -93,6 +96,7 @@ class ViaSegment(Segment):
     front of (measured: penetration 1-4 cm at every approach yaw); free, the rest posture lifts the forearm."""
 
     free_rotation: bool = True
+    hold_hand: Any = None  # (9,) hand posture commanded throughout the segment instead of the hand DS output
 
 
 class _CachingController(CDSController):
@@ -100,6 +104,24 @@ class _CachingController(CDSController):
     honouring :class:`ViaSegment`'s free orientation."""
 
     images: dict = {}
+
+    def cycle(self, state, segment=None):
+        hold = getattr(segment, "hold_hand", None)
+        if hold is None:
+            return super().cycle(state, segment)
+        hold = np.asarray(hold, float)
+        real = self.robot.set_targets
+
+        def set_targets(group, q):
+            return real(group, hold if group == "hand" else q)
+
+        self.robot.set_targets = set_targets
+        try:
+            out = super().cycle(state, segment)
+        finally:
+            del self.robot.set_targets  # back to the class method
+        state.q_hand_cmd = hold.copy()
+        return out
 
     def resolve_segment(self, segment, state):
         out = super().resolve_segment(segment, state)
@@ -334,7 +356,8 @@ class ObstacleController:
                 release = active["released"]
                 seg = ViaSegment(gaze_point=None if release else est_obs[active["name"]], palm_position=active["via"],
                                  hand_posture=self.passing_hand, q_rest=q_rest, grasp=False, tol_m=ocfg.pass_tol_m,
-                                 free_rotation=ocfg.free_rotation)
+                                 free_rotation=ocfg.free_rotation,
+                                 hold_hand=self.passing_hand if ocfg.hold_passing_hand else None)
             else:
                 seg = Segment(q_rest=q_rest)
             mode = "target" if active is None else active["name"]
