@@ -11,9 +11,9 @@ n_workers: 1           # trial processes (each its own pybullet client); trial i
 scene: reach           # configs/scene/<scene>.yaml
 vision: full_image     # configs/vision/<vision>.yaml
 workspace:             # glass centres, root frame [m]: a 15 x 15 x 7.5 cm box. z = 0 is a glass standing on the table
-  center: [-0.30, 0.10, 0.0375]  # (top -0.05); higher glasses stand on a thin grey support column (suite.support).
+  center: [-0.335, 0.10, 0.0375] # (top -0.05); higher glasses stand on a grey support column (suite.support).
   size: [0.15, 0.15, 0.075]      # 15 cm in z is not reachable with the lift of 8 cm (near/far corners), see docs/reach.md
-support: {radius_m: 0.012, rgba: [0.5, 0.5, 0.5, 1.0]}   # pedestal under a raised glass (static, not segmented)
+support: {radius_m: 0.018, rgba: [0.5, 0.5, 0.5, 1.0]}   # pedestal under a raised glass (static, not segmented)
 start_offset_m: {x: [0.0, 0.06], y: [0.12, 0.18], z: [0.06, 0.12]}   # palm start minus grasp position (target
                                                                     # frame): the palm starts ~0.16-0.24 m from the glass
 start_orientation: free  # relaxed start orientation (position-only IK); grasp: the grasp orientation from the start
@@ -36,7 +36,8 @@ controller:            # vmtorch.control.ControllerConfig
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015
-  near_m: 0.06
+  near_m: 0.10         # palm this close to the estimate: only jumps update it (hand occlusion)
+  jump_near_m: 0.03    # ... jumps of more than this (occlusion shifts the centroids by up to ~2 cm)
   cds_substeps: 4
   torso_dofs: [0]      # the arm IK may lean the torso (pitch) towards near/far targets (rest: q_torso_deg)
   torso_cost: 4.0

@@ -75,6 +75,8 @@ class ControllerConfig:
     smoothing: float = 0.3  # estimate <- estimate + smoothing (measurement - estimate) for changes below jump_m
     jump_m: float = 0.015  # a larger change of the estimate (the target moved) is taken at once
     near_m: float = 0.06  # palm closer than this to the estimate: only jumps update it (the hand occludes the target)
+    jump_near_m: float | None = None  # a jump while near must exceed this (None: jump_m); the occluding hand shifts
+    # the centroids by 1.5-2 cm, the perturbations move the glass by 5-10 cm
     occlusion_frac: float = 0.8  # blob area ratio below which a detection counts as occluded (see perceive)
     occlusion_max_cycles: int = 12
     arm_iters: int = 15
@@ -245,7 +247,8 @@ class CDSController:
 
     def choose_yaw(self, c: np.ndarray, q_torso: np.ndarray | None = None) -> float | None:
         """First approach yaw whose grasp pose (and, with ``check_lift``, the pose ``lift_m`` above it) the arm IK
-        reaches from the torso ``q_torso`` (default the configured one); None: unreachable."""
+        reaches from the torso ``q_torso`` (default the configured one) and, where the torso moves
+        (``torso_dofs``), from whose torso the eyes can fixate the glass; None: unreachable."""
         qt = self.q_torso if q_torso is None else np.asarray(q_torso, float)
         for yaw_deg in self.cfg.yaw_candidates_deg:
             g, R = grasp_frame(c, np.radians(yaw_deg))
@@ -253,6 +256,11 @@ class CDSController:
             if r.success and self.cfg.check_lift:
                 r = self.arm.solve(g + np.array([0.0, 0.0, self.cfg.lift_m]), R, r.q_torso, r.q_arm, max_iter=200,
                                    q_torso_rest=self.q_torso)
+            if r.success and self.cfg.torso_dofs:
+                # the torso of the grasp posture must still let the eyes fixate the glass (leaning back, the head
+                # cannot look down at a glass close to the body: neck pitch and eye tilt at their limits)
+                gz = self.gaze.solve(c, r.q_torso, self.robot.joints("head"), max_iter=30)
+                r.success = bool(gz.success)
             if r.success:
                 return float(np.radians(yaw_deg))
         return None
@@ -324,8 +332,9 @@ class CDSController:
             if new is not None:
                 # small changes are smoothed (occlusion jitter of the centroids), jumps are taken at once
                 # near the target the hand occludes it and biases the centroids: then only jumps are taken
-                jump = float(np.linalg.norm(new - state.est)) > cfg.jump_m
                 near = float(np.linalg.norm(robot.palm_pose()[0] - state.est)) < cfg.near_m
+                jump_m = cfg.jump_m if (cfg.jump_near_m is None or not near) else cfg.jump_near_m
+                jump = float(np.linalg.norm(new - state.est)) > jump_m
                 if jump:
                     state.est = new
                 elif not near:
