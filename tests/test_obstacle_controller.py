@@ -150,3 +150,46 @@ def test_few_trial_physics_run(world):
     assert not r8.fixated["obstacle"]
     assert all(p.get("via") is None for p in r8.plans)
     assert np.median(r3.planning_ms) < 20.0  # a loose bound (loaded machine); the benchmark measures it
+
+
+@pytest.mark.parametrize("name", ["obstacle", "perturb_obstacle", "human_protocol"])
+def test_suite_config_equals_the_composed_suite(name):
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.obstacle_eval import suite_config
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "configs")):
+        c = OmegaConf.to_container(compose("evaluate", overrides=[f"suite={name}"]).suite, resolve=True)
+    assert c == suite_config(name)
+
+
+def test_scenarios_put_the_obstacle_on_or_near_the_straight_path_and_jumps_clear_of_the_glass():
+    from vmtorch.experiments.obstacle_eval import sample_scenario, suite_config
+
+    s = suite_config("perturb_obstacle")
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        sc = sample_scenario(rng, s, "perturb")
+        t, o = sc["target"], sc["obstacle"]
+        start = t + np.array([0.0, 0.021]) + sc["start_offset"][:2]
+        d = start - t
+        f = (o - t) @ d / (d @ d)  # fraction along the straight path, and the distance across it
+        u = d / np.linalg.norm(d)
+        across = abs(u[0] * (o - t)[1] - u[1] * (o - t)[0])
+        assert 0.4 - 1e-9 <= f <= 0.6 + 1e-9 and across <= 0.03 + 1e-9
+        assert np.linalg.norm(sc["new_obstacle"] - t) >= s["perturbation"]["min_target_distance_m"]
+        assert 0.04 - 1e-9 <= np.linalg.norm(sc["new_obstacle"] - o) <= 0.08 + 1e-9
+    p = sample_scenario(rng, suite_config("human_protocol"), "protocol", index=10)
+    assert p["position"] == 3 and p["line_offset_m"] == pytest.approx(0.02)
+
+
+def test_speed_profile_local_minimum():
+    from vmtorch.experiments.obstacle_eval import has_local_minimum, speed_profile
+
+    t = np.linspace(0, 1, 100)
+    bell = np.sin(np.pi * t) ** 2
+    two = bell * (1 - 0.8 * np.exp(-((t - 0.5) / 0.08) ** 2))  # slows down in the middle (passing an obstacle)
+    assert not has_local_minimum(speed_profile(bell))
+    assert has_local_minimum(speed_profile(two))
+    assert np.isnan(speed_profile(np.ones(3))).all()

@@ -32,7 +32,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 __all__ = ["evaluate_obstacle", "evaluate_perturb_obstacle", "evaluate_human_protocol", "run_obstacle_trials",
-           "sample_scenario", "HUMAN", "speed_profile", "has_local_minimum", "demo_obstacle_trial"]
+           "sample_scenario", "HUMAN", "speed_profile", "has_local_minimum", "demo_obstacle_trial", "suite_config"]
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -483,12 +483,22 @@ def _gif(rows, out: Path) -> None:
         imgs[0].save(out / "trial.gif", save_all=True, append_images=imgs[1:], duration=200, loop=0)
 
 
+def suite_config(name: str) -> dict:
+    """A suite config as a plain dict, its ``defaults`` (other suites, e.g. ``obstacle``) merged underneath: the
+    same result as composing ``suite=<name>``, usable inside another Hydra app (``make demo``)."""
+    cfg = OmegaConf.load(CONFIGS / "suite" / f"{name}.yaml")
+    base = OmegaConf.create()
+    for d in cfg.get("defaults", []):
+        if d != "_self_":
+            base = OmegaConf.merge(base, OmegaConf.create(suite_config(str(d))))
+    cfg = OmegaConf.merge(base, {k: v for k, v in cfg.items() if k != "defaults"})
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
 def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 3) -> dict:
     """One obstacle trial for ``make demo`` (~30-40 s): the protocol scene with the obstacle at ``position``;
     writes ``obstacle_paths.png`` (predicted vs executed path) and ``obstacle_trial.gif``; returns its summary."""
-    from vmtorch.utils.config import to_container
-
-    s = to_container(OmegaConf.load(CONFIGS / "suite" / f"{suite}.yaml"))
+    s = suite_config(suite)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = Path(__file__).resolve().parents[2] / s["ckpt_dir"]
