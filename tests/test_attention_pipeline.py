@@ -331,8 +331,9 @@ def test_attended_controller_bootstraps_on_the_reachable_glass_despite_same_colo
         start_trial(full, 0, 0)
         start_trial(att, 0, 0)
         c = att.scene.object_position("target")
-        est_full, _ = full.ctl.perceive()
-        assert np.linalg.norm(est_full - c) > 0.1  # the biggest red blob is a distractor
+        r_full = full.ctl.begin_trial()  # the biggest red blob is a distractor, out of reach: the trial ends there
+        assert getattr(r_full, "outcome", None) == "unreachable"
+        assert np.linalg.norm(r_full.log["target_est"] - c) > 0.1
         att.ctl.reset_attention()
         st = att.ctl.begin_trial()
         assert hasattr(st, "est") and np.linalg.norm(st.est - c) < 0.02
