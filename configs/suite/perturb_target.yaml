@@ -11,7 +11,7 @@ n_workers: 1           # trial processes (each its own pybullet client); trial i
 scene: reach           # configs/scene/<scene>.yaml
 vision: full_image     # configs/vision/<vision>.yaml
 workspace:             # glass centres, root frame [m]: a 15 x 15 cm square on the table (a jumping glass cannot
-  center: [-0.335, 0.10, 0.0]    # take its support column along, so perturb_target keeps the glass on the table)
+  center: [-0.345, 0.115, 0.0]   # take its support column along, so perturb_target keeps the glass on the table)
   size: [0.15, 0.15, 0.0]
 support: null
 start_offset_m: {x: [0.0, 0.06], y: [0.12, 0.18], z: [0.06, 0.12]}   # palm start minus grasp position (target

@@ -11,7 +11,7 @@ n_workers: 1           # trial processes (each its own pybullet client); trial i
 scene: reach           # configs/scene/<scene>.yaml
 vision: full_image     # configs/vision/<vision>.yaml
 workspace:             # glass centres, root frame [m]: a 15 x 15 x 7.5 cm box. z = 0 is a glass standing on the table
-  center: [-0.335, 0.10, 0.0375] # (top -0.05); higher glasses stand on a grey support column (suite.support).
+  center: [-0.345, 0.115, 0.0375] # (top -0.05); higher glasses stand on a grey support column (suite.support).
   size: [0.15, 0.15, 0.075]      # 15 cm in z is not reachable with the lift of 8 cm (near/far corners), see docs/reach.md
 support: {radius_m: 0.018, rgba: [0.5, 0.5, 0.5, 1.0]}   # pedestal under a raised glass (static, not segmented)
 start_offset_m: {x: [0.0, 0.06], y: [0.12, 0.18], z: [0.06, 0.12]}   # palm start minus grasp position (target
