@@ -205,29 +205,20 @@ def setup_world(rec: Mapping[str, Any], cds_ckpt: str, controller_cls=None, hide
 
 
 def start_trial(w: World, i: int, seed: int) -> dict:
-    """Pose the robot and place the target and the obstacle for trial ``i`` (the reach suite's scenario sampler,
-    seed ``seed + i``); returns the scenario."""
-    from vmtorch.data.demos import HAND_REST, grasp_frame
-    from vmtorch.experiments.reach_eval import _sample_scenario
+    """Set up trial ``i`` exactly like the reach suite (``vmtorch.experiments.reach_eval.set_up_trial``: its scenario
+    sampler with seed ``seed + i``, the glass on the table or on its support column, the start posture and gaze),
+    then stand the obstacle on the table beside the glass; returns the scenario."""
+    from vmtorch.experiments.reach_eval import _sample_scenario, set_up_trial
 
-    robot, scene, ctl, rec = w.robot, w.scene, w.ctl, w.rec
+    scene, ctl, rec = w.scene, w.ctl, w.rec
     rng = np.random.default_rng(int(seed) + int(i))
     sc = _sample_scenario(rng, w.suite, perturb=False)
     if "obstacle" in scene.objects:
         scene.remove_object("obstacle")
-    robot.reset_home()
-    robot.reset_joints("torso", ctl.q_torso)
-    scene.move_object(ctl.cfg.target, sc["target"])
-    c = scene.object_position(ctl.cfg.target)
+    c, _ = set_up_trial(ctl, w.robot, scene, sc, w.suite, perturb=False)
     obstacle = dict(rec["obstacle"])
-    _place(scene, "obstacle", obstacle["spec"], c[:2] + np.asarray(obstacle["offset_m"], float), None,
+    _place(scene, "obstacle", obstacle["spec"], np.asarray(c[:2]) + np.asarray(obstacle["offset_m"], float), None,
            rec.get("texture"), w.tmp)
-    g, R = grasp_frame(c, 0.0)
-    ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
-    robot.reset_joints("arm", ik.q_arm)
-    robot.reset_joints("hand", HAND_REST)
-    gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
-    robot.reset_joints("head", gz.q_head)
     return sc
 
 
