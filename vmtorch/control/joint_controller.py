@@ -282,8 +282,10 @@ class JointCDSController(CDSController):
             from vmtorch.sim.scene import external_view
 
             state.frames.append(external_view(robot.client, 320, 240, target=true_c.tolist(), **self.view))
-        # 5. physics
-        scene.step(self.n_sub)
+        # 5. physics (Scene.step returns the objects a perturbation moved)
+        moved = scene.step(self.n_sub)
+        if "target_moved" in state.log:
+            state.log["target_moved"].append(cfg.target in (moved or ()))
         state.k += 1
         reached = bool(np.linalg.norm(xi_a) <= cfg.arm_tol_rad and np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad)
         return {"reached": reached, "segment": seg, "xi_e": xi_e, "xi_a": xi_a, "xi_h": xi_h_new,
