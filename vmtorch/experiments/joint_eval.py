@@ -295,12 +295,9 @@ def _plot_coordination(path: Path, rows, cart_rows, perturb: bool) -> None:
 def lesion_grasp_trials(cfg: DictConfig, model=None) -> dict:
     """Closed-loop grasps (suite ``reach_joint``'s scenarios) with the coupled and the arm-hand-lesioned joint-space
     CDS: ``success_rate_coupled``, ``success_rate_lesioned`` (``scripts/lesion.py``, ``grasp`` section)."""
-    from hydra import compose, initialize_config_dir
     from hydra.utils import to_absolute_path
 
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        base = compose(config_name="evaluate", overrides=["suite=reach_joint"])
-    s = _plain(base.suite)
+    s = _plain(OmegaConf.load(CONFIGS / "suite" / "reach_joint.yaml"))  # (called inside a Hydra app: no compose)
     s["ckpt"] = to_absolute_path(str(cfg.ckpt))
     for key in ("gaze_map", "gaze_arm_map"):
         s[key] = to_absolute_path(str(s[key]))
