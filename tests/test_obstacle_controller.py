@@ -128,9 +128,11 @@ def test_controller_bad_input(world):
 
 @pytest.mark.slow
 def test_few_trial_physics_run(world):
-    """Two protocol positions (thesis 2.2.2, scaled): obs3 (2 cm behind the hand-target line) is on the predicted
-    path: tagged, fixated, passed through a via-point, and the palm keeps a distance from its axis; obs8 (8 cm in
-    front) is ignored and never fixated."""
+    """obs3 of the protocol (thesis 2.2.2, scaled; 2 cm behind the hand-target line) is on the predicted path:
+    tagged, fixated, passed through a via-point, and the palm keeps a distance from its axis. An obstacle 14 cm in
+    front of the line (beyond the open fingertips, 9.5 cm ahead of the palm, plus the 4 cm enlarged radius) is
+    ignored and never fixated. (obs7-8, 6-8 cm in front, which humans ignore, are within reach of the iCub's
+    fingers and are tagged.)"""
     from vmtorch.data.obstacle_demos import protocol_positions
 
     robot, scene = world
@@ -138,8 +140,8 @@ def test_few_trial_physics_run(world):
     t = np.array([-0.28, 0.02])
     pp = protocol_positions(t)
     res = {}
-    for j in (3, 8):
-        _start(oc.ctl, robot, scene, t, pp["obstacles"][j - 1], offset=(0.03, 0.18, 0.03))
+    for j, o in ((3, pp["obstacles"][2]), (8, t + np.array([-0.14, 0.08]))):
+        _start(oc.ctl, robot, scene, t, o, offset=(0.03, 0.18, 0.03))
         res[j] = oc.run_trial()
     r3, r8 = res[3], res[8]
     assert r3.first_tag["obstacle"][0] == "certain"

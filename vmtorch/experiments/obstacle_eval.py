@@ -123,7 +123,7 @@ def _worker(args) -> list[dict]:
     try:
         for i in indices:
             rng = np.random.default_rng(int(seed) + int(i))
-            row = {"trial": int(i)}
+            row, ik = {"trial": int(i)}, None
             for attempt in range(int(suite.get("max_resample", 20))):
                 sc = sample_scenario(rng, suite, kind, index=int(i))
                 scene.perturbations.clear()
@@ -141,6 +141,11 @@ def _worker(args) -> list[dict]:
                 if ik.success:
                     break
             row["resampled"] = attempt
+            if ik is None:  # every draw collided with the glass or the robot in pybullet: a clear error row
+                row.update({"outcome": "error", "success": False, "grasp_success": False, "contact": False,
+                            "error": row.get("placement_error", "no valid scene")})
+                out.append(row)
+                continue
             robot.reset_joints("arm", ik.q_arm)
             robot.reset_joints("hand", HAND_REST)
             if scene.robot_contacts("obstacle", 0.0):  # the start posture touches the obstacle: another draw
