@@ -11,6 +11,6 @@ run:
 name: human_protocol
 n_trials: 8
 protocol:
-  target: [-0.28, 0.02]      # glass centre (x, y) [m]
+  target: [-0.345, 0.08]     # glass centre (x, y) [m], inside the workspace of suite reach
   lateral_scale: 0.4         # hand -> obstacle -> target 25 + 20 cm (human) x 0.4; offsets from the line x 0.5
-  start_offset_m: [0.03, 0.0, 0.03]   # palm start minus the grasp position, besides the lateral distance
+  start_offset_m: [0.03, 0.0, 0.08]   # palm start minus the grasp position, besides the lateral distance

@@ -1,5 +1,5 @@
 # Obstacle avoidance by forward planning (thesis 3.2.3, 3.3.2; vmtorch.experiments.obstacle_eval.evaluate_obstacle):
-# glass at a random position of the workspace box, palm start 13-17 cm to its right, the obstacle (champagne glass)
+# glass at a random position of the workspace box, palm start 12-18 cm to its right, the obstacle (champagne glass)
 # on or near the straight palm-glass path. Keys: success_rate (grasped, held, no contact), n_trials, contact_rate,
 # min_obstacle_distance_m_median, planning_ms_median, grasp_success_rate, failures_*_n.
 #   python scripts/evaluate.py suite=obstacle suite.n_trials=50 suite.n_workers=2 seed=0
@@ -14,10 +14,10 @@ n_workers: 1           # trial processes (each its own pybullet client); trial i
 max_resample: 20       # redraw a scene whose palm start the arm IK cannot reach (counted: resampled_scenes_n)
 scene: obstacle        # configs/scene/<scene>.yaml
 vision: full_image     # configs/vision/<vision>.yaml (the obstacle colour spec is "obstacle")
-workspace:             # glass centres, root frame [m] (on the table). The issue asks for a 15 cm cube; z is fixed by
-  center: [-0.285, 0.04, 0.0]   # the table, x spans the 10 cm the side grasp reaches (as in suite reach), and y only
-  size: [0.10, 0.08, 0.0]       # 8 cm: the palm start 13-17 cm to the right must stay inside the arm's reach
-start_offset_m: {x: [0.02, 0.05], y: [0.13, 0.17], z: [0.02, 0.05]}   # palm start minus grasp position
+workspace:             # glass centres, root frame [m], on the table: the 15 x 15 cm box of suite reach (issue 4), whose
+  center: [-0.345, 0.115, 0.0]   # controller leans the torso and checks the gaze and the lift for it; z is fixed
+  size: [0.15, 0.15, 0.0]        # (no support column in the obstacle scene), so not the issue's 15 cm cube
+start_offset_m: {x: [0.0, 0.06], y: [0.12, 0.18], z: [0.06, 0.12]}   # palm start minus grasp position (suite reach)
 gaze_start_offset_m: [0.05, 0.12]
 obstacle_placement:
   fraction: [0.4, 0.6]     # along the straight path from the glass axis to the palm start
@@ -45,7 +45,7 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   via_above_top: true
   on_table: true
   vision: true
-controller:            # vmtorch.control.ControllerConfig (as suite reach)
+controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]
   grasp_tol_m: 0.008
@@ -60,5 +60,11 @@ controller:            # vmtorch.control.ControllerConfig (as suite reach)
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015
-  near_m: 0.06
+  near_m: 0.10
+  jump_near_m: 0.03
   cds_substeps: 4
+  torso_dofs: [0]
+  torso_cost: 4.0
+  torso_range_deg: null
+  check_lift: true
+  orient_near_m: 0.05
