@@ -102,3 +102,134 @@ def test_unreachable_and_not_visible_targets_do_not_move_the_robot(world):
     r = ctl.run_trial()
     assert r.outcome == "not_visible"
     np.testing.assert_allclose(robot.joints("arm"), q0, atol=1e-6)
+
+
+def test_arm_ik_with_torso_pitch_agrees_with_pybullet(world):
+    """ArmIK(torso_dofs=(0,)): the torso pitch joins the solve (inside its range), FK matches pybullet."""
+    from vmtorch.control import ArmIK
+
+    robot, _, ctl = world
+    ik = ArmIK(kinematics=ctl.kin, torso_dofs=(0,), torso_range=np.radians([[0.0, 40.0]]))
+    R = side_grasp_rotation()
+    target = np.array([-0.40, 0.12, 0.0])  # far: the fixed-torso arm cannot reach it
+    assert not ctl.arm.solve(target, R, ctl.q_torso, ctl.arm.q_rest, max_iter=200).success
+    res = ik.solve(target, R, ctl.q_torso, ik.q_rest, max_iter=300)
+    assert res.success and 0.0 <= res.q_torso[0] <= np.radians(40.0) + 1e-9
+    assert res.q_torso[0] > ctl.q_torso[0] + np.radians(5.0)  # it leaned forward
+    np.testing.assert_array_equal(res.q_torso[1:], ctl.q_torso[1:])  # roll and yaw are not torso_dofs
+    robot.reset_joints("torso", res.q_torso)
+    robot.reset_joints("arm", res.q_arm)
+    np.testing.assert_allclose(robot.palm_pose()[0], target, atol=1.5e-3)
+    robot.reset_joints("torso", ctl.q_torso)
+    with pytest.raises(ValueError, match="torso_range"):
+        ArmIK(kinematics=ctl.kin, torso_dofs=(0,), torso_range=np.radians([[-40.0, 10.0]]))
+
+
+def test_robot_contacts_report_the_touching_links(world):
+    robot, scene, ctl = world
+    c = _start(robot, scene, ctl, (-0.285, 0.095))
+    assert scene.robot_contacts("target") == {}  # the palm starts ~10 cm away
+    g, R = grasp_frame(c, 0.0)
+    ik = ctl.arm.solve(g + np.array([0.0, -0.015, 0.0]), R, ctl.q_torso, robot.joints("arm"), max_iter=200)
+    robot.reset_joints("arm", ik.q_arm)  # palm 1.5 cm into the glass
+    hit = scene.robot_contacts("target")
+    assert "r_hand" in hit and hit["r_hand"] < 0.0
+    assert "r_hand" not in scene.robot_contacts("table")
+    with pytest.raises(ValueError, match="unknown object"):
+        scene.robot_contacts("teapot")
+
+
+def test_via_point_segment_then_grasp(world):
+    """Two segments with the same learned CDS: palm to a via-point above the glass (gaze on the glass), then the
+    default grasp segment; the log tags the cycles of each segment and the via-point is passed within tolerance."""
+    from vmtorch.control import Segment
+
+    robot, scene, ctl = world
+    c = _start(robot, scene, ctl, (-0.285, 0.095))
+    g, R = grasp_frame(c, 0.0)
+    via = g + np.array([0.0, 0.05, 0.05])
+    segs = [Segment(palm_position=via, grasp=False, tol_m=0.01), Segment()]
+    r = ctl.run_trial(segments=segs)
+    seg = r.log["segment"]
+    assert seg[0] == 0 and seg[-1] == 1 and np.all(np.diff(seg) >= 0)
+    k1 = int(np.argmax(seg == 1))
+    assert np.linalg.norm(r.log["palm"][k1 - 1] - via) < 0.02
+    assert r.outcome == "success", r.outcome
+
+
+def test_orientation_coupling_blends_start_and_grasp_orientation(world):
+    """orient_near_m: the palm rotation command is the start orientation at the start arm state and the grasp
+    orientation from orient_near_m on (a slerp in between)."""
+    from scipy.spatial.transform import Rotation
+
+    from vmtorch.control import Segment
+    from vmtorch.control.cds_controller import TrialState
+
+    robot, scene, ctl = world
+    ctl2 = ctl
+    R_g = side_grasp_rotation()
+    R_0 = Rotation.from_euler("x", 60, degrees=True).as_matrix() @ R_g
+    st = TrialState(k=1, est=np.zeros(3), uv_r=None, yaw=0.0, q_hand_cmd=np.zeros(9), q_arm_cmd=np.zeros(7),
+                    q_torso_cmd=np.zeros(3), c0=np.zeros(2), obj_z0=0.0, dropouts=set(), record_images=False, log={},
+                    timings={}, palm_rotation0=R_0, xi_a0_norm=0.2)
+    seg = ctl2.resolve_segment(Segment(palm_rotation=R_g), st)
+    old = ctl2.cfg.orient_near_m
+    ctl2.cfg.orient_near_m = 0.05
+    try:
+        np.testing.assert_allclose(ctl2.palm_rotation(st, seg, 0.2), R_0, atol=1e-9)
+        np.testing.assert_allclose(ctl2.palm_rotation(st, seg, 0.04), R_g, atol=1e-12)
+        mid = ctl2.palm_rotation(st, seg, 0.125)  # halfway: 30 deg from both
+        ang = lambda A, B: np.degrees(np.linalg.norm(Rotation.from_matrix(A @ B.T).as_rotvec()))  # noqa: E731
+        assert abs(ang(mid, R_g) - 30.0) < 1e-6 and abs(ang(mid, R_0) - 30.0) < 1e-6
+    finally:
+        ctl2.cfg.orient_near_m = old
+    # defaults and bad attractors: callables are evaluated per cycle, wrong shapes fail with the field's name
+    np.testing.assert_allclose(ctl2.resolve_segment(None, st).hand_posture, ctl2.q_grasp)
+    got = ctl2.resolve_segment(Segment(q_rest=lambda c, s: np.full(7, 0.1 * s.k)), st).q_rest
+    np.testing.assert_allclose(got, np.full(7, 0.1))
+    with pytest.raises(ValueError, match="palm_position"):
+        ctl2.resolve_segment(Segment(palm_position=[0.0, 1.0]), st)
+    with pytest.raises(ValueError, match="q_rest"):
+        ctl2.resolve_segment(Segment(q_rest=np.full(7, np.nan)), st)
+
+
+def test_perturbation_jumps_stay_in_the_box_and_away_from_the_hand():
+    from vmtorch.experiments.reach_eval import _sample_scenario
+
+    suite = OmegaConf.to_container(OmegaConf.load(CONFIGS / "suite" / "perturb_target.yaml"))
+    c, size = np.array(suite["workspace"]["center"]), np.array(suite["workspace"]["size"])
+    lo_j, hi_j = suite["perturbation"]["jump_m"]
+    cos = []
+    for seed in range(200):
+        sc = _sample_scenario(np.random.default_rng(seed), suite, perturb=True)
+        jump = sc["new_target"] - sc["target"]
+        assert jump[2] == 0.0 and lo_j - 1e-9 <= np.linalg.norm(jump) <= hi_j + 1e-9
+        assert np.all(np.abs(sc["new_target"][:2] - c[:2]) <= size[:2] / 2 + 1e-9)
+        v = sc["start_offset"][:2] / np.linalg.norm(sc["start_offset"][:2])
+        cos.append(jump[:2] @ v / np.linalg.norm(jump))
+        assert cos[-1] <= suite["perturbation"]["max_cos_to_hand"] + 1e-9
+        lo_t, hi_t = suite["perturbation"]["trigger_distance_m"]
+        assert lo_t <= sc["trigger_m"] <= hi_t
+    cos = np.array(cos)
+    assert (cos < -0.7).mean() > 0.1 and ((cos > -0.3) & (cos < 0.3)).mean() > 0.1  # away and sideways both occur
+
+
+def test_hand_reopen_uses_the_logged_jump_cycle_not_the_scene_step_counter():
+    """Regression: the jump cycle was read from the scene's step counter, which runs over all trials of a worker."""
+    from types import SimpleNamespace
+
+    from vmtorch.experiments.reach_eval import _reopen
+    from vmtorch.sim.scene import Perturbation
+
+    n = 20
+    h = np.zeros((n, 9))
+    h[:, 0] = np.r_[np.linspace(3.0, 1.0, 8), np.linspace(1.0, 2.5, 6), np.linspace(2.5, 0.0, 6)]
+    moved = np.zeros(n, bool)
+    moved[7] = True
+    log = {"xi_h_des": h, "target_moved": moved, "xi_a": np.ones((n, 3)) * 0.05, "palm": np.zeros((n, 3)),
+           "target_true": np.tile([0.1, 0.0, 0.0], (n, 1))}
+    pert = Perturbation("target", 0.1, np.zeros(3), fired=True, fired_at_step=12345)  # a later trial of a worker
+    out = _reopen(SimpleNamespace(log=log), pert, 1 / 240, 10)
+    assert out["jump_cycle"] == 7
+    np.testing.assert_allclose(out["hand_reopen_rad"], 1.5)
+    np.testing.assert_allclose(out["trigger_palm_distance_m"], 0.1)
