@@ -123,6 +123,11 @@ class _CachingController(CDSController):
         state.q_hand_cmd = hold.copy()
         return out
 
+    def palm_rotation(self, state, seg, xi_a_norm):
+        if seg.palm_rotation is None:  # a free (position-only) ViaSegment
+            return None
+        return super().palm_rotation(state, seg, xi_a_norm)
+
     def resolve_segment(self, segment, state):
         out = super().resolve_segment(segment, state)
         if getattr(segment, "free_rotation", False):
