@@ -137,11 +137,11 @@ def test_few_trial_physics_run(world):
 
     robot, scene = world
     oc = _controller(robot, scene, timeout_s=8.0)
-    t = np.array([-0.28, 0.02])
+    t = np.array([-0.345, 0.08])  # the glass of suite human_protocol
     pp = protocol_positions(t)
     res = {}
     for j, o in ((3, pp["obstacles"][2]), (8, t + np.array([-0.14, 0.08]))):
-        _start(oc.ctl, robot, scene, t, o, offset=(0.03, 0.18, 0.03))
+        _start(oc.ctl, robot, scene, t, o, offset=(0.03, 0.18, 0.08))
         res[j] = oc.run_trial()
     r3, r8 = res[3], res[8]
     assert r3.first_tag["obstacle"][0] == "certain"
