@@ -84,6 +84,8 @@ class ControllerConfig:
     torso_cost: float = 4.0  # cost of torso motion relative to an arm joint's in the arm IK
     torso_range_deg: Sequence[Sequence[float]] | None = None  # [lo, hi] per torso dof (None: the joint limits)
     check_lift: bool = True  # an approach yaw must also reach the lifted pose (grasp + lift_m up)
+    touch_approach_m: float = 0.0  # grasp reflex: after the approach, continue along the approach direction until
+    # the palm touches the object (pybullet contact, the iCub's palm skin) or this far (0: off)
     orient_near_m: float | None = None  # palm orientation coupled to the arm state (None: the attractor's orientation
     # throughout): slerp from the start orientation (|xi_a| >= its start value) to the attractor's (|xi_a| <= this)
 
@@ -454,6 +456,21 @@ class CDSController:
             if cfg.torso_dofs:
                 robot.set_targets("torso", qt)
             scene.step(self.n_sub)
+        if cfg.touch_approach_m > 0:
+            # tactile completion: the stereo estimate may be off by ~5-9 mm towards the hand; move on along the
+            # lateral approach axis (-y of the target frame) in 2 mm steps until the palm touches the object
+            d_app = _rz(seg.yaw) @ np.array([0.0, -1.0, 0.0])
+            p_cur = gpos.copy()
+            for _ in range(int(np.ceil(cfg.touch_approach_m / 0.002))):
+                if "r_hand" in scene.robot_contacts(cfg.target, 0.0005):
+                    break
+                p_cur = p_cur + 0.002 * d_app
+                ik = self.arm.solve(p_cur, R, qt, q_arm_cmd, q_torso_rest=self.q_torso)
+                q_arm_cmd, qt = ik.q_arm, ik.q_torso
+                robot.set_targets("arm", q_arm_cmd)
+                if cfg.torso_dofs:
+                    robot.set_targets("torso", qt)
+                scene.step(max(1, self.n_sub // 2))
         robot.move_to("hand", hand_posture("pre_grasp"), max_steps=int(round(0.6 / robot.timestep_s)))
         robot.set_targets("hand", hand_posture("power_grasp"))
         scene.step(int(round(0.5 * cfg.close_extra_s / robot.timestep_s)))
