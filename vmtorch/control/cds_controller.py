@@ -29,6 +29,15 @@ it away. The palm then lifts by ``lift_m`` (arm IK waypoints) and holds. The tri
 start height at the end of the hold and still in the hand. Before moving, a target that is not seen in both
 images ends the trial as ``"not_visible"``, one that the arm IK cannot reach with any approach yaw as
 ``"unreachable"``: the robot does not move.
+
+API for other controllers: :meth:`CDSController.begin_trial` (perceive, choose the approach) returns a
+:class:`TrialState`; :meth:`CDSController.cycle` is one control cycle towards the attractors of a :class:`Segment`
+(gaze point, palm pose, hand posture, arm IK rest posture; each a value or a per-cycle callable, the defaults are
+the grasp of the target); :meth:`CDSController.grasp_and_lift` finishes a grasp segment; :meth:`run_trial` runs a
+list of segments (e.g. start -> via-point with the gaze on an obstacle, then via-point -> grasp). Options (all off
+by default): ``torso_dofs`` lets the arm IK lean the torso, ``orient_near_m`` couples the palm orientation to
+``|xi_a|`` (a relaxed start orientation turns into the grasp orientation), ``touch_approach_m`` completes the
+approach of the grasp reflex by touch, ``jump_near_m`` raises the jump threshold of the estimate near the target.
 """
 
 from __future__ import annotations
