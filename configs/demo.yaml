@@ -50,6 +50,21 @@ reach:                        # look-reach-grasp with the learned CDS controller
   ckpt: checkpoints/cds.pt    # python scripts/demos.py && python scripts/train.py task=cds
   n_trials: 3                 # closed-loop trials, seeded with seed + i (about 10 s each, 30 s for a timeout)
 
+extras:                       # later chapters: fn(out_dir=<demo dir>/<name>, **the other keys) -> metrics
+  imle:                       # IMLE gaze map (issue 6): one-saccade fixations, measured in pybullet (~10 s)
+    enabled: true
+    fn: vmtorch.experiments.gaze_eval.demo_gaze_saccades
+    n_targets: 30
+    seed: ${seed}
+  chapter4:                   # saccade adaptation (short, 4 cm region), arm-hand lesion, TMS prediction (~15 s);
+    enabled: true             # full runs: scripts/saccade_adaptation.py, scripts/lesion.py, scripts/tms_prediction.py
+    fn: vmtorch.experiments.chapter4.demo_chapter4
+    n_trials: 60
+  attention:                  # motor-primed attention overlays during a reach (issue 8; records a 2 s reach, ~20 s)
+    enabled: true
+    fn: vmtorch.experiments.attention_eval.attention_overlay_demo
+    seed: ${seed}
+
 hydra:
   run:
     dir: outputs/demo/${now:%Y-%m-%d_%H-%M-%S}

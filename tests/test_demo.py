@@ -171,7 +171,8 @@ def test_demo_writes_the_report(tmp_path):
         cfg = compose(
             config_name="demo",
             overrides=["stereo_eval.n_placements=3", "stereo_eval.compare_full_image=false", "motion.n_frames=2",
-                       "progress=false", "reach.n_trials=1", "seed=1"],  # fmt: skip
+                       "progress=false", "reach.n_trials=1", "seed=1", "extras.imle.n_targets=3",
+                       "extras.chapter4.enabled=false", "extras.attention.enabled=false"],  # fmt: skip
         )
     metrics, objects = run_demo(cfg, tmp_path)
     for name in ("eyes.png", "motion.png", "stereo_eval.png", "metrics.json", "report.md", "reach_states.png",
@@ -187,6 +188,10 @@ def test_demo_writes_the_report(tmp_path):
     # The target glass: found in both eyes; its silhouette centroid is ~1 cm above its centre (top face visible).
     assert on_disk["scene_target_detected_both"] and on_disk["scene_target_error_m"] < 0.03
     assert objects["motion"]["settled_step"] is not None  # head and arm reached their targets
+    # the extras are wired: the IMLE section ran (3 saccades), its metrics and figure are in the report folder
+    assert on_disk["imle_demo_n_targets"] == 3 and on_disk["imle_demo_fixation_error_px_median"] >= 0.0
+    assert (tmp_path / "imle" / "imle_saccades.png").is_file()
+    assert "## imle (" in (tmp_path / "report.md").read_text()
     assert "| target | Y/Y |" in (tmp_path / "report.md").read_text()
 
 

@@ -262,6 +262,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
         rcfg = cfg.get("reach")
         if rcfg is not None and rcfg.get("enabled", False):
             metrics.update(_run_reach(rcfg, out_dir, seed, bool(cfg.get("progress", True)), figs))
+        metrics.update(_run_extras(cfg.get("extras") or {}, out_dir, figs))
         objects["figures"] = figs
         metrics["demo_wall_s"] = time.perf_counter() - t_start
         write_metrics(out_dir, metrics)
@@ -318,8 +319,54 @@ def _write_report(path: Path, cfg: Mapping[str, Any], estimates: Mapping[str, An
         if k.startswith(shown):
             v = m[k]
             lines.append(f"| `{k}` | {v:.4g} |" if isinstance(v, float) else f"| `{k}` | {v} |")
-    lines += ["", "Figures: " + ", ".join(f"[{k}]({Path(v).name})" for k, v in figs.items()), ""]
+    reach_keys = sorted(k for k in m if k.startswith("reach_"))
+    if reach_keys:
+        lines += ["", "## Look-reach-grasp (CDS controller, chapter 3)", "", "| metric | value |", "|---|---|"]
+        lines += [f"| `{k}` | {m[k]:.4g} |" if isinstance(m[k], float) else f"| `{k}` | {m[k]} |" for k in reach_keys]
+    for name, sec in (cfg.get("extras") or {}).items():
+        keys = sorted(k for k in m if k.startswith(f"{name}_"))
+        if not dict(sec).get("enabled", True) or not keys:
+            continue
+        lines += ["", f"## {name} (`{dict(sec)['fn']}`)", "", "| metric | value |", "|---|---|"]
+        lines += [f"| `{k}` | {m[k]:.4g} |" if isinstance(m[k], float) else f"| `{k}` | {m[k]} |" for k in keys]
+    lines += ["", "Figures: " + ", ".join(f"[{k}]({Path(v).relative_to(path.parent)})" for k, v in figs.items()), ""]
     path.write_text("\n".join(lines))
+
+
+def _run_extras(ecfg: Mapping[str, Any], out_dir: Path, figs: dict) -> dict:
+    """The later chapters' demo functions (``extras:`` in ``configs/demo.yaml``): each section names a function
+    ``fn(out_dir=..., **kwargs)`` that writes its figures into ``<out_dir>/<section>`` and returns metrics (flat, or
+    ``{part: metrics}``); numbers and flags come back prefixed with the section name, the figures are linked."""
+    import re
+
+    from hydra.utils import get_method
+
+    out: dict[str, Any] = {}
+    for name, sec in ecfg.items():
+        sec = dict(sec)
+        if not sec.pop("enabled", True):
+            continue
+        fn = get_method(sec.pop("fn"))
+        sub = Path(out_dir) / name
+        t0 = time.perf_counter()
+        log.info("demo extra %s: %s", name, fn.__name__)
+        res = fn(out_dir=str(sub), **sec) or {}
+        flat: dict[str, Any] = {}
+        for k, v in res.items():
+            for k2, v2 in (v.items() if isinstance(v, Mapping) else [(None, v)]):
+                key = "_".join(x for x in (None if str(k).startswith(f"{name}_") else name, k, k2) if x)
+                key = re.sub(r"[^a-z0-9_]", "_", key.lower())
+                if isinstance(v2, (bool, np.bool_)):
+                    flat[key] = bool(v2)
+                elif isinstance(v2, (int, float, np.integer, np.floating)) and np.isfinite(v2):
+                    flat[key] = v2.item() if hasattr(v2, "item") else v2
+                elif isinstance(v2, (int, float, np.integer, np.floating)):
+                    log.warning("demo extra %s: %s is not finite (%s); not in metrics.json", name, key, v2)
+        flat[f"{name}_wall_s"] = time.perf_counter() - t0
+        out.update(flat)
+        for png in sorted(sub.rglob("*.png")):
+            figs[f"{name}/{png.relative_to(sub).with_suffix('')}"] = png
+    return out
 
 
 def _run_reach(rcfg, out_dir: Path, seed: int, progress: bool, figs: dict) -> dict:
