@@ -500,8 +500,10 @@ def suite_config(name: str) -> dict:
     return OmegaConf.to_container(cfg, resolve=True)
 
 
-def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 3) -> dict:
-    """One obstacle trial for ``make demo`` (~30-40 s): the protocol scene with the obstacle at ``position``;
+def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 8) -> dict:
+    """One obstacle trial for ``make demo`` (~20 s on an idle core): the protocol scene with the obstacle at
+    ``position`` (default obs8, tagged by the fingertips and passed posteriorly: the one protocol position whose
+    trial grasps without contact in the measured run; the others touch the obstacle, see docs/obstacle.md);
     writes ``obstacle_paths.png`` (predicted vs executed path) and ``obstacle_trial.gif``; returns its summary."""
     s = suite_config(suite)
     out = Path(out_dir)
