@@ -172,7 +172,8 @@ def test_demo_writes_the_report(tmp_path):
             config_name="demo",
             overrides=["stereo_eval.n_placements=3", "stereo_eval.compare_full_image=false", "motion.n_frames=2",
                        "progress=false", "reach.n_trials=1", "seed=1", "extras.imle.n_targets=3",
-                       "extras.chapter4.enabled=false", "extras.attention.enabled=false"],  # fmt: skip
+                       "extras.chapter4.enabled=false", "extras.attention.enabled=false",
+                       "extras.obstacle.enabled=false"],  # fmt: skip
         )
     metrics, objects = run_demo(cfg, tmp_path)
     for name in ("eyes.png", "motion.png", "stereo_eval.png", "metrics.json", "report.md", "reach_states.png",
