@@ -350,7 +350,7 @@ def _run_extras(ecfg: Mapping[str, Any], out_dir: Path, figs: dict) -> dict:
         sub = Path(out_dir) / name
         t0 = time.perf_counter()
         log.info("demo extra %s: %s", name, fn.__name__)
-        res = fn(out_dir=str(sub), **sec) or {}
+        res = _outside_hydra(fn, out_dir=str(sub), **sec) or {}
         flat: dict[str, Any] = {}
         for k, v in res.items():
             for k2, v2 in (v.items() if isinstance(v, Mapping) else [(None, v)]):
@@ -364,9 +364,24 @@ def _run_extras(ecfg: Mapping[str, Any], out_dir: Path, figs: dict) -> dict:
                     log.warning("demo extra %s: %s is not finite (%s); not in metrics.json", name, key, v2)
         flat[f"{name}_wall_s"] = time.perf_counter() - t0
         out.update(flat)
-        for png in sorted(sub.rglob("*.png")):
+        for png in sorted([*sub.rglob("*.png"), *sub.rglob("*.gif")]):
             figs[f"{name}/{png.relative_to(sub).with_suffix('')}"] = png
     return out
+
+
+def _outside_hydra(fn, **kwargs):
+    """Call ``fn`` with the running Hydra app's global state set aside (a demo function may compose its own
+    configs with ``initialize_config_dir``, which refuses to run inside an app), restored afterwards."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    saved = GlobalHydra.instance().hydra
+    GlobalHydra.instance().clear()
+    try:
+        return fn(**kwargs)
+    finally:
+        GlobalHydra.instance().clear()
+        if saved is not None:
+            GlobalHydra.instance().initialize(saved)
 
 
 def _run_reach(rcfg, out_dir: Path, seed: int, progress: bool, figs: dict) -> dict:
