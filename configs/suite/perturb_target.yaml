@@ -47,4 +47,5 @@ controller:            # vmtorch.control.ControllerConfig
   torso_cost: 4.0
   torso_range_deg: null  # e.g. [[0.0, 40.0]]: tighter torso pitch limits
   check_lift: true     # an approach yaw must reach the lifted pose too
+  touch_approach_m: 0.015  # grasp reflex: finish the approach until the palm touches the glass (<= 1.5 cm)
   orient_near_m: 0.05  # palm orientation coupled to |xi_a|: start orientation -> grasp orientation at 5 cm
