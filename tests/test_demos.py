@@ -102,3 +102,13 @@ def test_loader_errors(tmp_path, bad, match):
         load_demos(tmp_path / "bad.npz")
     with pytest.raises(FileNotFoundError):
         load_demos(tmp_path / "nothing.npz")
+
+
+def test_only_the_default_demo_folder_is_generated_when_missing(tmp_path):
+    from vmtorch.data.demos import DEFAULT_DEMOS_DIR, ensure_default_demos
+
+    with pytest.raises(FileNotFoundError, match="not found"):
+        ensure_default_demos(tmp_path / "elsewhere")  # a user's wrong path is an error, never silently generated
+    assert not (tmp_path / "elsewhere").exists()
+    assert ensure_default_demos(tmp_path) == tmp_path.resolve()  # an existing path is returned as it is
+    assert DEFAULT_DEMOS_DIR.name == "demos" and DEFAULT_DEMOS_DIR.parent.name == "data"

@@ -45,12 +45,12 @@ def test_eye_arm_lesion_and_bad_names(model):
 
 
 def test_grip_profiles_coupled_open_lesioned_do_not(model):
-    from vmtorch.data.demos import load_demos
+    from vmtorch.data.demos import ensure_default_demos, load_demos
     from vmtorch.experiments.lesion import GripAperture, grip_profiles, mga_statistics
     from vmtorch.models.cds_joint_training import joint_space_demos
     from vmtorch.sim.hand import hand_posture
 
-    demos = joint_space_demos(load_demos("data/demos"))[-3:]
+    demos = joint_space_demos(load_demos(ensure_default_demos("data/demos")))[-3:]
     ap = GripAperture()
     try:
         # the aperture of the preset postures: open hand wider than the power grasp (an independent sanity check)

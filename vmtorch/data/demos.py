@@ -464,6 +464,42 @@ def demo_statistics(demos: Sequence[Demo], frac: float = 0.1) -> dict[str, float
             "mga_time_norm_median": float(np.median(mga)) if mga else float("nan")}
 
 
+def _generate_and_save(plain: Mapping[str, Any], out_dir) -> tuple[list[Demo], dict, Path]:
+    demos, info = generate_demos(
+        n_demos=int(plain["n_demos"]), seed=int(plain["seed"]), rate_hz=float(plain["rate_hz"]),
+        workspace=plain["workspace"], q_torso_deg=plain["q_torso_deg"], start_offset_m=plain["start_offset_m"],
+        timing=plain["timing"], gaze_start_offset_m=plain["gaze_start_offset_m"],
+        yaw_candidates_deg=plain["yaw_candidates_deg"], hold_s=float(plain["hold_s"]), progress=bool(plain["progress"]),
+    )
+    return demos, info, save_demos(out_dir, demos, info, config=plain)
+
+
+_REPO = Path(__file__).resolve().parents[2]
+DEFAULT_DEMOS_DIR = _REPO / "data" / "demos"  # out_dir of configs/demos.yaml, relative to the repository
+
+
+def ensure_default_demos(path) -> Path:
+    """``path`` when it exists. When it is the default folder ``data/demos`` and missing (a fresh clone), the default
+    demonstrations of ``configs/demos.yaml`` (the ones the shipped CDS checkpoints learned from; seeded, so
+    regenerating gives the same arrays) are generated there first (~30 s, logged). Any other missing path is a
+    ``FileNotFoundError``."""
+    import logging
+
+    from omegaconf import OmegaConf
+
+    p = Path(path).resolve()
+    if p.exists():
+        return p
+    if p != DEFAULT_DEMOS_DIR.resolve():
+        raise FileNotFoundError(f"demonstration file not found: {path} (write it with scripts/demos.py out_dir=...)")
+    logging.getLogger(__name__).warning("%s is missing: generating the default demonstrations of configs/demos.yaml "
+                                        "(python scripts/demos.py) there", p)
+    plain = OmegaConf.to_container(OmegaConf.load(_REPO / "configs" / "demos.yaml"), resolve=True)
+    plain["progress"] = False
+    _generate_and_save(plain, p)
+    return p
+
+
 def run_demos(cfg) -> tuple[dict, dict]:
     """Entry point of ``scripts/demos.py``: generate, save (``cfg.out_dir``), write metrics into the run dir."""
     from hydra.utils import to_absolute_path
@@ -472,13 +508,7 @@ def run_demos(cfg) -> tuple[dict, dict]:
     from vmtorch.utils import write_metrics
 
     plain = OmegaConf.to_container(cfg, resolve=True)
-    demos, info = generate_demos(
-        n_demos=int(cfg.n_demos), seed=int(cfg.seed), rate_hz=float(cfg.rate_hz), workspace=plain["workspace"],
-        q_torso_deg=plain["q_torso_deg"], start_offset_m=plain["start_offset_m"], timing=plain["timing"],
-        gaze_start_offset_m=plain["gaze_start_offset_m"], yaw_candidates_deg=plain["yaw_candidates_deg"],
-        hold_s=float(cfg.hold_s), progress=bool(cfg.progress),
-    )
-    out = save_demos(to_absolute_path(str(cfg.out_dir)), demos, info, config=plain)
+    demos, info, out = _generate_and_save(plain, to_absolute_path(str(cfg.out_dir)))
     metrics = {"n_demos": len(demos), "n_draws": info["n_draws"], "n_samples": int(sum(d.n for d in demos)),
                **demo_statistics(demos)}
     try:

@@ -167,14 +167,14 @@ def run_lesion(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """Entry point of ``scripts/lesion.py`` (``configs/lesion.yaml``); module docstring."""
     from hydra.utils import to_absolute_path
 
-    from vmtorch.data.demos import load_demos
+    from vmtorch.data.demos import ensure_default_demos, load_demos
     from vmtorch.models.cds import JOINT_STATE_REPRESENTATION, load_cds
     from vmtorch.models.cds_joint_training import joint_space_demos
     from vmtorch.sim.hand import hand_posture
     from vmtorch.utils.runs import run_output_dir
 
     model = load_cds(to_absolute_path(str(cfg.ckpt)), expect_representation=JOINT_STATE_REPRESENTATION)
-    demos = joint_space_demos(load_demos(to_absolute_path(str(cfg.demos))))
+    demos = joint_space_demos(load_demos(ensure_default_demos(to_absolute_path(str(cfg.demos)))))
     k = cfg.kinematic
     ap = GripAperture()
     try:
