@@ -430,7 +430,8 @@ def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6) -> Non
     axes.flat[0].legend(fontsize=8, loc="best")
     for ax in list(axes.flat)[len(R):]:
         ax.axis("off")
-    fig.suptitle(f"{title}: predicted (dashed) and executed palm paths, via-points (stars)")
+    sep = "\n" if cols < 2 else " "  # a one-column figure is too narrow for the title on one line
+    fig.suptitle(f"{title}:{sep}predicted (dashed) and executed palm paths,{sep}via-points (stars)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
