@@ -67,37 +67,12 @@ def joint_space_demos(demos: Sequence[Demo], neck_roll_jitter: float = 0.0, seed
     return out
 
 
-def _plot(model, demos: Sequence[Demo], path, n_show: int = 4) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import torch
-
-    fz = model.frozen()
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for i, d in enumerate(demos[:n_show]):
-        to = lambda x: torch.as_tensor(x[None, 0], dtype=model.dtype)  # noqa: E731
-        r = fz.rollout(to(d.xi_e), to(d.xi_a), to(d.xi_h), float(np.mean(np.diff(d.t))), d.n - 1)
-        for ax, ref, sim in zip(axes, (d.xi_e, d.xi_a, d.xi_h), (r.xi_e, r.xi_a, r.xi_h)):
-            ax.plot(d.t, np.linalg.norm(ref, axis=1), f"C{i}-", lw=1, label="demo" if i == 0 else None)
-            ax.plot(d.t, np.linalg.norm(sim[0].numpy(), axis=1), f"C{i}--", lw=1.5, label="CDS" if i == 0 else None)
-    for ax, title in zip(axes, ("|xi_e| head joints [rad]", "|xi_a| arm joints [rad]", "|xi_h| hand [rad]")):
-        ax.set_title(title)
-        ax.set_xlabel("t [s]")
-    axes[0].legend()
-    fig.suptitle("joint-space CDS (full couplings): kinematic rollouts from the demonstrations' first states")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
 def train_cds_joint(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """Task ``cds_joint`` (``configs/task/cds_joint.yaml``): the five joint-space blocks -> ``<ckpt_dir>/cds_joint.pt``,
     reproduction errors on the training and held-out demonstrations (rad)."""
     from hydra.utils import to_absolute_path
 
-    from vmtorch.models.cds_training import fit_cds, reproduction_errors
+    from vmtorch.models.cds_training import fit_cds, plot_states, reproduction_errors
     from vmtorch.models.training import checkpoint_path, output_dir
 
     t = cfg.task
@@ -129,6 +104,8 @@ def train_cds_joint(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     for k, v in (reproduction_errors(model, val_d).items() if val_d else ()):
         metrics[f"val_{k}"] = v
     if t.get("plot", True):
-        _plot(model, val_d or train_d, out / "cds_joint_reproduction.png")
+        plot_states(model, val_d or train_d, out / "cds_joint_reproduction.png",
+                    titles=("|xi_e| head joints [rad]", "|xi_a| arm joints [rad]", "|xi_h| hand [rad]"),
+                    suptitle="joint-space CDS (full couplings): kinematic rollouts from the demonstrations' first states")
     print(f"[cds_joint] {len(train_d)} demos, fit {fit_s:.1f} s -> {ckpt}; arm RMSE {metrics['train_arm_rmse']:.4f} rad")
     return metrics, {"model": model, "checkpoint": ckpt, "info": info}

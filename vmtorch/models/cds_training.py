@@ -173,7 +173,10 @@ def finetune_cds(model: CDS, demos: Sequence[Demo], steps: int = 30, lr: float =
     return curve
 
 
-def _plot_states(model: CDS, demos: Sequence[Demo], path: Path, n_show: int = 4) -> None:
+def plot_states(model: CDS, demos: Sequence[Demo], path: Path, n_show: int = 4,
+                titles: Sequence[str] = ("|xi_e| [px]", "|xi_a| [m]", "|xi_h| [rad]"), suptitle: str | None = None) -> None:
+    """Norms of the three states over time: the demonstrations (solid) and the CDS rollouts from their first
+    states (dashed), one panel per state (``titles``); used by ``task=cds`` and ``task=cds_joint``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,10 +191,12 @@ def _plot_states(model: CDS, demos: Sequence[Demo], path: Path, n_show: int = 4)
             c = f"C{i}"
             ax.plot(d.t, np.linalg.norm(ref, axis=1), c + "-", lw=1, label="demo" if i == 0 else None)
             ax.plot(d.t, np.linalg.norm(sim[0].numpy(), axis=1), c + "--", lw=1.5, label="CDS" if i == 0 else None)
-    for ax, title in zip(axes, ("|xi_e| [px]", "|xi_a| [m]", "|xi_h| [rad]")):
+    for ax, title in zip(axes, titles):
         ax.set_title(title)
         ax.set_xlabel("t [s]")
     axes[0].legend()
+    if suptitle:
+        fig.suptitle(suptitle)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -263,7 +268,7 @@ def train_cds(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         _write_table(out / "model_selection.md", rows)
         metrics["selection_best_cv_score"] = rows[0]["cv_score"]
     if t.get("plot", True):
-        _plot_states(model, val_d or train_d, out / "cds_reproduction.png")
+        plot_states(model, val_d or train_d, out / "cds_reproduction.png")
     print(f"[cds] {len(train_d)} demos, fit {fit_s:.1f} s -> {ckpt}; arm RMSE {metrics['train_arm_rmse']:.4f} m")
     return metrics, {"model": model, "checkpoint": ckpt, "info": info}
 
