@@ -30,6 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from vmtorch.utils.config import to_container
 
 __all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames"]
 
@@ -37,9 +38,6 @@ MODES = ("full", "peripersonal", "motor")
 DETS = ("histogram", "keypoints")
 STAGES = ("infer", "landscape", "select", "process")
 
-
-def _plain(x):
-    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
 
 
 def get_frames(s: Mapping[str, Any], seed: int, progress: bool = True) -> dict[str, np.ndarray]:
@@ -120,7 +118,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     from vmtorch.utils.runs import run_output_dir
     from vmtorch.vision.attention_tracker import AttentionPipeline, AttentionTracker
 
-    s = _plain(cfg.suite)
+    s = to_container(cfg.suite)
     seed = int(cfg.seed)
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
@@ -391,7 +389,7 @@ def attention_overlay_demo(out_dir: str | Path = "outputs/demo_attention", frame
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     root = Path(__file__).resolve().parents[2]
-    s = _plain(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"))
+    s = to_container(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"))
     s["frames"] = frames_path or s["frames"]
     if not Path(s["frames"]).is_file():
         s["frames"] = str(Path(out_dir) / "short_reach_frames.npz")

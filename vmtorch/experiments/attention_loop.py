@@ -22,15 +22,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
+from vmtorch.utils.config import to_container
 
 __all__ = ["evaluate_attention_loop", "make_attended_controller_class"]
 
 SIDES = ("left", "right")
 
-
-def _plain(x):
-    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
 
 
 def make_attended_controller_class():
@@ -158,7 +156,7 @@ def evaluate_attention_loop(cfg: DictConfig) -> tuple[dict, dict]:
     from vmtorch.models.projection import load_projection
     from vmtorch.vision.attention_tracker import AttentionPipeline, AttentionTracker
 
-    s = _plain(cfg.suite)
+    s = to_container(cfg.suite)
     seed = int(cfg.seed)
     torch.set_num_threads(1)
     cv2.setNumThreads(1)

@@ -24,7 +24,8 @@ from typing import Any, Mapping
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
+from vmtorch.utils.config import to_container
 
 __all__ = ["record_reach_frames", "load_frames", "setup_world", "start_trial", "World", "texture_png", "FRAMES_VERSION"]
 
@@ -32,9 +33,6 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 FRAMES_VERSION = 1
 SIDES = ("left", "right")
 
-
-def _plain(x):
-    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
 
 
 class _RecordingRobot:
@@ -174,15 +172,15 @@ def setup_world(rec: Mapping[str, Any], cds_ckpt: str, controller_cls=None, hide
     from vmtorch.models.cds import load_cds
     from vmtorch.sim.robot import ICub
 
-    rec = _plain(rec)
-    suite = _plain(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))
+    rec = to_container(rec)
+    suite = to_container(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     robot = ICub()
     ctl_cfg = {**dict(suite["controller"]), **dict(rec.get("controller") or {})}
     robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
     scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{rec['scene']}.yaml"), robot=robot)
-    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{rec['vision']}.yaml"))
+    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{rec['vision']}.yaml"))
     rrobot = _RecordingRobot(robot, scene)
     cls = controller_cls or _make_controller_class()
     ctl = cls(rrobot, scene, load_cds(cds_ckpt), vision, config=ctl_cfg, **controller_kw)
@@ -237,7 +235,7 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
 
     from vmtorch.data.demos import grasp_frame, _rz
 
-    rec = _plain(rec)
+    rec = to_container(rec)
     plan = dict(rec["plan"])
     keys = ("rgb", "boxes", "q_proj", "positions", "path", "trial", "cycle", "xi_a", "palm")
     out: dict[str, list] = {k: [] for k in keys}

@@ -25,21 +25,18 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
 from vmtorch.experiments.stereo_eval import point_eyes, run_stereo_eval
 from vmtorch.sim.camera import CameraIntrinsics, project_np, render
 from vmtorch.utils import seed_everything, write_metrics
 from vmtorch.vision.segmentation import build_segmenter, color_specs_from_config
 from vmtorch.vision.stereo import DegenerateStereoError, triangulate
+from vmtorch.utils.config import to_container
 
 __all__ = ["run_demo", "look_at"]
 
 log = logging.getLogger(__name__)
 
-
-def _plain(cfg: Any) -> Any:
-    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
 
 
 def look_at(eye: Any, target: Any, up: Any = (0.0, 0.0, 1.0)) -> np.ndarray:
@@ -67,7 +64,7 @@ def _build_world(cfg: Mapping[str, Any]):
     """Robot and scene from the config; returns ``(robot, scene, {name: body id}, table_top_z)``."""
     from hydra.utils import instantiate
 
-    robot = instantiate(cfg["robot"], intrinsics=_plain(cfg.get("camera")))
+    robot = instantiate(cfg["robot"], intrinsics=to_container(cfg.get("camera")))
     try:
         scene = instantiate(cfg["scene"], robot=robot)
     except Exception:
@@ -126,7 +123,7 @@ def run_demo(cfg: Mapping[str, Any], out_dir: str | Path) -> tuple[dict[str, Any
     """
     from vmtorch.vision.plots import plot_motion, plot_stereo_accuracy, plot_stereo_views
 
-    cfg = _plain(cfg)
+    cfg = to_container(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     seed = int(cfg["seed"])

@@ -27,14 +27,12 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from vmtorch.utils.config import to_container
 
 __all__ = ["evaluate_reach_joint", "evaluate_perturb_target_joint", "run_joint_trials", "lesion_grasp_trials"]
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
-
-def _plain(x):
-    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
 
 
 def _build(suite: Mapping[str, Any], lesion: bool = False):
@@ -50,7 +48,7 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
     ctl_cfg = dict(suite["controller"])
     robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
     scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
-    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
     model = load_cds(suite["ckpt"], expect_representation=JOINT_STATE_REPRESENTATION)
     if lesion:
         model = model.with_lesion("arm_hand")
@@ -153,7 +151,7 @@ def run_joint_trials(suite: Mapping[str, Any], n_trials: int, seed: int, perturb
     """``n_trials`` trials of the joint-space controller (``n_workers`` processes); per-trial summaries by trial."""
     from tqdm.auto import tqdm
 
-    suite = _plain(suite)
+    suite = to_container(suite)
     n_workers = max(1, min(int(n_workers), int(n_trials)))
     if n_workers == 1:
         res = []
@@ -210,7 +208,7 @@ def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
 
     from vmtorch.experiments.evaluate import output_dir
 
-    s = _plain(cfg.suite)
+    s = to_container(cfg.suite)
     for key in ("ckpt", "gaze_map", "gaze_arm_map"):
         s[key] = to_absolute_path(str(s[key]))
     if not OmegaConf.is_missing(cfg, "ckpt") and cfg.get("ckpt"):
@@ -297,7 +295,7 @@ def lesion_grasp_trials(cfg: DictConfig, model=None) -> dict:
     CDS: ``success_rate_coupled``, ``success_rate_lesioned`` (``scripts/lesion.py``, ``grasp`` section)."""
     from hydra.utils import to_absolute_path
 
-    s = _plain(OmegaConf.load(CONFIGS / "suite" / "reach_joint.yaml"))  # (called inside a Hydra app: no compose)
+    s = to_container(OmegaConf.load(CONFIGS / "suite" / "reach_joint.yaml"))  # (called inside a Hydra app: no compose)
     s["ckpt"] = to_absolute_path(str(cfg.ckpt))
     for key in ("gaze_map", "gaze_arm_map"):
         s[key] = to_absolute_path(str(s[key]))

@@ -30,6 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from vmtorch.utils.config import to_container
 
 __all__ = ["evaluate_obstacle", "evaluate_perturb_obstacle", "evaluate_human_protocol", "run_obstacle_trials",
            "sample_scenario", "HUMAN", "speed_profile", "has_local_minimum", "demo_obstacle_trial", "suite_config"]
@@ -48,9 +49,6 @@ HUMAN = {
     "collision_without_avoidance": [6 / 8, 1.0, 1.0, 1.0, 6 / 8, 0.0, 0.0, 0.0],
 }
 
-
-def _plain(x):
-    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
 
 
 # ---------------------------------------------------------------------------------------------------- scenarios
@@ -114,7 +112,7 @@ def _worker(args) -> list[dict]:
     q_torso = np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0]))
     robot.reset_joints("torso", q_torso)
     scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
-    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
     rest = load_rest_posture(ckpts["rest_posture"]) if ckpts.get("rest_posture") else None
     oc = ObstacleController(robot, scene, load_cds(ckpts["cds"]), vision, config=ctl_cfg,
                             planner=suite["planner"], obstacle=suite["obstacle_controller"], rest_posture=rest)
@@ -234,7 +232,7 @@ def run_obstacle_trials(suite, ckpts: dict, n_trials: int, seed: int, kind: str,
                         keep_logs: bool = False, progress: bool = True) -> list[dict]:
     from tqdm.auto import tqdm
 
-    suite = _plain(suite)
+    suite = to_container(suite)
     n_workers = max(1, min(int(n_workers), int(n_trials)))
     if n_workers == 1:
         res = []
@@ -311,7 +309,7 @@ def _evaluate(cfg: DictConfig, kind: str) -> tuple[dict, dict]:
     metrics = _metrics(rows, n)
     metrics["wall_s"] = time.perf_counter() - t0
     bench = benchmark_planning(model, n_obstacles=1, n_calls=int(s.get("bench_calls", 300)), seed=int(cfg.seed),
-                               config=_plain(s.planner))
+                               config=to_container(s.planner))
     metrics["planning_bench_ms_median"] = bench["planning_ms_median"]
     metrics["planning_bench_ms_p90"] = bench["planning_ms_p90"]
     metrics["planning_bench_torch_rollout_ms_median"] = bench["torch_rollout_ms_median"]

@@ -31,14 +31,12 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from vmtorch.utils.config import to_container
 
 __all__ = ["evaluate_reach", "evaluate_perturb_target", "run_trials", "trial_summary", "cds_latency"]
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
-
-def _plain(x):
-    return OmegaConf.to_container(x, resolve=True) if isinstance(x, DictConfig) else x
 
 
 def _sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], perturb: bool) -> dict:
@@ -134,7 +132,7 @@ def _worker(args) -> list[dict]:
     robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
     scene_cfg = OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml")
     scene = instantiate(scene_cfg, robot=robot)
-    vision = _plain(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
     ctl = CDSController(robot, scene, load_cds(ckpt), vision, config=ctl_cfg)
     out = []
     try:
@@ -209,7 +207,7 @@ def run_trials(suite: Mapping[str, Any], ckpt: str, n_trials: int, seed: int, pe
     """Run ``n_trials`` trials (in ``n_workers`` processes); returns per-trial summaries sorted by trial."""
     from tqdm.auto import tqdm
 
-    suite = _plain(suite)
+    suite = to_container(suite)
     n_workers = max(1, min(int(n_workers), int(n_trials)))
     chunks = [list(range(k, n_trials, n_workers)) for k in range(n_workers)]
     jobs = [(suite, str(ckpt), ch, seed, perturb, keep_logs) for ch in chunks if ch]
