@@ -1,0 +1,91 @@
+"""The single-query numpy path of IMLE.predict_inverse (quadratic-feature ranking of all experts, exact factors for
+the candidates) against the batched torch path on the SHIPPED maps, in and out of their domains."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from vmtorch.models.imle_training import GAZE_ARM_KIND, GAZE_KIND, load_map
+
+ROOT = Path(__file__).resolve().parents[1]
+F64 = torch.float64
+
+
+def _in_domain_queries(model, n: int, seed: int, n_context: int = 0):
+    """Queries the map has learned: forward predictions at the inputs of random experts (plus a little noise); the
+    context (the last n_context inputs) is the input's own."""
+    g = torch.Generator().manual_seed(seed)
+    k = torch.randint(0, model.K, (n,), generator=g)
+    Zn = model.nu[k] + 0.3 * model.sigma0 * torch.randn(n, model.d, generator=g, dtype=F64)
+    Z = Zn * model.z_std + model.z_mean
+    X = model.predict(Z, jacobian=False).mean
+    return X, (Z[:, model.d - n_context :] if n_context else None)
+
+
+def _assert_same(one, batch, i, what):
+    n = int(one.n_solutions[0])
+    assert n == int(batch.n_solutions[i]) >= 1, what
+    assert torch.allclose(one.solutions[0, :n], batch.solutions[i, :n], atol=1e-9, rtol=0), what
+    assert torch.allclose(one.weights[0], batch.weights[i], atol=1e-9), what
+    assert torch.allclose(one.support[0], batch.support[i], atol=1e-9), what
+    assert bool(one.valid[0].eq(batch.valid[i]).all()) and bool(one.in_domain[0] == batch.in_domain[i]), what
+    assert bool(one.solutions[0, n:].isnan().all()), what
+
+
+@pytest.mark.parametrize("kind", ["gaze_arm", "gaze"])
+def test_fast_single_path_equals_torch_path_on_the_shipped_maps(kind):
+    torch.set_num_threads(1)
+    ckpt, ck_kind = (("imle_gaze_arm.pt", GAZE_ARM_KIND) if kind == "gaze_arm" else ("imle_gaze.pt", GAZE_KIND))
+    model, payload = load_map(ROOT / "checkpoints" / ckpt, ck_kind)
+    n_c = len(payload["config"]["task"].get("context_joints", [])) if kind == "gaze" else 0
+    X, C = _in_domain_queries(model, 60, seed=11, n_context=n_c)
+    # out of the domain: an output 30 standard deviations away (the context stays a learned posture)
+    X = torch.cat([X, model.x_mean + 30.0 * model.x_std * torch.linspace(-1, 1, model.D, dtype=F64)[None]])
+    if C is not None:
+        C = torch.cat([C, C[:1]])
+    for n_cand in (16, 32):
+        model.fast_single = False
+        batch = model.predict_inverse(X, context=C, n_candidates=n_cand, with_residual=False)
+        model.fast_single = True
+        for i in range(X.shape[0]):
+            one = model.predict_inverse(X[i], context=None if C is None else C[i], n_candidates=n_cand,
+                                        with_residual=False)  # fmt: skip
+            _assert_same(one, batch, i, f"{kind} query {i}, n_candidates {n_cand}")
+    assert bool(batch.in_domain[:-1].float().mean() > 0.9)  # the learned queries are in the domain ...
+    assert not bool(one.in_domain[0]) and float(one.support[0, 0]) < model.support_min  # ... the far one is flagged
+    # the expansion's rounding in log w (every expert, every query) is far below anything that matters
+    s = model._np_static(n_c)
+    Y = torch.cat([X, C], 1).numpy() if C is not None else X.numpy()
+    Y = (Y - s["y_mean"]) / s["y_std"]
+    q, f = Y.shape[1], model.d - n_c
+    c0, c1, _ = s["cut"]
+    W = s["table"][:, :c0].reshape(model.K, q + f, q)[:, :q]  # (K, q, q)
+    b = s["table"][:, c0 : c0 + q]
+    a = s["table"][:, c1]
+    for y in Y:
+        exact = a - 0.5 * ((W @ y - b) ** 2).sum(1)
+        phi = np.concatenate([y[s["iu0"]] * y[s["iu1"]], y, (1.0,)])
+        near = exact > exact.max() - 50.0  # the experts that can carry weight
+        assert np.abs(phi @ s["ThetaT"] - exact)[near].max() < 1e-8
+
+
+def test_fast_single_is_a_constructor_key_and_off_means_the_torch_path():
+    from vmtorch.models.imle import IMLE
+
+    g = torch.Generator().manual_seed(3)
+    Z = torch.rand(400, 2, generator=g, dtype=F64) * 2 - 1
+    X = torch.sin(2 * Z[:, :1]) + Z[:, 1:]
+    on, off = IMLE(2, 1, sigma0=0.4, psi0=1e-3), IMLE(2, 1, sigma0=0.4, psi0=1e-3, fast_single=False)
+    on.fit(Z, X, batch_size=20)
+    off.load_state_dict(on.state_dict())
+    assert on.fast_single and not off.fast_single and "fast_single" not in on.hparams
+    calls = []
+    off._predict_inverse_one = lambda *a, **k: calls.append(1)  # must not be consulted
+    a, b = on.predict_inverse(torch.tensor([0.3], dtype=F64)), off.predict_inverse(torch.tensor([0.3], dtype=F64))
+    assert not calls
+    n = int(a.n_solutions[0])
+    assert n == int(b.n_solutions[0]) and torch.allclose(a.solutions[0, :n], b.solutions[0, :n], atol=1e-10)
