@@ -42,6 +42,10 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback
   motor_mix: null        # weight of the peripersonal Gaussian mixed into the motor landscape (null: thesis, path only)
   lost_after: 5
+plans:                   # the motor plans of the motor plans-primed landscape (thesis 5.2.3, 5.3.2): their sum
+  hand_point: grasp      # reach plan of the hand's grasp centre (ends at the target estimate); palm: the palm path
+  obstacles: [obstacle]  # models whose tracked estimates are one-point motor plans of their own ([]: the reach only)
+  max_reproj_px: 8.0     # an obstacle estimate is kept when its stereo reprojection error is at most this
 progress: true
 plot: true               # tables (attention_tables.md), fig_5_2.png, fig_5_6.png, overlay strip
 record:                  # vmtorch.experiments.attention_record.record_reach_frames

@@ -32,7 +32,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
 
-__all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames"]
+__all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames", "reach_plans"]
 
 MODES = ("full", "peripersonal", "motor")
 DETS = ("histogram", "keypoints")
@@ -87,15 +87,22 @@ def build_detectors(frames, d: Mapping[str, Any], template_frame: int = 0):
     return MultiHistogramDetector(hist), kpd
 
 
-def object_hits(det, box: np.ndarray, tol_px: float) -> bool:
+def object_hits(det, box: np.ndarray, tol_px: float, min_points: int = 1) -> bool:
     """Whether a :class:`~vmtorch.vision.detectors.Detection` reports the object of ``box`` (u0, v0, u1, v1, ...):
-    a detection with at least one positive inside the box grown by ``tol_px``."""
-    if not det.found or len(det.positives) == 0:
+    a detection with at least ``min_points`` positives inside the box grown by ``tol_px``.
+
+    The suite uses ``min_points = 1`` for the histogram windows (each positive window is a detection of its own) and
+    ``min_points = min_matches`` for the keypoint detector: the evidence for an object must lie on the object. (With
+    one keypoint, a full image "detected" the glass whenever the matches on the same-textured distractors carried
+    the detection over ``min_matches`` -- 32 % of the visible glasses in the 21:40 frames.)"""
+    if int(min_points) < 1:
+        raise ValueError(f"min_points must be >= 1, got {min_points}")
+    if not det.found or len(det.positives) < int(min_points):
         return False
     u0, v0, u1, v1 = (float(b) for b in box[:4])
     p = det.positives
     inside = (p[:, 0] >= u0 - tol_px) & (p[:, 0] <= u1 + tol_px) & (p[:, 1] >= v0 - tol_px) & (p[:, 1] <= v1 + tol_px)
-    return bool(inside.any())
+    return int(inside.sum()) >= int(min_points)
 
 
 def _like(frames, s) -> list[str | None]:
@@ -149,12 +156,28 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     h20 = _stride_variant(hist, int(s["detectors"]["histogram"]["window"]))
     keep = {}  # a few passes for the figures
     fig_frames = _figure_frames(frames, n)
+    min_pts = {"histogram": 1, "keypoints": int(s["detectors"]["keypoints"]["min_matches"])}
+    # the motor plans of every frame: the reach plan of the hand and the obstacles the histogram tracker estimated in
+    # the trial's earlier cycles (its peripersonal -> motor switch, run first over each trial's frames)
+    pl = dict(s.get("plans") or {})
+    tpipe = AttentionPipeline(att, proj, hist, None, s["attention"], seed=seed)
+    plans_of, tracker = _tracker_trials(frames, n, tpipe, AttentionTracker, s, roles, tol, min_area, "controller")
+    if pl.get("obstacles") and pl.get("tracked_variant", True):  # motor plans with the tracker's own estimates
+        tpipe = AttentionPipeline(att, proj, hist, None, s["attention"], seed=seed)
+        plans_tr, tracked = _tracker_trials(frames, n, tpipe, AttentionTracker, s, roles, tol, min_area, "tracker")
+        tracker.update({k.replace("tracker_", "tracker_tracked_", 1) if k.startswith("tracker_") else f"tracked_{k}": v
+                        for k, v in tracked.items()})  # fmt: skip
+        combos += [("motor_tracked", d) for d in DETS]
+        for c in combos[-2:]:
+            times[c], totals[c], err[c], fallback[c] = {st: [] for st in STAGES}, [], [], 0
+            hits[c] = {r: [0, 0] for r in ("target", "obstacle", "distractor")}
     for i in tqdm(range(n), desc="attention frames", disable=not s.get("progress", True)):
-        imgs, q, path = frames["rgb"][i], frames["q_proj"][i], frames["path"][i]
+        imgs, q = frames["rgb"][i], frames["q_proj"][i]
         for c in combos:
             best = None
+            kind, path = (("motor", plans_tr[i]) if c[0] == "motor_tracked" else (c[0], plans_of[i]))
             for _ in range(reps):
-                r = pipe.run(imgs, q, c[0], c[1], path)
+                r = pipe.run(imgs, q, kind, c[1], path)
                 best = r if best is None or r.total_s < best.total_s else best
             best_t = best.times_s
             for st in STAGES:
@@ -170,7 +193,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
                         continue
                     det = best.detections[j][like[k]]
                     key = role if role in ("target", "obstacle") else "distractor"
-                    hits[c][key][0] += int(object_hits(det, boxes[k], float(tol[c[1]])))
+                    hits[c][key][0] += int(object_hits(det, boxes[k], float(tol[c[1]]), min_pts[c[1]]))
                     hits[c][key][1] += 1
                     if role == "target" and det.found:
                         centre = 0.5 * (boxes[k, :2] + boxes[k, 2:4])
@@ -184,7 +207,6 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
                 h20.detect(imgs[j])
             t20.append(_now() - t0)
         stride20.append(min(t20))
-    tracker = _tracker_trials(frames, n, pipe, AttentionTracker, like, roles, tol, min_area)
     metrics: dict[str, Any] = {"n_frames": n, "n_frames_recorded": n_all,
                                "n_trials": int(len(np.unique(frames["trial"][:n]))),
                                "trial_outcomes": ",".join(str(o) for o in frames["outcomes"]),
@@ -207,14 +229,17 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     metrics["n_visible_obstacle"] = hits[combos[0]]["obstacle"][1]
     metrics["n_visible_distractor"] = hits[combos[0]]["distractor"][1]
     metrics["total_ms_full_histogram_stride_window"] = med(stride20)
-    for m in ("peripersonal", "motor"):
+    for m in ("peripersonal", "motor", "motor_tracked"):
         for d in DETS:
+            if (m, d) not in combos:
+                continue
             metrics[f"speedup_{m}_{d}"] = metrics[f"total_ms_full_{d}"] / metrics[f"total_ms_{m}_{d}"]
             for r in ("target", "obstacle"):
                 full = metrics[f"recall_rate_{r}_full_{d}"]
                 metrics[f"recall_ratio_{r}_{m}_{d}"] = metrics[f"recall_rate_{r}_{m}_{d}"] / full if full else float("nan")
-        metrics[f"speedup_{m}_histogram_vs_stride_window"] = (metrics["total_ms_full_histogram_stride_window"]
-                                                             / metrics[f"total_ms_{m}_histogram"])  # fmt: skip
+        if (m, "histogram") in combos:
+            metrics[f"speedup_{m}_histogram_vs_stride_window"] = (metrics["total_ms_full_histogram_stride_window"]
+                                                                 / metrics[f"total_ms_{m}_histogram"])  # fmt: skip
     metrics.update(tracker)
     metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in metrics.items()}
     metrics = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in metrics.items()}
@@ -253,31 +278,88 @@ def _figure_frames(frames, n: int) -> list[int]:
     return sorted({int(idx[0]), int(idx[len(idx) // 2]), int(idx[-1])})
 
 
-def _tracker_trials(frames, n, pipe, Tracker, like, roles, tol, min_area) -> dict:
-    """Run the peripersonal -> motor switch over each trial's frames (histogram detector): the cycle of the switch
-    and the target recall of the tracked passes."""
-    out, switch, hit, vis, n_motor, tot_ms = {}, [], 0, 0, 0, []
-    k_t = roles.index("target")
+def reach_plans(frames, s: Mapping[str, Any]) -> list[np.ndarray]:
+    """The reach plan of every frame: the planned path of the hand point ``s["plans"]["hand_point"]`` (``grasp``: the
+    grasp centre, where the closed hand holds the glass axis; ``palm``: the recorded palm path itself)."""
+    from vmtorch.vision.attention_tracker import hand_plan
+
+    hp = str(dict(s.get("plans") or {}).get("hand_point", "grasp"))
+    if hp == "palm":
+        return [np.asarray(p, float) for p in frames["path"]]
+    if hp != "grasp":
+        raise ValueError(f"plans.hand_point must be 'grasp' or 'palm', got {hp!r}")
+    return [hand_plan(p, float(y)) for p, y in zip(frames["path"], frames["yaw"])]
+
+
+def _reach_check(s: Mapping[str, Any]):
+    """The tracker's reachable-space test with the torso settings of the recorded trials' controller."""
+    from vmtorch.vision.attention_tracker import ReachCheck
+
+    rec = dict(s["record"])
+    ctl = dict(to_container(OmegaConf.load(Path(__file__).resolve().parents[2] / "configs" / "suite" /
+                                           f"{rec['suite']}.yaml"))["controller"])  # fmt: skip
+    ctl.update(dict(rec.get("controller") or {}))
+    return ReachCheck(ctl.get("q_torso_deg", (15.0, 0.0, 0.0)), ctl.get("torso_dofs") or ())
+
+
+def _tracker_trials(frames, n, pipe, Tracker, s, roles, tol, min_area, source: str = "controller"
+                    ) -> tuple[list, dict]:  # fmt: skip
+    """Run the peripersonal -> motor switch over each trial's frames (histogram detector). Returns the motor plans of
+    every frame and metrics: the cycle of the switch, the target / obstacle recall of the tracked passes, the
+    obstacle plans' availability and error (against the simulator's position).
+
+    The motor plans are the reach plan and one-point plans of the obstacles ``s["plans"]["obstacles"]``. ``source``:
+    ``controller`` -- the obstacle's position in the recorded scene stands in for the controller's obstacle estimate
+    (the recorded CDSController estimates none; the obstacle controller of chapter 3 gets it from its full-image
+    segmentation), like the reach plan, which comes from the controller's target estimate; ``tracker`` -- the
+    tracker's own stereo estimates from its attended detections, *before* that frame (self-contained)."""
+    pl = dict(s.get("plans") or {})
+    names = tuple(pl.get("obstacles") or ())
+    if source not in ("controller", "tracker"):
+        raise ValueError(f"source must be 'controller' or 'tracker', got {source!r}")
+    objects = [str(o) for o in frames["objects"]]
+    for o in names:
+        if o not in objects:
+            raise ValueError(f"plans.obstacles: no object {o!r} in the recorded frames (have {objects})")
+    reach = reach_plans(frames, s)
+    if source == "controller":
+        reach = [[r, *(frames["positions"][i, objects.index(o)][None] for o in names)] for i, r in enumerate(reach)]
+    obstacles = names if source == "tracker" else ()
+    out, switch, n_motor, tot_ms, est_ms, est_err = {}, [], 0, [], [], []
+    hit = {"target": [0, 0], "obstacle": [0, 0]}
+    k_of = {r: roles.index(r) for r in ("target", "obstacle") if r in roles}
+    plans_of: list = [None] * n
+    n_est = 0
+    reach_check = _reach_check(s) if obstacles and pl.get("reach_check", True) else None
     for t in np.unique(frames["trial"][:n]):
-        tr = Tracker(pipe, "histogram", "target")
-        idx = np.flatnonzero(frames["trial"][:n] == t)
-        for i in idx:
-            r = tr.step(frames["rgb"][i], frames["q_proj"][i], frames["path"][i])
-            tot_ms.append(r.total_s * 1e3)
+        tr = Tracker(pipe, "histogram", "target", obstacles=obstacles, max_reproj_px=float(pl.get("max_reproj_px", 8.0)),
+                     reachable=reach_check)  # fmt: skip
+        for i in np.flatnonzero(frames["trial"][:n] == t):
+            plans_of[i] = tr.plans(reach[i])  # what the tracker knows before this cycle
+            n_est += int(len(plans_of[i]) > 1)
+            r = tr.step(frames["rgb"][i], frames["q_proj"][i], reach[i])
+            tot_ms.append((r.total_s + tr.estimate_s) * 1e3)
+            est_ms.append(tr.estimate_s * 1e3)
             n_motor += int(r.kind == "motor")
-            for j in range(2):
-                b = frames["boxes"][i, j, k_t]
-                if b[4] >= min_area:
-                    vis += 1
-                    hit += int(object_hits(r.detections[j]["target"], b, float(tol["histogram"])))
+            for name, k in k_of.items():
+                for j in range(2):
+                    b = frames["boxes"][i, j, k]
+                    if b[4] >= min_area:
+                        hit[name][1] += 1
+                        hit[name][0] += int(object_hits(r.detections[j][name], b, float(tol["histogram"])))
+            if len(plans_of[i]) > 1 and "obstacle" in k_of:  # the obstacle plan used in this frame vs the scene
+                est_err.append(float(np.linalg.norm(plans_of[i][1][0] - frames["positions"][i, k_of["obstacle"]])))
         hist = tr.history
         switch.append(hist.index("motor") if "motor" in hist else -1)
     out["tracker_switch_cycle_median"] = float(np.median(switch))
-    out["tracker_motor_rate"] = n_motor / max(1, sum(len(np.flatnonzero(frames["trial"][:n] == t))
-                                                     for t in np.unique(frames["trial"][:n])))  # fmt: skip
-    out["tracker_recall_rate_target"] = hit / vis if vis else float("nan")
+    out["tracker_motor_rate"] = n_motor / n
+    for name, (h, m) in hit.items():
+        out[f"tracker_recall_rate_{name}"] = h / m if m else float("nan")
     out["tracker_total_ms_median"] = float(np.median(tot_ms))
-    return out
+    out["tracker_obstacle_estimate_ms_median"] = float(np.median(est_ms))
+    out["motor_obstacle_plan_rate"] = n_est / n  # frames whose motor plans include an obstacle estimate
+    out["obstacle_estimate_error_m_median"] = float(np.median(est_err)) if est_err else float("nan")
+    return plans_of, out
 
 
 def _tables(m: Mapping[str, Any]) -> str:
@@ -398,11 +480,13 @@ def attention_overlay_demo(out_dir: str | Path = "outputs/demo_attention", frame
     idx = np.flatnonzero(frames["trial"] == _shown_trial(frames, len(frames["trial"])))
     att, proj = load_attention(s["attention_ckpt"]), load_projection(s["projection_ckpt"])
     hist, kp = build_detectors(frames, s["detectors"])
-    tracker = AttentionTracker(AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed), "histogram")
+    tracker = AttentionTracker(AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed), "histogram",
+                               obstacles=tuple(dict(s.get("plans") or {}).get("obstacles") or ()))
+    reach = reach_plans(frames, s)
     shown = set(np.linspace(0, len(idx) - 1, min(n_frames, len(idx))).round().astype(int).tolist())
     tiles, modes = [], []
     for m, i in enumerate(idx):
-        r = tracker.step(frames["rgb"][i], frames["q_proj"][i], frames["path"][i])
+        r = tracker.step(frames["rgb"][i], frames["q_proj"][i], reach[i])
         modes.append(r.kind)
         if m in shown:
             img = frames["rgb"][i, 0]

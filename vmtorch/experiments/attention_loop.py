@@ -87,7 +87,8 @@ def make_attended_controller_class():
             est, yaw, robot = self._est, self._yaw, self.robot
             q_head = robot.joints("head")
             intr = robot.intrinsics["right"]
-            xi_e = self.gaze.pixels(est, self.q_torso, q_head)[0][0] - np.array([intr.cx, intr.cy])
+            q_torso = robot.joints("torso")  # measured: the arm IK may lean the torso (ControllerConfig.torso_dofs)
+            xi_e = self.gaze.pixels(est, q_torso, q_head)[0][0] - np.array([intr.cx, intr.cy])
             xi_a = arm_state(robot.palm_pose()[0], est, yaw)
             xi_h = robot.joints("hand") - self.q_grasp
             t = lambda x: torch.as_tensor(np.asarray(x, float)[None], dtype=self.model.dtype)  # noqa: E731
@@ -101,7 +102,7 @@ def make_attended_controller_class():
             from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
             imgs = np.stack([self.robot.render(s) for s in SIDES])
-            q_proj = np.r_[self.q_torso, self.robot.joints("head")]
+            q_proj = np.r_[self.robot.joints("torso"), self.robot.joints("head")]  # measured (the torso may lean)
             res = self.tracker.step(imgs, q_proj, self.planned_path())
             self.modes.append(res.kind)
             self.pass_ms.append(res.total_s * 1e3)

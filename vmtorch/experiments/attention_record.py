@@ -30,7 +30,7 @@ from vmtorch.utils.config import to_container
 __all__ = ["record_reach_frames", "load_frames", "setup_world", "start_trial", "World", "texture_png", "FRAMES_VERSION"]
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-FRAMES_VERSION = 1
+FRAMES_VERSION = 2  # 2: measured torso joints in q_proj (1 had the configured torso), yaw, target_est
 SIDES = ("left", "right")
 
 
@@ -96,7 +96,7 @@ def _make_controller_class():
             self.frames.append({
                 "rgb": np.stack([rec.last[s].rgb for s in SIDES]),
                 "boxes": np.stack([gt[s] for s in SIDES]),
-                "q_proj": np.r_[self.q_torso, rec.joints("head")],
+                "q_proj": np.r_[rec.joints("torso"), rec.joints("head")],  # measured: the arm IK may lean the torso
                 "positions": np.stack([self.scene.object_position(n) for n in self.objects]),
             })  # fmt: skip
             return out
@@ -227,9 +227,10 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
     controller settings; ``controller`` overrides them), scene, vision, texture {seed, cells,
     v_range} (or null: plain colours), every (keep every n-th cycle), obstacle {spec, offset_m}, distractors {name: spec with position},
     plan {dt, n_steps, n_points}.
-    Returns a dict of arrays: rgb (N, 2, H, W, 3) uint8, boxes (N, 2, K, 5), q_proj (N, 9), path (N, P, 3),
-    positions (N, K, 3), trial (N,), cycle (N,), xi_a (N, 3), palm (N, 3), objects (K,) names, roles (K,),
-    outcomes (n_trials,).
+    Returns a dict of arrays: rgb (N, 2, H, W, 3) uint8, boxes (N, 2, K, 5), q_proj (N, 9) (measured torso +
+    head joints), path (N, P, 3), positions (N, K, 3), trial (N,), cycle (N,), xi_a (N, 3), palm (N, 3), yaw (N,)
+    (the trial's approach yaw of the plan), target_est (N, 3) (the controller's target estimate of the plan),
+    objects (K,) names, roles (K,), outcomes (n_trials,).
     """
     from tqdm.auto import tqdm
 
@@ -237,7 +238,7 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
 
     rec = to_container(rec)
     plan = dict(rec["plan"])
-    keys = ("rgb", "boxes", "q_proj", "positions", "path", "trial", "cycle", "xi_a", "palm")
+    keys = ("rgb", "boxes", "q_proj", "positions", "path", "trial", "cycle", "xi_a", "palm", "yaw", "target_est")
     out: dict[str, list] = {k: [] for k in keys}
     outcomes = []
     names = roles = ()
@@ -277,6 +278,8 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
                 out["cycle"].append(k)
                 out["xi_a"].append(L["xi_a"][k])
                 out["palm"].append(L["palm"][k])
+                out["yaw"].append(float(ctl.yaw))
+                out["target_est"].append(np.asarray(L["target_est"][k], float))
         finally:
             robot.close()
     res = {k: np.stack(v) if v else np.zeros(0) for k, v in out.items()}

@@ -36,7 +36,8 @@ import torch
 from vmtorch.vision.attention import EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget
 from vmtorch.vision.detectors import Detection, MultiHistogramDetector, MultiKeypointDetector, check_image
 
-__all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "StereoPass", "clusters", "KINDS", "DETECTORS"]
+__all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "StereoPass", "clusters", "hand_plan",
+           "triangulate_learned", "ReachCheck", "KINDS", "DETECTORS"]
 
 KINDS = ("full", "peripersonal", "motor")
 DETECTORS = ("histogram", "keypoints")
@@ -85,7 +86,7 @@ class StereoPass:
     """detections: per camera (left, right) name -> :class:`Detection`; times_s: stage -> seconds (both cameras);
     anchors / masks: per camera (None where not used); landscapes: (2, H, W) or None; fallback: per camera, True
     where full-image processing was used instead; out_of_range: the head configuration was outside the training
-    range; path_uv: (2, T, 2) projected path (motor) or None."""
+    range; path_uv: (2, T, 2) projected path (motor: the first plan) or None; plans_uv: every plan's (2, T_k, 2)."""
 
     kind: str
     detector: str
@@ -97,6 +98,7 @@ class StereoPass:
     fallback: list[bool] = field(default_factory=lambda: [False, False])
     out_of_range: bool = False
     path_uv: np.ndarray | None = None
+    plans_uv: list[np.ndarray] | None = None
 
     @property
     def total_s(self) -> float:
@@ -149,7 +151,9 @@ class AttentionPipeline:
 
     def run(self, images: np.ndarray, q_proj: Any, kind: str, detector: str, path: Any = None) -> StereoPass:
         """One stereo pass. ``images`` (2, H, W, 3) uint8 (left, right); ``q_proj`` (9,) torso + head [rad];
-        ``path`` (T, 3) planned palm positions [m] (motor plans only)."""
+        ``path`` (motor plans only): one motor plan (T, 3) of root-frame positions [m] (e.g. the planned hand path),
+        or a list of motor plans (T_k, 3) -- the landscape is then the sum of their landscapes (Eq. 5.7 per plan:
+        each plan has unit mass), thesis 5.2.3 / 5.3.2 (the target's reach and the obstacles)."""
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         if detector not in DETECTORS:
@@ -173,7 +177,7 @@ class AttentionPipeline:
             if not out.out_of_range or self.s.out_of_range == "flag":
                 todo = self._attended(out, images, self._peripersonal(q_head, detector, times), detector)
         elif kind == "motor" and path is not None:
-            lams = self._motor(torch.as_tensor(np.asarray(path, float), dtype=torch.float32), q, times, out)
+            lams = self._motor(_plans(path), q, times, out)
             todo = self._attended(out, images, lams, detector)
         for j in todo:  # baseline or fallback
             t0 = time.perf_counter()
@@ -197,17 +201,26 @@ class AttentionPipeline:
         return lams
 
     @torch.no_grad()
-    def _motor(self, path: torch.Tensor, q: torch.Tensor, times: dict, out: StereoPass) -> list[np.ndarray]:
+    def _motor(self, plans: list[np.ndarray], q: torch.Tensor, times: dict, out: StereoPass) -> list[np.ndarray]:
         from vmtorch.models.attention import kernel_landscape
 
         t0 = time.perf_counter()
-        uv = self.proj.project(path, q)  # (T, 2, 2)
+        pts = torch.as_tensor(plans[0] if len(plans) == 1 else np.concatenate(plans), dtype=torch.float32)
+        uv_all = self.proj.project(pts, q)  # (sum T_k, 2, 2): all plans through both networks in one call
         t1 = time.perf_counter()
-        lams = [kernel_landscape(uv[:, j], self.shape, self.s.bandwidth, self.s.kernel).numpy() for j in range(2)]
+        ends = np.cumsum([len(p) for p in plans])[:-1]
+        uvs = torch.tensor_split(uv_all, ends.tolist()) if len(plans) > 1 else (uv_all,)
+        lams = []
+        for j in range(2):
+            lam = kernel_landscape(uvs[0][:, j], self.shape, self.s.bandwidth, self.s.kernel)
+            for uv in uvs[1:]:  # Eq. 5.7 per plan (unit mass each), summed
+                lam += kernel_landscape(uv[:, j], self.shape, self.s.bandwidth, self.s.kernel)
+            lams.append(lam.numpy())
         t2 = time.perf_counter()
         times["infer"] += t1 - t0
         times["landscape"] += t2 - t1
-        out.path_uv = uv.permute(1, 0, 2).numpy()
+        out.path_uv = uvs[0].permute(1, 0, 2).numpy()
+        out.plans_uv = [uv.permute(1, 0, 2).numpy() for uv in uvs]
         w = self.s.motor_mix
         if w:
             q_head = q[3:][None]
@@ -248,6 +261,102 @@ class AttentionPipeline:
         return todo
 
 
+def hand_plan(palm_path: Any, yaw: float, point: Any = None) -> np.ndarray:
+    """The planned path (T, 3) of a point of the hand, given in the palm frame, from the planned palm path (T, 3)
+    with the side-grasp orientation of the approach ``yaw`` (``vmtorch.sim.hand.side_grasp_rotation``). The default
+    point is the grasp centre (``vmtorch.data.demos.GRASP_IN_PALM``: where the glass axis sits in the closed hand), so
+    the plan ends at the target estimate instead of 2.2 cm beside it (the palm)."""
+    from vmtorch.data.demos import GRASP_IN_PALM
+    from vmtorch.sim.hand import side_grasp_rotation
+
+    P = np.asarray(palm_path, float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"palm_path must be (T, 3), got shape {P.shape}")
+    pt = GRASP_IN_PALM if point is None else np.asarray(point, float)
+    return P + side_grasp_rotation(float(yaw)) @ pt
+
+
+def triangulate_learned(projection, uv: Any, q_proj: Any, x0: Any = None, iters: int = 8
+                        ) -> tuple[np.ndarray, float | np.ndarray]:  # fmt: skip
+    """The root-frame point (3,) whose projections through the learned networks (Eq. 5.6) best match the stereo
+    pixels ``uv`` (2, 2) (left, right) at the joints ``q_proj`` (9,): damped Gauss-Newton on the 4 residuals from
+    ``x0`` (default: the mean training point of the left network), the Jacobian by forward differences. Returns
+    (x, rms reprojection error [px]); a large error says the two pixels are not one point (e.g. different objects in
+    the two images). ``uv`` (P, 2, 2) solves P pixel pairs at once (x (P, 3), errors (P,)), one network call per
+    iteration for all of them."""
+    uv_a = np.asarray(uv, float)
+    single = uv_a.shape == (2, 2)
+    if not single and (uv_a.ndim != 3 or uv_a.shape[1:] != (2, 2)):
+        raise ValueError(f"uv must be (2, 2) or (P, 2, 2) pixels (left, right), got shape {uv_a.shape}")
+    if not np.isfinite(uv_a).all():
+        raise ValueError("uv holds NaN or inf")
+    uv_t = torch.as_tensor(uv_a.reshape(-1, 4), dtype=torch.float32)  # (P, 4)
+    P = len(uv_t)
+    q = torch.as_tensor(np.asarray(q_proj, float), dtype=torch.float32).reshape(-1)
+    if q.shape != (9,) or not torch.isfinite(q).all():
+        raise ValueError(f"q_proj must be 9 finite joint angles [rad], got {tuple(q.shape)}")
+    if x0 is None:
+        x = projection.nets["left"].c_mean[:3].detach().float().expand(P, 3).clone()
+    else:
+        x = torch.as_tensor(np.asarray(x0, float), dtype=torch.float32).reshape(-1, 3).expand(P, 3).clone()
+    h = 1e-3  # [m]
+    D = torch.cat([torch.zeros(1, 3), h * torch.eye(3)])  # (4, 3): the point and its 3 offsets
+
+    def f(xx):  # (P, K, 3) -> (P, K, 4): left u, v, right u, v
+        return projection.project(xx.reshape(-1, 3), q).reshape(xx.shape[0], xx.shape[1], 4)
+
+    lam = 1e-3
+    with torch.no_grad():
+        for _ in range(int(iters)):
+            F = f(x[:, None] + D[None])  # (P, 4 points, 4 residuals)
+            r = F[:, 0] - uv_t  # (P, 4)
+            J = ((F[:, 1:] - F[:, :1]) / h).transpose(1, 2)  # (P, 4 residuals, 3)
+            A = J.transpose(1, 2) @ J  # (P, 3, 3)
+            reg = lam * torch.diag_embed(torch.diagonal(A, dim1=1, dim2=2)) + 1e-9 * torch.eye(3)
+            step = torch.linalg.solve(A + reg, (J.transpose(1, 2) @ r[..., None]))[..., 0]
+            x = x - step
+            if float(step.norm(dim=1).max()) < 1e-5:
+                break
+        err = (f(x[:, None])[:, 0] - uv_t).reshape(P, 2, 2).norm(dim=2).pow(2).mean(1).sqrt().numpy()
+    xs = x.numpy().astype(float)
+    return (xs[0], float(err[0])) if single else (xs, err.astype(float))
+
+
+class ReachCheck:
+    """Whether a point is in the right arm's reachable space: position-only arm IK (``vmtorch.control.ArmIK``, the
+    controller's solver; the torso pitch may lean like the reach suite's) from the rest posture; reachable when the
+    palm gets within ``tol_m`` of the point. Used to keep an out-of-reach object (e.g. a same-colour distractor) from
+    becoming a motor plan."""
+
+    def __init__(self, q_torso_deg: Any = (15.0, 0.0, 0.0), torso_dofs: Any = (0,), tol_m: float = 0.02,
+                 max_iter: int = 100):  # fmt: skip
+        from vmtorch.control.arm_ik import ArmIK
+
+        if not float(tol_m) > 0 or int(max_iter) < 1:
+            raise ValueError(f"need tol_m > 0 and max_iter >= 1, got {tol_m}, {max_iter}")
+        self.ik = ArmIK(torso_dofs=tuple(int(d) for d in torso_dofs))
+        self.q_torso = np.radians(np.asarray(q_torso_deg, float))
+        self.tol_m, self.max_iter = float(tol_m), int(max_iter)
+
+    def __call__(self, x: Any) -> bool:
+        r = self.ik.solve(np.asarray(x, float), None, self.q_torso, self.ik.q_rest, max_iter=self.max_iter)
+        return bool(r.position_error_m <= self.tol_m)
+
+
+def _plans(path: Any) -> list[np.ndarray]:
+    """One motor plan (T, 3) or a sequence of them -> list of float (T_k, 3) arrays (checked)."""
+    if isinstance(path, (list, tuple)):
+        plans = [np.asarray(p, float) for p in path]
+    else:
+        plans = [np.asarray(path, float)]
+    if not plans:
+        raise ValueError("path: an empty list of motor plans (pass None when there is no plan)")
+    for k, p in enumerate(plans):
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) < 1 or not np.isfinite(p).all():
+            raise ValueError(f"motor plan {k} must be (T, 3) finite root-frame positions [m], got shape {p.shape}")
+    return plans
+
+
 class AttentionTracker:
     """The peripersonal -> motor plans switch (thesis 5.3.2) as a per-cycle component for the controller loop.
 
@@ -255,29 +364,61 @@ class AttentionTracker:
     the *next* cycle. The target estimate per camera is the detection's ``uv`` (None where not found); the controller
     triangulates them like its segmentation centroids.
 
+    Obstacles (thesis 5.3.2: "after the targets (and/or obstacles) are detected"): each object named in
+    ``obstacles`` that a pass finds in both images gets a 3-D estimate, the densest cluster of its positives in each
+    image triangulated through the learned projection networks (:func:`triangulate_learned`; kept only if the
+    reprojection error is at most ``max_reproj_px``). In motor mode every estimated obstacle is a motor plan of its
+    own -- a one-point plan at its estimate, the place the planner checks the reach against every cycle and the
+    intermediary target of an avoiding reach -- added to the reach plan ``path``: the landscape is the sum of the
+    plans' landscapes (each of unit mass). ``last_plans`` holds the plans of the last pass; ``estimates`` the
+    obstacles' points.
+
     Args:
         pipeline: an :class:`AttentionPipeline`; detector: ``histogram`` | ``keypoints``;
-        target: name of the target object's model in the detector.
+        target: name of the target object's model in the detector; robust_px: see :meth:`target_uv`;
+        obstacles: names of the obstacles' models in the detector; max_reproj_px: stereo consistency of an estimate;
+        reachable: optional ``f(x (3,)) -> bool``, the reachable-space test of an obstacle estimate (an object out of
+        the arm's reach is no motor plan; e.g. :class:`ReachCheck`).
     """
 
     def __init__(self, pipeline: AttentionPipeline, detector: str = "histogram", target: str = "target",
-                 robust_px: float | None = None):  # fmt: skip
+                 robust_px: float | None = None, obstacles: tuple[str, ...] | list[str] = (),
+                 max_reproj_px: float = 8.0, reachable=None):  # fmt: skip
         if detector not in DETECTORS:
             raise ValueError(f"detector must be one of {DETECTORS}, got {detector!r}")
         if robust_px is not None and not float(robust_px) > 0:
             raise ValueError(f"robust_px must be > 0 or None, got {robust_px}")
+        if not float(max_reproj_px) > 0:
+            raise ValueError(f"max_reproj_px must be > 0, got {max_reproj_px}")
+        if target in tuple(obstacles):
+            raise ValueError(f"the target {target!r} cannot also be an obstacle")
         self.p, self.detector, self.target = pipeline, detector, target
         self.robust_px = None if robust_px is None else float(robust_px)
+        self.obstacles, self.max_reproj_px = tuple(str(o) for o in obstacles), float(max_reproj_px)
+        self.reachable = reachable
         self.reset()
 
     def reset(self) -> None:
         self.mode, self.n_lost, self.history = "peripersonal", 0, []
+        self.estimates: dict[str, np.ndarray] = {}
+        self.last_plans: list[np.ndarray] | None = None
+        self.estimate_s = 0.0  # time of the last cycle's obstacle triangulation [s]
+        self._rejected: list[np.ndarray] = []  # candidate points found out of reach
+
+    def plans(self, path: Any) -> list[np.ndarray] | None:
+        """The motor plans of a cycle: the reach plan ``path`` (T, 3) (or a list of plans given by the controller)
+        and a one-point plan per estimated obstacle."""
+        if path is None:
+            return None
+        return [*_plans(path), *(self.estimates[o][None] for o in self.obstacles if o in self.estimates)]
 
     def step(self, images: np.ndarray, q_proj: Any, path: Any = None) -> StereoPass:
         kind = self.mode if (self.mode != "motor" or path is not None) else "peripersonal"
-        res = self.p.run(images, q_proj, kind, self.detector, path)
+        self.last_plans = self.plans(path) if kind == "motor" else None
+        res = self.p.run(images, q_proj, kind, self.detector, self.last_plans)
         seen = [bool(d.get(self.target) is not None and d[self.target].found) for d in res.detections]
         self.history.append(kind)
+        self._update_obstacles(res, q_proj)
         if all(seen):
             self.n_lost = 0
             self.mode = "motor"  # bootstrapped: the planned movement guides the next cycles
@@ -286,6 +427,43 @@ class AttentionTracker:
             if self.mode == "motor" and self.n_lost >= self.p.s.lost_after:
                 self.mode = "peripersonal"
         return res
+
+    def _update_obstacles(self, res: StereoPass, q_proj: Any) -> None:
+        """Estimate each obstacle from this pass: its up to 2 densest clusters of positives per image, every
+        left x right pair triangulated at once; the pair of least reprojection error is kept if that error is at most
+        ``max_reproj_px`` and (with ``reachable``) the point lies in the reachable space."""
+        import time
+
+        t0 = time.perf_counter()
+        r = self.robust_px or 30.0
+        for o in self.obstacles:
+            dets = [d.get(o) for d in res.detections]
+            if not all(d is not None and d.found and len(d.positives) for d in dets):
+                continue
+            cl = [[c for c, _ in clusters(d.positives, r, 2)] for d in dets]
+            pairs = np.array([[a, b] for a in cl[0] for b in cl[1]])  # (P, 2, 2)
+            xs, errs = triangulate_learned(self.p.proj, pairs, q_proj, self.estimates.get(o))
+            for k in np.argsort(errs):
+                if errs[k] > self.max_reproj_px:
+                    break
+                if self._reachable(o, xs[k]):
+                    self.estimates[o] = xs[k]
+                    break
+        self.estimate_s = time.perf_counter() - t0
+
+    def _reachable(self, name: str, x: np.ndarray, near_m: float = 0.03) -> bool:
+        """``reachable(x)``, skipped near the current estimate (checked before) and near a point found out of reach."""
+        if self.reachable is None:
+            return True
+        prev = self.estimates.get(name)
+        if prev is not None and np.linalg.norm(x - prev) <= near_m:
+            return True
+        if any(np.linalg.norm(x - r) <= near_m for r in self._rejected):
+            return False
+        ok = bool(self.reachable(x))
+        if not ok:
+            self._rejected.append(np.asarray(x, float))
+        return ok
 
     def target_uv(self, res: StereoPass) -> list[np.ndarray | None]:
         """Per camera (left, right): the target's pixel estimate, or None. With ``robust_px`` the mean of the
