@@ -32,11 +32,18 @@ gmr:
 imle:              # sections=[imle]: needs a gaze_arm babbling folder not used for training (see README)
   ckpt: checkpoints/imle_gaze_arm.pt
   targets: data/babbling/gaze_arm_eval   # python scripts/babble.py dataset=gaze_arm n_samples=1000 seed=101 out_dir=data/babbling/gaze_arm_eval
-  n_single: 50
+  n_single: 200                          # targets of the single-query timing AND of every accuracy figure
   n_batched: 1000
   n_candidates: 16
   refine_steps: 0                        # as configs/suite/gaze_arm.yaml
   gaze_ckpt: checkpoints/imle_gaze.pt    # gaze map latency (one inverse with the posture as context), same run
-  pybullet: {max_iter: 100, residual: 1.0e-4}          # its default accuracy (a few mm)
-  pybullet_matched: {max_iter: 10, residual: 1.0e-4}   # stopped at about IMLE's accuracy (~1.5 cm): comparable accuracy
-  pk: {max_iterations: 50, num_retries: 4, pos_tolerance: 1.0e-3, lr: 0.5}
+  pybullet: {max_iter: 100, residual: 1.0e-4}   # its default accuracy (a few mm): key imle_vs_pybullet_ik_100it_speedup
+  pybullet_sweep:                        # accuracy/time curve; matched point = cheapest setting with median error <= IMLE's
+    max_iter: [1, 2, 3, 5, 7, 10, 15, 20, 25, 30, 35, 40, 50, 70, 100]   # maxNumIterations at residual below
+    residual: 1.0e-4
+    residual_m: [0.05, 0.02, 0.01, 0.005, 0.002]   # residualThreshold [m] at residual_max_iter iterations
+    residual_max_iter: 100
+  pk: {max_iterations: 50, num_retries: 4, pos_tolerance: 1.0e-3, lr: 0.5}   # key imle_vs_pk_ik_default_speedup
+  pk_sweep: {max_iterations: [1, 2, 5, 10, 50], num_retries: [1, 4]}   # grid, the other settings of pk; matched like pybullet
+  plot: true                             # imle_ik_curve.png / .json in out_dir (null: the Hydra run dir)
+  out_dir: null

@@ -151,23 +151,43 @@ def test_gaze_map_bad_inputs(tmp_path):
 
 
 def test_speed_bench_imle_section_runs(tmp_path):
-    """The ``imle`` section of scripts/bench_speed.py on a tiny run (shipped maps, 8 babbled targets): every solver
-    answers, the metrics the issue names are there, and the accuracies are the palm errors measured in pybullet."""
+    """The ``imle`` section of scripts/bench_speed.py on a tiny run (shipped maps, 8 babbled targets, short sweeps):
+    every solver answers, the metrics the issue names are there, the accuracies are the palm errors measured in
+    pybullet, and the matched points follow their definition (cheapest setting at most as far off as IMLE)."""
+    import json
+
     from vmtorch.data.runner import babble
-    from vmtorch.experiments.imle_bench import bench_imle
+    from vmtorch.experiments.imle_bench import bench_imle, matched_point
 
     bcfg = _compose("babble", ["dataset=gaze_arm", "n_samples=8", "shard_size=8", "seed=3", f"out_dir={tmp_path / 'ga'}",
                                "progress=false", "plot=false"])  # fmt: skip
     babble(bcfg)
     cfg = _compose("bench_speed", ["sections=[imle]", "repeats=1", f"imle.targets={tmp_path / 'ga'}",
-                                   "imle.n_single=2", "imle.n_batched=4", "imle.pk.num_retries=1"])  # fmt: skip
+                                   "imle.n_single=4", "imle.n_batched=4", "imle.pk.num_retries=1",
+                                   "imle.pybullet_sweep.max_iter=[1,100]", "imle.pybullet_sweep.residual_m=[0.01]",
+                                   "imle.pk_sweep.max_iterations=[1]", "imle.pk_sweep.num_retries=[1]",
+                                   f"imle.out_dir={tmp_path / 'out'}"])  # fmt: skip
     metrics, rows = bench_imle(cfg, cfg.imle)
-    for key in ("imle_vs_pybullet_ik_speedup", "imle_vs_pk_ik_speedup", "imle_vs_pybullet_ik_matched_speedup",
-                "imle_gaze_single_ms", "imle_reach_error_m_median"):  # fmt: skip
+    for key in ("imle_vs_pybullet_ik_speedup", "imle_vs_pk_ik_speedup", "imle_vs_pybullet_ik_100it_speedup",
+                "imle_vs_pk_ik_default_speedup", "imle_gaze_single_ms", "imle_reach_error_m_median"):  # fmt: skip
         assert np.isfinite(metrics[key]) and metrics[key] > 0, key
     assert metrics["imle_pk_ik_reach_error_m_median"] < 0.01  # the numerical solver reaches the exact target
+    assert metrics["imle_pybullet_ik_it1_reach_error_m_median"] > 0.05  # one iteration does not
     assert metrics["imle_reach_error_m_median"] < 0.1
-    assert len(rows) == 8
+    e_imle = metrics["imle_reach_error_m_median"]
+    if metrics["imle_pybullet_ik_matched_found"]:
+        assert metrics["imle_pybullet_ik_matched_reach_error_m_median"] <= e_imle
+    assert metrics["imle_vs_pybullet_ik_speedup"] == pytest.approx(
+        metrics["imle_pybullet_ik_matched_single_ms"] / metrics["imle_single_ms"])
+    assert len(rows) == 1 + 3 + 1 + 2 + 4 + 2
+    curve = json.loads((tmp_path / "out" / "imle_ik_curve.json").read_text())
+    assert len(curve["pybullet"]) == 3 and (tmp_path / "out" / "imle_ik_curve.png").is_file()
+    # the definition of the matched point, on a made-up curve
+    pts = [{"ms": 1.0, "err_m": 0.03}, {"ms": 2.0, "err_m": 0.009}, {"ms": 5.0, "err_m": 0.004}, {"ms": 3.0, "err_m": 0.01}]
+    assert matched_point(pts, 0.01) == (pts[1], True)  # the cheapest of those at most 1 cm off
+    assert matched_point(pts, 0.001) == (pts[2], False)  # none as accurate: the most accurate, flagged
+    with pytest.raises(ValueError, match="at least one"):
+        matched_point([], 0.01)
 
 
 def test_demo_gaze_saccades_with_the_shipped_map(tmp_path):
