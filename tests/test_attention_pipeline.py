@@ -238,6 +238,121 @@ def test_object_hits_needs_a_detection_with_a_positive_inside_the_grown_box():
     assert not object_hits(det([]), box, 10)
 
 
+def test_object_hits_min_points_needs_the_evidence_on_the_object():
+    """Keypoints: 3 matches on the object and 5 on a same-textured distractor elsewhere are no detection of the
+    object with min_matches = 4 (the full image used to count it)."""
+    box = np.array([10.0, 20.0, 30.0, 40.0, 300.0])
+    pts = np.r_[[[15, 25], [20, 30], [25, 35]], np.full((5, 2), 200.0)]
+    det = Detection(True, np.zeros(2), 8.0, pts, 40)
+    assert object_hits(det, box, 3) and not object_hits(det, box, 3, min_points=4)
+    assert object_hits(Detection(True, np.zeros(2), 8.0, np.r_[pts, [[12, 22]]], 40), box, 3, min_points=4)
+    with pytest.raises(ValueError, match="min_points"):
+        object_hits(det, box, 3, min_points=0)
+
+
+# ------------------------------------------------------------------------------------------------ motor plans
+
+
+def test_plans_landscape_is_the_sum_of_the_plans_kernel_landscapes():
+    from vmtorch.models.attention import kernel_landscape
+    from vmtorch.vision.attention_tracker import plans_landscape
+
+    rng = np.random.default_rng(0)
+    plans = [rng.uniform(-30, 350, (40, 2)), rng.uniform(0, 240, (1, 2)), np.array([[500.0, 500.0]])]  # one off-image
+    ref = sum(kernel_landscape(torch.tensor(p, dtype=torch.float64), (240, 320), (25.0, 35.0)).numpy() for p in plans)
+    w = np.concatenate([np.full(len(p), 1.0 / len(p)) for p in plans])
+    got = plans_landscape(np.concatenate(plans), w, (240, 320), (25.0, 35.0))
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-9)
+    inside = [rng.uniform(60, 180, (30, 2)), np.array([[100.0, 120.0]])]
+    w_in = np.concatenate([np.full(len(p), 1.0 / len(p)) for p in inside])
+    assert abs(plans_landscape(np.concatenate(inside), w_in, (240, 320), (25.0, 35.0)).sum() - 2.0) < 1e-3  # unit mass
+    assert not plans_landscape(np.array([[900.0, 900.0]]), np.ones(1), (240, 320), (25.0, 25.0)).any()
+
+
+def test_motor_landscape_sums_the_reach_plan_and_an_obstacle_plan():
+    pipe, imgs = _pipe()
+    path = np.array([[0.0, 0.0, 0.0], [0.001, 0.001, 0.0]])  # on the red square (52..76, 62..86)
+    r = pipe.run(imgs, np.zeros(9), "motor", "histogram", path)
+    assert r.detections[0]["target"].found and not r.detections[0]["obstacle"].found
+    green = np.array([[0.06, -0.02, 0.0]])  # the green square's centre (112, 42) through the stand-in projection
+    r2 = pipe.run(imgs, np.zeros(9), "motor", "histogram", [path, green])
+    assert r2.detections[0]["target"].found and r2.detections[0]["obstacle"].found
+    assert len(r2.plans_uv) == 2 and np.allclose(r2.plans_uv[1][0, 0], (112, 42))
+    np.testing.assert_allclose(r2.path_uv, r.path_uv)  # path_uv: the first (reach) plan
+    with pytest.raises(ValueError, match="motor plan 1"):
+        pipe.run(imgs, np.zeros(9), "motor", "histogram", [path, np.zeros((3, 2))])
+
+
+def test_hand_plan_of_the_grasp_centre_ends_at_the_target():
+    from vmtorch.data.demos import grasp_frame
+    from vmtorch.vision.attention_tracker import hand_plan
+
+    c, yaw = np.array([-0.3, 0.05, 0.02]), 0.4
+    g, _ = grasp_frame(c, yaw)  # the palm at the grasp
+    palm = np.linspace(g + np.array([0.1, 0.1, 0.05]), g, 20)
+    hp = hand_plan(palm, yaw)
+    np.testing.assert_allclose(hp[-1], c, atol=1e-12)
+    assert np.allclose(np.diff(hp, axis=0), np.diff(palm, axis=0))  # a rigid shift of the palm path
+    np.testing.assert_allclose(hand_plan(palm, yaw, point=np.zeros(3)), palm)
+    with pytest.raises(ValueError, match="palm_path"):
+        hand_plan(np.zeros((5, 2)), 0.0)
+
+
+def test_triangulate_learned_inverts_the_projection_networks_and_flags_mismatched_pixels():
+    from vmtorch.models.projection import load_projection
+    from vmtorch.vision.attention_tracker import triangulate_learned
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    proj = load_projection(root / "checkpoints" / "projection.pt")
+    q = np.radians([15.0, 0, 0, -25.0, 0, 5.0, -20.0, 10.0, 15.0])
+    X = np.array([[-0.3, 0.05, 0.02], [-0.35, 0.15, 0.05]])
+    with torch.no_grad():
+        uv = proj.project(torch.tensor(X, dtype=torch.float32), torch.tensor(q, dtype=torch.float32)).numpy()
+    for k in range(2):
+        x, err = triangulate_learned(proj, uv[k], q)
+        assert np.linalg.norm(x - X[k]) < 2e-3 and err < 0.5
+    xs, errs = triangulate_learned(proj, uv, q)  # both pairs at once
+    assert xs.shape == (2, 3) and np.allclose(xs, X, atol=2e-3)
+    bad = np.stack([uv[0, 0], uv[1, 1]])  # left pixel of one point, right pixel of the other
+    bad[1, 1] += 30  # and off the epipolar line
+    assert triangulate_learned(proj, bad, q)[1] > 5
+    with pytest.raises(ValueError, match="uv"):
+        triangulate_learned(proj, np.zeros(3), q)
+
+
+class _StereoProj:
+    """Stand-in stereo projection with depth: u = 1000 x + 52 -+ 200 z (left, right), v = 1000 y + 62."""
+
+    nets = {"left": type("N", (), {"c_mean": torch.zeros(12)})()}
+
+    def project(self, path, q, check_range=False):
+        u, v = 1000 * path[:, 0] + 52, 1000 * path[:, 1] + 62
+        return torch.stack([torch.stack([u - 200 * path[:, 2], v], -1), torch.stack([u + 200 * path[:, 2], v], -1)], 1)
+
+
+def test_tracker_estimates_the_obstacle_and_makes_it_a_motor_plan():
+    img, red, green = _scene()
+    hist, kp = _detectors(red, green)
+    s = AttentionSettings(n_windows=80, mix=None, bandwidth=(15.0, 15.0))
+    pipe = AttentionPipeline(_Att(mu=(82.0, 52.0), sd=20.0), _StereoProj(), hist, kp, s, seed=0, image_shape=(H, W))
+    imgs = np.stack([img, img])  # the same image: every point at z = 0
+    tr = AttentionTracker(pipe, "histogram", obstacles=("obstacle",), robust_px=15)
+    path = np.array([[0.0, 0.0, 0.0], [0.001, 0.001, 0.0]])  # the reach plan: on the red square
+    r = tr.step(imgs, np.zeros(9), path)
+    assert r.kind == "peripersonal" and tr.mode == "motor"
+    est = tr.estimates["obstacle"]
+    assert (np.abs(est[:2] - (0.0595, -0.0195)) < 0.012).all() and abs(est[2]) < 0.01  # on the green square
+    plans = tr.plans(path)
+    assert len(plans) == 2 and np.allclose(plans[1], est[None])
+    r = tr.step(imgs, np.zeros(9), path)
+    assert r.kind == "motor" and r.detections[0]["obstacle"].found and len(tr.last_plans) == 2
+    none = AttentionTracker(pipe, "histogram", obstacles=("obstacle",), robust_px=15, reachable=lambda x: False)
+    none.step(imgs, np.zeros(9), path)
+    assert none.estimates == {} and len(none.plans(path)) == 1  # out of reach: no motor plan
+    with pytest.raises(ValueError, match="obstacle"):
+        AttentionTracker(pipe, "histogram", obstacles=("target",))
+
+
 # ------------------------------------------------------------------------------------------------ babbling options
 
 
@@ -294,6 +409,13 @@ def test_attention_suite_records_a_short_reach_and_reports_every_key(tmp_path):
     assert len(d["rgb"]) == m["n_frames"] >= 4
     np.testing.assert_allclose(d["path"][:, 0], d["palm"], atol=1e-6)
     assert (d["boxes"][:, :, 0, 4] > 100).all()  # the target is in view of both eyes
+    from vmtorch.experiments.attention_eval import reach_plans
+
+    s = {"plans": {"hand_point": "grasp"}}  # the grasp centre's plan ends at the controller's target estimate
+    ends = np.stack([p[-1] for p in reach_plans(d, s)])
+    assert np.linalg.norm(ends - d["target_est"], axis=1).max() < 0.01
+    assert m["motor_obstacle_plan_rate"] == 1.0 and m["obstacle_estimate_error_m_median"] == 0.0
+    assert (tmp_path / "budget_curve.json").is_file() and (tmp_path / "fig_budget_curve.png").is_file()
     for mode in ("peripersonal", "motor"):
         for det in ("histogram", "keypoints"):
             assert m[f"speedup_{mode}_{det}"] > 0

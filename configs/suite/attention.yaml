@@ -45,7 +45,16 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
 plans:                   # the motor plans of the motor plans-primed landscape (thesis 5.2.3, 5.3.2): their sum
   hand_point: grasp      # reach plan of the hand's grasp centre (ends at the target estimate); palm: the palm path
   obstacles: [obstacle]  # models whose tracked estimates are one-point motor plans of their own ([]: the reach only)
-  max_reproj_px: 8.0     # an obstacle estimate is kept when its stereo reprojection error is at most this
+  obstacle_estimate: controller  # the obstacles' plans at the recorded scene's positions, standing in for the
+                         # controller's estimates (like the reach plan, which is the controller's); motor_tracked_*
+                         # keys: the histogram tracker's own stereo estimates instead (tracked_variant)
+  tracked_variant: true
+  max_reproj_px: 8.0     # tracker: an obstacle estimate is kept when its stereo reprojection error is at most this
+  reach_check: true      # tracker: ... and when the arm IK reaches it (vmtorch.vision.attention_tracker.ReachCheck)
+curve:                   # recall vs speed-up over the budget (budget_curve.json, fig_budget_curve.png); null: off
+  every: 3               # every 3rd frame, one timing run per pass
+  n_windows: [25, 50, 100, 150, 200]            # histogram windows per image
+  pixel_fraction: [0.1, 0.2, 0.3, 0.45, 0.6]    # SIFT budget: fraction of the measured full-image time
 progress: true
 plot: true               # tables (attention_tables.md), fig_5_2.png, fig_5_6.png, overlay strip
 record:                  # vmtorch.experiments.attention_record.record_reach_frames

@@ -161,8 +161,9 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     # the trial's earlier cycles (its peripersonal -> motor switch, run first over each trial's frames)
     pl = dict(s.get("plans") or {})
     tpipe = AttentionPipeline(att, proj, hist, None, s["attention"], seed=seed)
-    plans_of, tracker = _tracker_trials(frames, n, tpipe, AttentionTracker, s, roles, tol, min_area, "controller")
-    if pl.get("obstacles") and pl.get("tracked_variant", True):  # motor plans with the tracker's own estimates
+    source = str(pl.get("obstacle_estimate", "controller"))
+    plans_of, tracker = _tracker_trials(frames, n, tpipe, AttentionTracker, s, roles, tol, min_area, source)
+    if pl.get("obstacles") and pl.get("tracked_variant", True) and source == "controller":  # the tracker's own
         tpipe = AttentionPipeline(att, proj, hist, None, s["attention"], seed=seed)
         plans_tr, tracked = _tracker_trials(frames, n, tpipe, AttentionTracker, s, roles, tol, min_area, "tracker")
         tracker.update({k.replace("tracker_", "tracker_tracked_", 1) if k.startswith("tracker_") else f"tracked_{k}": v
@@ -171,6 +172,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
         for c in combos[-2:]:
             times[c], totals[c], err[c], fallback[c] = {st: [] for st in STAGES}, [], [], 0
             hits[c] = {r: [0, 0] for r in ("target", "obstacle", "distractor")}
+    per_frame = {c: [] for c in combos}  # per frame: role -> (hits, visible), for the budget curve
     for i in tqdm(range(n), desc="attention frames", disable=not s.get("progress", True)):
         imgs, q = frames["rgb"][i], frames["q_proj"][i]
         for c in combos:
@@ -186,18 +188,11 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
             fallback[c] += int(any(best.fallback))
             if c == ("peripersonal", "histogram"):
                 n_oor += int(best.out_of_range)
-            for j in range(2):
-                boxes = frames["boxes"][i, j]
-                for k, role in enumerate(roles):
-                    if boxes[k, 4] < min_area:
-                        continue
-                    det = best.detections[j][like[k]]
-                    key = role if role in ("target", "obstacle") else "distractor"
-                    hits[c][key][0] += int(object_hits(det, boxes[k], float(tol[c[1]]), min_pts[c[1]]))
-                    hits[c][key][1] += 1
-                    if role == "target" and det.found:
-                        centre = 0.5 * (boxes[k, :2] + boxes[k, 2:4])
-                        err[c].append(float(np.linalg.norm(det.uv - centre)))
+            fh = _frame_hits(frames, i, best, roles, like, float(tol[c[1]]), min_pts[c[1]], min_area, err[c])
+            per_frame[c].append(fh)
+            for key, (h, m_) in fh.items():
+                hits[c][key][0] += h
+                hits[c][key][1] += m_
             if i in fig_frames:
                 keep[(i, c)] = best
         t20 = []
@@ -241,13 +236,115 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
             metrics[f"speedup_{m}_histogram_vs_stride_window"] = (metrics["total_ms_full_histogram_stride_window"]
                                                                  / metrics[f"total_ms_{m}_histogram"])  # fmt: skip
     metrics.update(tracker)
+    curve = None
+    if s.get("curve"):  # recall vs speed-up over the budget (every k-th frame, one timing run per pass)
+        curve = _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, totals, roles, like, tol,
+                              min_pts, min_area, seed)  # fmt: skip
+        (out_dir / "budget_curve.json").write_text(json.dumps(curve, indent=1))
     metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in metrics.items()}
     metrics = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in metrics.items()}
     tables = _tables(metrics)
     (out_dir / "attention_tables.md").write_text(tables)
     if s.get("plot", True):
         _figures(frames, keep, fig_frames, out_dir, pipe)
+        if curve is not None:
+            _curve_figure(curve, out_dir / "fig_budget_curve.png")
     return metrics, {"tables": tables, "frames": n}
+
+
+def _frame_hits(frames, i, res, roles, like, tol: float, min_points: int, min_area: float, err: list | None = None
+                ) -> dict[str, tuple[int, int]]:  # fmt: skip
+    """role (target / obstacle / distractor) -> (detected, visible) instances of frame i in a pass' detections; the
+    target's localisation errors are appended to ``err``."""
+    out = {r: [0, 0] for r in ("target", "obstacle", "distractor")}
+    for j in range(2):
+        boxes = frames["boxes"][i, j]
+        for k, role in enumerate(roles):
+            if boxes[k, 4] < min_area:
+                continue
+            det = res.detections[j][like[k]]
+            key = role if role in ("target", "obstacle") else "distractor"
+            out[key][0] += int(object_hits(det, boxes[k], tol, min_points))
+            out[key][1] += 1
+            if err is not None and role == "target" and det.found:
+                centre = 0.5 * (boxes[k, :2] + boxes[k, 2:4])
+                err.append(float(np.linalg.norm(det.uv - centre)))
+    return {k: (v[0], v[1]) for k, v in out.items()}
+
+
+def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, totals, roles, like, tol, min_pts,
+                  min_area, seed) -> dict:  # fmt: skip
+    """Recall (as a fraction of the full image's on the same frames) and speed-up of the attended passes for several
+    budgets: windows per image (histogram) and pixel fractions (keypoints); every ``curve.every``-th frame."""
+    from tqdm.auto import tqdm
+
+    from vmtorch.vision.attention_tracker import AttentionPipeline
+
+    cv = dict(s["curve"])
+    idx = list(range(0, n, max(1, int(cv.get("every", 3)))))
+    sweeps = {"histogram": ("n_windows", [int(v) for v in cv["n_windows"]]),
+              "keypoints": ("pixel_fraction", [float(v) for v in cv["pixel_fraction"]])}  # fmt: skip
+    out: dict[str, Any] = {"frames": len(idx), "every": int(cv.get("every", 3))}
+    for det, (key, values) in sweeps.items():
+        full_ms = float(np.median([totals[("full", det)][i] for i in idx])) * 1e3
+        full = {r: sum(per_frame[("full", det)][i][r][0] for i in idx) for r in ("target", "obstacle", "distractor")}
+        vis = {r: sum(per_frame[("full", det)][i][r][1] for i in idx) for r in ("target", "obstacle", "distractor")}
+        rows = []
+        for v in tqdm(values, desc=f"budget curve {det}", disable=not s.get("progress", True)):
+            cp = AttentionPipeline(att, proj, hist, kp, {**dict(s["attention"]), key: v}, seed=seed)
+            cp.budget = pipe.budget
+            cp.n_pixels = pipe.budget.units(float(cp.s.pixel_fraction) * pipe.budget.measured_s)
+            for kind in ("peripersonal", "motor"):
+                hit = {r: 0 for r in full}
+                ms = []
+                for i in idx:
+                    r = cp.run(frames["rgb"][i], frames["q_proj"][i], kind, det, plans_of[i])
+                    ms.append(r.total_s * 1e3)
+                    for role, (h, _) in _frame_hits(frames, i, r, roles, like, float(tol[det]), min_pts[det],
+                                                    min_area).items():  # fmt: skip
+                        hit[role] += h
+                rows.append({"kind": kind, key: v, "n_units": int(cp.n_pixels) if det == "keypoints" else v,
+                             "total_ms": float(np.median(ms)), "speedup": full_ms / float(np.median(ms)),
+                             **{f"recall_ratio_{r}": hit[r] / full[r] if full[r] else None for r in ("target", "obstacle")},
+                             "false_positive_rate": hit["distractor"] / vis["distractor"] if vis["distractor"] else None})
+        out[det] = {"budget": key, "full_ms": full_ms, "rows": rows,
+                    "full_recall": {r: full[r] / vis[r] if vis[r] else None for r in full}}  # fmt: skip
+    return out
+
+
+def _curve_figure(curve: Mapping[str, Any], path: Path) -> None:
+    """Recall (fraction of full-image) against speed-up over the budget, both detectors and kinds of attention."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    thesis = {("peripersonal", "histogram"): 2.4, ("peripersonal", "keypoints"): 1.6, ("motor", "histogram"): 3.1,
+              ("motor", "keypoints"): 1.7}  # fmt: skip
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    for a, det in zip(ax, ("histogram", "keypoints")):
+        c = curve[det]
+        for kind, col in (("peripersonal", "tab:blue"), ("motor", "tab:red")):
+            rows = [r for r in c["rows"] if r["kind"] == kind]
+            x = [r["speedup"] for r in rows]
+            for obj, ls in (("target", "-"), ("obstacle", "--")):
+                y = [r[f"recall_ratio_{obj}"] for r in rows]
+                a.plot(x, y, ls, color=col, marker="o", label=f"{kind}, {obj}")
+            for r, xx in zip(rows, x):
+                a.annotate(f"{r[c['budget']]:g}", (xx, r["recall_ratio_target"]), fontsize=7, xytext=(3, 3),
+                           textcoords="offset points")  # fmt: skip
+            a.axvline(thesis[(kind, det)], color=col, lw=0.8, ls=":")
+        a.axhline(0.95, color="k", lw=0.8, ls=":")
+        a.set_xlabel("speed-up vs full image (median total, both cameras)")
+        a.set_ylabel("recall / full-image recall")
+        name = "histogram windows (label: windows per image)" if det == "histogram" else \
+            "SIFT (label: budget, fraction of the full-image time)"
+        a.set_title(f"{name}\n{curve['frames']} frames; dotted: thesis speed-ups, 95 %", fontsize=9)
+        a.set_ylim(0, 1.1)
+        a.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _now() -> float:

@@ -195,16 +195,18 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
     out = np.empty((per_chain, C, 2), dtype=np.int64)
     if C == 1:  # the thesis' single chain: scalar searchsorted on one row / column CDF per step (fewer numpy calls)
         Wm, Hm = a.shape[1] - 1, a.shape[0] - 1
-        vi, k = int(v[0]), 0
+        aT = np.ascontiguousarray(a.T)  # columns as contiguous rows (one copy beats 50 strided column gathers)
+        r = R[:, :, 0].tolist()  # Python floats: no numpy scalar indexing in the loop
+        cs = np.cumsum
+        vi, pts = int(v[0]), []
         for j in range(n_steps):
-            F = np.cumsum(a[vi], dtype=np.float64)  # (W,) step 3: u ~ Lambda(u | v)
-            ui = min(int(F.searchsorted(R[j, 0, 0] * F[-1], "right")), Wm)
-            F = np.cumsum(a[:, ui], dtype=np.float64)  # (H,) step 4: v ~ Lambda(v | u)
-            vi = min(int(F.searchsorted(R[j, 1, 0] * F[-1], "right")), Hm)
+            F = cs(a[vi])  # (W,) step 3: u ~ Lambda(u | v), in the landscape's dtype
+            ui = min(int(F.searchsorted(r[j][0] * F[-1], "right")), Wm)
+            F = cs(aT[ui])  # (H,) step 4: v ~ Lambda(v | u)
+            vi = min(int(F.searchsorted(r[j][1] * F[-1], "right")), Hm)
             if j >= burn_in and (j - burn_in) % thin == thin - 1:
-                out[k, 0] = ui, vi  # step 5
-                k += 1
-        return out[:M, 0]
+                pts.append((ui, vi))  # step 5
+        return np.array(pts[:M], dtype=np.int64).reshape(-1, 2)
     k = 0
     for j in range(n_steps):
         u = _inverse_cdf(a[v], R[j, 0])  # step 3: (C,) from the rows v, (C, W)

@@ -37,7 +37,7 @@ from vmtorch.vision.attention import EmptyAttentionError, ProcessingBudget, gibb
 from vmtorch.vision.detectors import Detection, MultiHistogramDetector, MultiKeypointDetector, check_image
 
 __all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "StereoPass", "clusters", "hand_plan",
-           "triangulate_learned", "ReachCheck", "KINDS", "DETECTORS"]
+           "triangulate_learned", "ReachCheck", "plans_landscape", "KINDS", "DETECTORS"]
 
 KINDS = ("full", "peripersonal", "motor")
 DETECTORS = ("histogram", "keypoints")
@@ -210,12 +210,17 @@ class AttentionPipeline:
         t1 = time.perf_counter()
         ends = np.cumsum([len(p) for p in plans])[:-1]
         uvs = torch.tensor_split(uv_all, ends.tolist()) if len(plans) > 1 else (uv_all,)
-        lams = []
-        for j in range(2):
-            lam = kernel_landscape(uvs[0][:, j], self.shape, self.s.bandwidth, self.s.kernel)
-            for uv in uvs[1:]:  # Eq. 5.7 per plan (unit mass each), summed
-                lam += kernel_landscape(uv[:, j], self.shape, self.s.bandwidth, self.s.kernel)
-            lams.append(lam.numpy())
+        if self.s.kernel == "triangular":  # all plans in one product restricted to the kernels' support
+            uv_np = uv_all.numpy()
+            w = np.concatenate([np.full(len(p), 1.0 / len(p), np.float32) for p in plans])
+            lams = [plans_landscape(uv_np[:, j], w, self.shape, self.s.bandwidth) for j in range(2)]
+        else:
+            lams = []
+            for j in range(2):
+                lam = kernel_landscape(uvs[0][:, j], self.shape, self.s.bandwidth, self.s.kernel)
+                for uv in uvs[1:]:  # Eq. 5.7 per plan (unit mass each), summed
+                    lam += kernel_landscape(uv[:, j], self.shape, self.s.bandwidth, self.s.kernel)
+                lams.append(lam.numpy())
         t2 = time.perf_counter()
         times["infer"] += t1 - t0
         times["landscape"] += t2 - t1
@@ -259,6 +264,31 @@ class AttentionPipeline:
             out.times_s["select"] += t1 - t0
             out.times_s["process"] += t2 - t1
         return todo
+
+
+def plans_landscape(uv: np.ndarray, weights: np.ndarray, shape: tuple[int, int] = (240, 320),
+                    bandwidth: Any = (20.0, 20.0)) -> np.ndarray:  # fmt: skip
+    """The sum of several plans' triangular-kernel landscapes (Eqs. 5.7-5.9) in one product: ``uv`` (N, 2) the
+    projected points of all plans, ``weights`` (N,) ``1 / N_k`` for the points of plan k (each plan of unit mass).
+    ``Lambda = K_v^T diag(w) K_u / (h^h h^v)``, computed only on the rows and columns inside the kernels' support (the
+    triangular kernel is zero beyond one width), float32. Equals the sum of
+    :func:`vmtorch.models.attention.kernel_landscape` over the plans (tested)."""
+    H, W = int(shape[0]), int(shape[1])
+    hh, hv = (float(b) for b in bandwidth)
+    uv = np.asarray(uv, np.float32).reshape(-1, 2)
+    w = np.asarray(weights, np.float32).reshape(-1)
+    if len(w) != len(uv) or not np.isfinite(uv).all():
+        raise ValueError(f"need finite points (N, 2) and N weights, got {uv.shape} and {w.shape}")
+    if not (hh > 0 and hv > 0):
+        raise ValueError(f"kernel widths must be > 0, got {tuple(bandwidth)}")
+    ku = np.maximum(0.0, 1.0 - np.abs((np.arange(W, dtype=np.float32)[None] - uv[:, :1]) / np.float32(hh)))  # (N, W)
+    kv = np.maximum(0.0, 1.0 - np.abs((np.arange(H, dtype=np.float32)[None] - uv[:, 1:]) / np.float32(hv)))  # (N, H)
+    out = np.zeros((H, W), np.float32)
+    cols, rows = np.flatnonzero(ku.any(0)), np.flatnonzero(kv.any(0))
+    if len(cols) and len(rows):
+        c0, c1, r0, r1 = cols[0], cols[-1] + 1, rows[0], rows[-1] + 1
+        out[r0:r1, c0:c1] = (kv[:, r0:r1].T * (w / np.float32(hh * hv))[None]) @ ku[:, c0:c1]
+    return out
 
 
 def hand_plan(palm_path: Any, yaw: float, point: Any = None) -> np.ndarray:
