@@ -14,3 +14,4 @@ n_trials: 6
 first_trial: 0          # scenario seeds seed + first_trial + i (the recorded trials are 0-3)
 robust_px: 30           # target pixel = mean of the positives within 30 px of the densest one (AttentionTracker)
 refine_px: 45           # colour centroid within 45 px of the densest cluster of positive windows (null: windows' mean)
+bootstrap_looks: 5      # before the first estimate: up to 5 peripersonal looks (new windows each) before "not_visible"

@@ -350,7 +350,7 @@ def _curve_figure(curve: Mapping[str, Any], path: Path) -> None:
 def _now() -> float:
     import time
 
-    return time.perf_counter()
+    return time.thread_time()  # CPU time, like the pipeline's stages (AttentionPipeline clock="cpu")
 
 
 def _stride_variant(hist, stride: int):
@@ -480,6 +480,14 @@ def _tables(m: Mapping[str, Any]) -> str:
                   f"recall target {m[f'recall_rate_target_{tag}']:.3f} (full {m[f'recall_rate_target_full_{det}']:.3f}), "
                   f"obstacle {_f(m[f'recall_rate_obstacle_{tag}'])} (full {_f(m[f'recall_rate_obstacle_full_{det}'])}), "
                   f"false positives {_f(m[f'false_positive_rate_{tag}'])} (full {_f(m[f'false_positive_rate_full_{det}'])})"]  # fmt: skip
+    lines += ["\n## Recall (target / obstacle) and false positives on the distractors\n",
+              "| | histogram | keypoints |", "|---|---|---|"]
+    for kind in ("full", "peripersonal", "motor", "motor_tracked"):
+        if f"recall_rate_target_{kind}_histogram" not in m:
+            continue
+        cells = [f"{_f(m[f'recall_rate_target_{kind}_{d}'])} / {_f(m[f'recall_rate_obstacle_{kind}_{d}'])}, "
+                 f"FP {_f(m[f'false_positive_rate_{kind}_{d}'])}" for d in ("histogram", "keypoints")]
+        lines.append(f"| {kind} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -577,9 +585,11 @@ def attention_overlay_demo(out_dir: str | Path = "outputs/demo_attention", frame
     idx = np.flatnonzero(frames["trial"] == _shown_trial(frames, len(frames["trial"])))
     att, proj = load_attention(s["attention_ckpt"]), load_projection(s["projection_ckpt"])
     hist, kp = build_detectors(frames, s["detectors"])
-    tracker = AttentionTracker(AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed), "histogram",
-                               obstacles=tuple(dict(s.get("plans") or {}).get("obstacles") or ()))
-    reach = reach_plans(frames, s)
+    tracker = AttentionTracker(AttentionPipeline(att, proj, hist, kp, s["attention"], seed=seed), "histogram")
+    objects = [str(o) for o in frames["objects"]]
+    obst = [objects.index(o) for o in (dict(s.get("plans") or {}).get("obstacles") or ())]
+    reach = [[r, *(frames["positions"][i, k][None] for k in obst)]  # the suite's motor plans (obstacle: the scene's)
+             for i, r in enumerate(reach_plans(frames, s))]  # fmt: skip
     shown = set(np.linspace(0, len(idx) - 1, min(n_frames, len(idx))).round().astype(int).tolist())
     tiles, modes = [], []
     for m, i in enumerate(idx):

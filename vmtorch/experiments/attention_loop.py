@@ -42,12 +42,18 @@ def make_attended_controller_class():
         estimate of a cluster of positive windows is refined by the target colour's centroid within this distance
         (None: the windows' mean). The occlusion gate of the base class applies to the refined areas."""
 
-        def __init__(self, *a, tracker=None, plan: dict | None = None, refine_px: float | None = 45.0, **kw):
+        def __init__(self, *a, tracker=None, plan: dict | None = None, refine_px: float | None = 45.0,
+                     hand_point: str = "grasp", bootstrap_looks: int = 1, **kw):  # fmt: skip
             super().__init__(*a, **kw)
             if tracker is None:
                 raise ValueError("AttendedController needs an AttentionTracker (tracker=...)")
+            if hand_point not in ("grasp", "palm"):
+                raise ValueError(f"hand_point must be 'grasp' or 'palm', got {hand_point!r}")
+            if int(bootstrap_looks) < 1:
+                raise ValueError(f"bootstrap_looks must be >= 1, got {bootstrap_looks}")
             self.tracker, self.plan = tracker, dict(plan or {"dt": 0.01, "n_steps": 200, "n_points": 50})
             self.refine_px = None if refine_px is None else float(refine_px)
+            self.hand_point, self.bootstrap_looks = hand_point, int(bootstrap_looks)
             self.reset_attention()
 
         def refine(self, img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, float]:
@@ -81,6 +87,7 @@ def make_attended_controller_class():
         def planned_path(self) -> np.ndarray | None:
             """Palm positions (P, 3) of the CDS rollout from the current state (None before the first estimate)."""
             from vmtorch.data.demos import _rz, arm_state, grasp_frame
+            from vmtorch.vision.attention_tracker import hand_plan
 
             if self._est is None or self._yaw is None:
                 return None
@@ -96,9 +103,20 @@ def make_attended_controller_class():
             roll = self.fz.rollout(t(xi_e), t(xi_a), t(xi_h), float(p["dt"]), int(p["n_steps"]))
             idx = np.linspace(0, int(p["n_steps"]), int(p["n_points"])).round().astype(int)
             g, _ = grasp_frame(est, yaw)
-            return g + roll.xi_a[0, idx].numpy() @ _rz(yaw).T
+            palm = g + roll.xi_a[0, idx].numpy() @ _rz(yaw).T
+            return palm if self.hand_point == "palm" else hand_plan(palm, yaw)
 
         def perceive(self):
+            """One attended look per control cycle; before the first estimate (the robot has not moved yet) up to
+            ``bootstrap_looks`` peripersonal looks, each with newly sampled windows."""
+            n = self.bootstrap_looks if self._est is None else 1
+            for _ in range(n):
+                out = self._perceive_once()
+                if out[0] is not None:
+                    break
+            return out
+
+        def _perceive_once(self):
             from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
             imgs = np.stack([self.robot.render(s) for s in SIDES])
@@ -174,7 +192,9 @@ def evaluate_attention_loop(cfg: DictConfig) -> tuple[dict, dict]:
             "full": setup_world(s["record"], s["cds_ckpt"], CDSController, hide_distractors=False),
             "attended": setup_world(s["record"], s["cds_ckpt"], make_attended_controller_class(),
                                     hide_distractors=False, tracker=tracker, plan=s["record"]["plan"],
-                                    refine_px=s.get("refine_px")),
+                                    refine_px=s.get("refine_px"),
+                                    hand_point=str(dict(s.get("plans") or {}).get("hand_point", "grasp")),
+                                    bootstrap_looks=int(s.get("bootstrap_looks", 1))),
         }  # fmt: skip
         try:
             for mode, w in worlds.items():

@@ -76,10 +76,11 @@ class ProcessingBudget:
     n_units: int
 
     @classmethod
-    def measure(cls, process: Callable[..., Any], *args: Any, n_units: int, repeats: int = 5, warmup: int = 1
-                ) -> "ProcessingBudget":  # fmt: skip
+    def measure(cls, process: Callable[..., Any], *args: Any, n_units: int, repeats: int = 5, warmup: int = 1,
+                clock: Callable[[], float] = time.perf_counter) -> "ProcessingBudget":  # fmt: skip
         """Time ``process(*args)`` (median of ``repeats`` after ``warmup`` calls) and divide by ``n_units``, e.g.
-        a detector on a full image with ``n_units = H * W``."""
+        a detector on a full image with ``n_units = H * W``. ``clock``: the timer (e.g. ``time.thread_time`` for
+        CPU time)."""
         if int(n_units) < 1:
             raise ValueError(f"n_units must be >= 1, got {n_units}")
         if int(repeats) < 1:
@@ -88,9 +89,9 @@ class ProcessingBudget:
             process(*args)
         ts = []
         for _ in range(int(repeats)):
-            t0 = time.perf_counter()
+            t0 = clock()
             process(*args)
-            ts.append(time.perf_counter() - t0)
+            ts.append(clock() - t0)
         med = float(np.median(ts))
         if not med > 0:
             raise ValueError("the measured processing time is zero: timer resolution too coarse, measure more units")

@@ -40,6 +40,7 @@ __all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "Stereo
            "triangulate_learned", "ReachCheck", "plans_landscape", "KINDS", "DETECTORS"]
 
 KINDS = ("full", "peripersonal", "motor")
+CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
 DETECTORS = ("histogram", "keypoints")
 STAGES = ("infer", "landscape", "select", "process")
 
@@ -114,11 +115,14 @@ class AttentionPipeline:
         histogram, keypoints: the detectors (either may be None if unused).
         settings: :class:`AttentionSettings` or a mapping of its fields; seed: Gibbs sampler seed.
         image_shape: (H, W) of the camera images.
+        clock: ``cpu`` -- the stages' CPU time of the calling thread (``time.thread_time``; the thesis' tables are CPU
+            times, and a loaded machine's preemption does not enter; the detectors run single-threaded) -- or ``wall``
+            (``time.perf_counter``).
     """
 
     def __init__(self, attention, projection, histogram: MultiHistogramDetector | None = None,
                  keypoints: MultiKeypointDetector | None = None, settings: AttentionSettings | Mapping | None = None,
-                 seed: int = 0, image_shape: tuple[int, int] = (240, 320)):  # fmt: skip
+                 seed: int = 0, image_shape: tuple[int, int] = (240, 320), clock: str = "cpu"):  # fmt: skip
         self.att, self.proj = attention, projection
         self.hist, self.kp = histogram, keypoints
         self.s = settings if isinstance(settings, AttentionSettings) else AttentionSettings(**dict(settings or {}))
@@ -126,6 +130,9 @@ class AttentionPipeline:
         self.shape = (int(image_shape[0]), int(image_shape[1]))
         self.budget: ProcessingBudget | None = None
         self.n_pixels: int | None = None
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {tuple(CLOCKS)}, got {clock!r}")
+        self.clock = CLOCKS[clock]
 
     # ------------------------------------------------------------------ start-up
     def measure_budget(self, image_rgb: np.ndarray, repeats: int = 5) -> int:
@@ -135,7 +142,7 @@ class AttentionPipeline:
             raise ValueError("no keypoint detector to measure")
         image_rgb = check_image(image_rgb, self.shape)
         self.budget = ProcessingBudget.measure(self.kp.features, image_rgb, n_units=image_rgb.shape[0] * image_rgb.shape[1],
-                                               repeats=repeats)  # fmt: skip
+                                               repeats=repeats, clock=self.clock)  # fmt: skip
         self.n_pixels = self.budget.units(self.s.pixel_fraction * self.budget.measured_s)
         return self.n_pixels
 
@@ -180,9 +187,9 @@ class AttentionPipeline:
             lams = self._motor(_plans(path), q, times, out)
             todo = self._attended(out, images, lams, detector)
         for j in todo:  # baseline or fallback
-            t0 = time.perf_counter()
+            t0 = self.clock()
             out.detections[j] = self._detect(detector, images[j])
-            times["process"] += time.perf_counter() - t0
+            times["process"] += self.clock() - t0
             out.fallback[j] = kind != "full"
         return out
 
@@ -190,12 +197,12 @@ class AttentionPipeline:
     def _peripersonal(self, q_head: torch.Tensor, detector: str, times: dict) -> list[np.ndarray]:
         from vmtorch.models.attention import gaussian_landscape
 
-        t0 = time.perf_counter()
+        t0 = self.clock()
         mu, L = self.att(q_head)
-        t1 = time.perf_counter()
+        t1 = self.clock()
         mix = self.s.mix if detector == "histogram" else None
         lams = [gaussian_landscape(mu[0, j], L[0, j], self.shape, self.s.sigma, mix).numpy() for j in range(2)]
-        t2 = time.perf_counter()
+        t2 = self.clock()
         times["infer"] += t1 - t0
         times["landscape"] += t2 - t1
         return lams
@@ -204,10 +211,10 @@ class AttentionPipeline:
     def _motor(self, plans: list[np.ndarray], q: torch.Tensor, times: dict, out: StereoPass) -> list[np.ndarray]:
         from vmtorch.models.attention import kernel_landscape
 
-        t0 = time.perf_counter()
+        t0 = self.clock()
         pts = torch.as_tensor(plans[0] if len(plans) == 1 else np.concatenate(plans), dtype=torch.float32)
         uv_all = self.proj.project(pts, q)  # (sum T_k, 2, 2): all plans through both networks in one call
-        t1 = time.perf_counter()
+        t1 = self.clock()
         ends = np.cumsum([len(p) for p in plans])[:-1]
         uvs = torch.tensor_split(uv_all, ends.tolist()) if len(plans) > 1 else (uv_all,)
         if self.s.kernel == "triangular":  # all plans in one product restricted to the kernels' support
@@ -221,7 +228,7 @@ class AttentionPipeline:
                 for uv in uvs[1:]:  # Eq. 5.7 per plan (unit mass each), summed
                     lam += kernel_landscape(uv[:, j], self.shape, self.s.bandwidth, self.s.kernel)
                 lams.append(lam.numpy())
-        t2 = time.perf_counter()
+        t2 = self.clock()
         times["infer"] += t1 - t0
         times["landscape"] += t2 - t1
         out.path_uv = uvs[0].permute(1, 0, 2).numpy()
@@ -232,21 +239,21 @@ class AttentionPipeline:
             out.out_of_range = bool(self.att.out_of_range(q_head, self.s.range_tol_rad)[0])
             if not out.out_of_range or self.s.out_of_range == "flag":
                 peri = self._peripersonal(q_head, "keypoints", times)  # pure Gaussians (no uniform part)
-                t3 = time.perf_counter()
+                t3 = self.clock()
                 for j in range(2):
                     m, g = lams[j].sum(), peri[j].sum()
                     if m > 0 and g > 0:
                         lams[j] = (1.0 - w) * lams[j] / m + w * peri[j] / g
                     elif g > 0:
                         lams[j] = peri[j]
-                times["landscape"] += time.perf_counter() - t3
+                times["landscape"] += self.clock() - t3
         return lams
 
     def _attended(self, out: StereoPass, images: np.ndarray, lams: list[np.ndarray], detector: str) -> list[int]:
         out.landscapes = np.stack(lams)
         todo = []
         for j in range(2):
-            t0 = time.perf_counter()
+            t0 = self.clock()
             try:
                 if detector == "histogram":
                     a = gibbs_sample(lams[j], self.s.n_windows, self.rng, n_chains=self.s.n_chains)
@@ -255,12 +262,12 @@ class AttentionPipeline:
                     m = threshold_by_budget(lams[j], self.n_pixels, self.s.threshold_subsample).mask
                     out.masks[j] = m
             except EmptyAttentionError:
-                out.times_s["select"] += time.perf_counter() - t0
+                out.times_s["select"] += self.clock() - t0
                 todo.append(j)
                 continue
-            t1 = time.perf_counter()
+            t1 = self.clock()
             out.detections[j] = self._detect(detector, images[j], anchors=out.anchors[j], mask=out.masks[j])
-            t2 = time.perf_counter()
+            t2 = self.clock()
             out.times_s["select"] += t1 - t0
             out.times_s["process"] += t2 - t1
         return todo
@@ -287,7 +294,9 @@ def plans_landscape(uv: np.ndarray, weights: np.ndarray, shape: tuple[int, int] 
     cols, rows = np.flatnonzero(ku.any(0)), np.flatnonzero(kv.any(0))
     if len(cols) and len(rows):
         c0, c1, r0, r1 = cols[0], cols[-1] + 1, rows[0], rows[-1] + 1
-        out[r0:r1, c0:c1] = (kv[:, r0:r1].T * (w / np.float32(hh * hv))[None]) @ ku[:, c0:c1]
+        a = torch.from_numpy(np.ascontiguousarray(kv[:, r0:r1].T * (w / np.float32(hh * hv))[None]))
+        # the product in torch (its thread setting; numpy's BLAS may spawn threads that stall on a loaded machine)
+        out[r0:r1, c0:c1] = (a @ torch.from_numpy(np.ascontiguousarray(ku[:, c0:c1]))).numpy()
     return out
 
 
@@ -462,9 +471,7 @@ class AttentionTracker:
         """Estimate each obstacle from this pass: its up to 2 densest clusters of positives per image, every
         left x right pair triangulated at once; the pair of least reprojection error is kept if that error is at most
         ``max_reproj_px`` and (with ``reachable``) the point lies in the reachable space."""
-        import time
-
-        t0 = time.perf_counter()
+        t0 = self.p.clock()
         r = self.robust_px or 30.0
         for o in self.obstacles:
             dets = [d.get(o) for d in res.detections]
@@ -479,7 +486,7 @@ class AttentionTracker:
                 if self._reachable(o, xs[k]):
                     self.estimates[o] = xs[k]
                     break
-        self.estimate_s = time.perf_counter() - t0
+        self.estimate_s = self.p.clock() - t0
 
     def _reachable(self, name: str, x: np.ndarray, near_m: float = 0.03) -> bool:
         """``reachable(x)``, skipped near the current estimate (checked before) and near a point found out of reach."""
