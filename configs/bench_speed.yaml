@@ -31,7 +31,7 @@ gmr:
 
 imle:              # sections=[imle]: needs a gaze_arm babbling folder not used for training (see README)
   ckpt: checkpoints/imle_gaze_arm.pt
-  targets: data/babbling/gaze_arm_eval   # python scripts/babble.py dataset=gaze_arm n_samples=1000 seed=101 out_dir=data/babbling/gaze_arm_eval
+  targets: data/babbling/gaze_arm_share_eval   # python scripts/babble.py dataset=gaze_arm n_samples=1000 seed=101 out_dir=data/babbling/gaze_arm_share_eval
   n_single: 200                          # targets of the single-query timing AND of every accuracy figure
   n_batched: 1000
   n_candidates: 16

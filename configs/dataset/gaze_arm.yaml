@@ -3,7 +3,9 @@
 name: gaze_arm
 torso: zero
 check_tol_px: 0.5
-fixation: {eye_share: 0.3, split_weight: 0.1, tol_px: 0.05, max_iter: 40}
+# version_sign -1: the split rule of the gaze map's saccade targets (configs/task/imle_gaze.yaml; the eyes share the
+# neck's turn); the soft split holds it exactly wherever it stays within the joint limits (vmtorch.sim.fixation)
+fixation: {eye_share: 0.3, split_weight: 0.1, tol_px: 0.05, max_iter: 40, version_sign: -1.0}
 datamodule:
   _target_: vmtorch.data.datasets.BabblingDataModule
   folder: data/babbling/gaze_arm

@@ -3,7 +3,12 @@
 run:
   _target_: vmtorch.experiments.gaze_eval.evaluate_gaze_arm
   _partial_: true
-targets: ???           # a gaze_arm babbling folder NOT used for training (e.g. data/babbling/gaze_arm_eval)
+targets: ???           # a gaze_arm babbling folder NOT used for training (e.g. data/babbling/gaze_arm_share_eval)
 n_targets: 300
 refine_steps: 0
 plot: true
+chained:               # both maps chained for extrafoveal targets (gaze map -> q_t -> gaze-arm map); null: off
+  gaze_ckpt: checkpoints/imle_gaze.pt
+  n_pool: 4000         # start postures drawn from the gaze map's own sampler (fixation postures of its split rule)
+  xi_px: [20.0, 100.0] # the target's retinal error at the start posture (worse eye) [px]: outside the fovea
+  margin_px: 10.0      # and inside both images by this much

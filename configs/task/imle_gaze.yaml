@@ -35,6 +35,8 @@ kinematic:                 # data=kinematic: vmtorch.models.imle_training.sample
   split_jitter: [0.0, 0.0]             # q_t (and q_c) tilt/version deviate up to this from the eye/neck split [rad]
   start: fixation                      # q_c: fixation (an earlier fixation of the same gaze strategy, thesis 4.3.2
                                        # protocol) | random (q_t + dq, any posture)
+  version_sign: -1.0                   # split rule version = version_sign * k * yaw: -1 = the eyes share the neck's turn
+                                       # (+1, the rule of the maps before: they counter-rotate, azimuths <= 0.45 rad)
 camera: null               # null: iCub simulator intrinsics for both eyes (configs/camera/*.yaml layout)
 allow_incomplete: false    # true: use the finished shards of a babbling folder that is still being written
 progress: true

@@ -222,9 +222,12 @@ class BabblingGenerator:
         from vmtorch.sim.kinematics import ICubKinematics
 
         fc = dict(self.cfg["fixation"])
-        unknown = set(fc) - set(_FIX_DEFAULTS)
+        # optional Fixator keys (version_sign: the split's azimuth sign; exact_split): not in the defaults, so the
+        # data sets (and fingerprints) of configs that do not set them stay as they were
+        known = set(_FIX_DEFAULTS) | {"version_sign", "exact_split", "exact_weight"}
+        unknown = set(fc) - known
         if unknown:
-            raise BabblingError(f"{self.name}: unknown fixation keys {sorted(unknown)}; known: {sorted(_FIX_DEFAULTS)}")
+            raise BabblingError(f"{self.name}: unknown fixation keys {sorted(unknown)}; known: {sorted(known)}")
         return Fixator(ICubKinematics(dtype=torch.float64), intrinsics=self.intr, **{**_FIX_DEFAULTS, **fc})
 
     def _check_fixation(self, q_torso: np.ndarray, q_head: np.ndarray, point: np.ndarray) -> float:

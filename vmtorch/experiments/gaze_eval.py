@@ -61,7 +61,7 @@ def load_gaze_targets(source: str, n: int, seed: int, intr=None, sampler: dict |
     if str(source) == "kinematic":
         from vmtorch.models.imle_training import sample_gaze_kinematic
 
-        kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter", "start") if sampler and k in sampler}
+        kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter", "start", "version_sign") if sampler and k in sampler}
         d = sample_gaze_kinematic(n, KINEMATIC_SEED_OFFSET + seed, intr=intr, **kw)
         return {"q_c": d["q_c"], "target": d["target"]}
     from vmtorch.data.shards import load_arrays
@@ -183,7 +183,12 @@ def evaluate_gaze_arm(cfg: DictConfig) -> tuple[dict, dict]:
         for b in range(n):
             robot.reset_joints("arm", x_cmd[b])
             err[b] = np.linalg.norm(robot.palm_pose()[0] - palm[b])
+    objects: dict[str, Any] = {}
+    chained = {}
+    if s.get("chained"):
+        chained, objects["chained"] = _chained_reach(model, s.chained, palm, q_t, int(cfg.seed))
     metrics = {
+        **chained,
         "reach_error_m_median": float(np.median(err)),
         "reach_error_m_mean": float(err.mean()),
         "reach_error_m_p90": float(np.quantile(err, 0.9)),
@@ -198,7 +203,93 @@ def evaluate_gaze_arm(cfg: DictConfig) -> tuple[dict, dict]:
     out.mkdir(parents=True, exist_ok=True)
     if s.get("plot", True):
         _hist(out / "gaze_arm_errors.png", err[:, None] * 100.0, "palm error [cm]", 1.5)
-    return metrics, {"model": model, "err_m": err, "x_t": x_t}
+        if "chained" in objects:
+            _hist(out / "gaze_arm_chained_errors.png", objects["chained"]["err_m"][:, None] * 100.0,
+                  "palm error, gaze map -> gaze-arm map, extrafoveal targets [cm]", 1.5)  # fmt: skip
+    return metrics, {"model": model, "err_m": err, "x_t": x_t, **objects}
+
+
+def _chained_reach(arm_model, c, palm: np.ndarray, q_fix: np.ndarray, seed: int) -> tuple[dict, dict]:
+    """Both maps chained, as the controller uses them for an object outside the fovea (4.3.2): the target (a palm
+    position of the gaze-arm suite) is seen from a start posture ``q_c`` of the gaze strategy (a fixation posture of
+    the gaze map's own sampler, ``c.n_pool`` drawn with ``seed``) from which it is extrafoveal (worse eye's retinal
+    error in ``c.xi_px``, inside both images by ``c.margin_px``; one such posture per target, drawn at random), the
+    gaze map gives the saccade target ``q_t`` (one open-loop saccade, pybullet), and the gaze-arm map the arm joints
+    for ``q_t``; error = palm (pybullet) vs the target. Targets without such a start posture are counted
+    (``chained_no_start_rate``), not evaluated. ``*_on_rule``: the targets whose own fixation ``q_fix`` (the
+    gaze-arm data's) lies on the gaze map's split rule, i.e. that the gaze map can fixate within the joint limits."""
+    from vmtorch.models.imle_training import GAZE_KIND, gaze_arm_inverse, load_map
+    from vmtorch.sim.kinematics import ICubKinematics
+    from vmtorch.sim.robot import ICub
+
+    gmodel, gpay = load_map(c.gaze_ckpt, GAZE_KIND)
+    ctx = [int(j) for j in gpay["config"]["task"]["context_joints"]]
+    intr = (CameraIntrinsics(), CameraIntrinsics())
+    pool = load_gaze_targets("kinematic", int(c.n_pool), seed + 7, intr, gpay["config"]["task"].get("kinematic"))
+    Qc = torch.as_tensor(pool["q_c"])  # (P, 6) fixation postures of the gaze strategy
+    kin = ICubKinematics(dtype=torch.float64)
+    P, N = Qc.shape[0], palm.shape[0]
+    T = torch.as_tensor(palm, dtype=torch.float64)[None].expand(P, N, 3)
+    zeros = torch.zeros(P, 3, dtype=torch.float64)
+    lo_px, hi_px = (float(v) for v in c.xi_px)
+    mg = float(c.margin_px)
+    ok = torch.ones(P, N, dtype=torch.bool)
+    worst = torch.zeros(P, N, dtype=torch.float64)
+    for side, ii in zip(("left", "right"), intr):
+        uv, z = kin.project(T, zeros, Qc, side, ii, return_depth=True)  # (P, N, 2), (P, N)
+        ok &= (z > ii.near) & (uv[..., 0] >= mg) & (uv[..., 0] <= ii.width - 1 - mg)
+        ok &= (uv[..., 1] >= mg) & (uv[..., 1] <= ii.height - 1 - mg)
+        worst = torch.maximum(worst, (uv - torch.tensor([ii.cx, ii.cy], dtype=torch.float64)).norm(dim=-1))
+    ok &= (worst >= lo_px) & (worst <= hi_px)
+    rng = np.random.default_rng(seed + 11)
+    okn = ok.numpy()
+    pick = np.full(N, -1)
+    for b in range(N):
+        cand = np.flatnonzero(okn[:, b])
+        if cand.size:
+            pick[b] = rng.choice(cand)
+    has = pick >= 0
+    if not has.any():
+        raise ValueError(f"chained reach: no start posture sees any target extrafoveally ({c.xi_px} px); raise n_pool")
+    q_c, target = pool["q_c"][pick[has]], palm[has]
+    kc = gpay["config"]["task"].get("kinematic") or {}
+    k = float(kc.get("eye_share", 0.3)) / (1.0 - float(kc.get("eye_share", 0.3)))
+    kv = float(kc.get("version_sign", 1.0)) * k
+    qf = q_fix[has]
+    on_rule = (np.abs(qf[:, 3] - k * qf[:, 0]) < 1e-4) & (np.abs(qf[:, 4] - kv * qf[:, 2]) < 1e-4)
+    with ICub() as robot:
+        r = saccade_errors_px(gmodel, q_c, target, intr, 0, robot=robot, context=ctx)
+        lo, hi = limits("head")
+        q_reached = np.clip(r["q_t"], lo, hi)  # the joints the saccade reaches (saturated at the limits)
+        q_reached[:, 1] = 0.0
+        with torch.no_grad():
+            x_t, inv = gaze_arm_inverse(arm_model, torch.as_tensor(q_reached), 0)
+        alo, ahi = limits("arm")
+        x_cmd = np.clip(x_t.numpy(), alo, ahi)
+        err = np.zeros(len(target))
+        for b in range(len(target)):
+            robot.reset_joints("arm", x_cmd[b])
+            err[b] = np.linalg.norm(robot.palm_pose()[0] - target[b])
+    e_px = r["err_px"]
+    metrics = {
+        "chained_reach_error_m_median": float(np.median(err)),
+        "chained_reach_error_m_p90": float(np.quantile(err, 0.9)),
+        "chained_reach_under_1p5cm_rate": float((err < 0.015).mean()),
+        "chained_fixation_error_px_median": float(np.median(e_px)),
+        "chained_initial_error_px_median": float(np.median(np.linalg.norm(r["xi"].reshape(-1, 2, 2), axis=2))),
+        "chained_gaze_in_domain_rate": float(r["in_domain"].mean()),
+        "chained_gaze_out_of_limits_rate": float(r["out_of_limits"].mean()),
+        "chained_arm_in_domain_rate": float(inv.in_domain.double().mean()),
+        "chained_no_start_rate": float((~has).mean()),
+        "chained_n_targets": int(has.sum()),
+        "chained_on_rule_rate": float(on_rule.mean()),
+    }
+    if on_rule.any():
+        metrics["chained_reach_error_m_median_on_rule"] = float(np.median(err[on_rule]))
+        metrics["chained_fixation_error_px_median_on_rule"] = float(np.median(e_px[on_rule]))
+    if (~on_rule).any():
+        metrics["chained_reach_error_m_median_off_rule"] = float(np.median(err[~on_rule]))
+    return metrics, {"err_m": err, "err_px": e_px, "q_c": q_c, "q_t": r["q_t"], "target_index": np.flatnonzero(has)}
 
 
 def _hist(path: Path, e: np.ndarray, xlabel: str, goal: float) -> None:
@@ -227,7 +318,7 @@ def _changed_robot_samples(n: int, seed: int, intr, offsets: np.ndarray, sampler
     the training sampler's settings (checkpoint ``task.kinematic``); seeds are offset from the training streams."""
     from vmtorch.models.imle_training import sample_gaze_kinematic
 
-    kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter", "start") if sampler and k in sampler}
+    kw = {k: sampler[k] for k in ("depth_m", "dq_max", "eye_share", "split_jitter", "start", "version_sign") if sampler and k in sampler}
     d = sample_gaze_kinematic(n, KINEMATIC_SEED_OFFSET + seed, intr=intr, **kw)
     d["q_c_true"] = d["q_c"]
     d["q_c"] = d["q_c"] - offsets

@@ -49,7 +49,7 @@ __all__ = ["bench_imle", "DEFAULTS", "matched_point"]
 
 DEFAULTS: dict[str, Any] = {
     "ckpt": "checkpoints/imle_gaze_arm.pt",
-    "targets": "data/babbling/gaze_arm_eval",  # gaze_arm babbling folder (q_head, palm) not used for training
+    "targets": "data/babbling/gaze_arm_share_eval",  # gaze_arm babbling folder (q_head, palm) not used for training
     "n_single": 200,          # targets of the single-query timing AND of every accuracy figure
     "n_batched": 1000,
     "n_candidates": 16,       # experts considered per IMLE inverse query
@@ -155,7 +155,7 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
     gctx = [int(c) for c in gpay["config"]["task"]["context_joints"]]
     gd = sample_gaze_kinematic(max(n1, nb), int(cfg.seed) + 20_000, depth_m=kc["depth_m"], dq_max=kc["dq_max"],
                                eye_share=kc["eye_share"], split_jitter=kc.get("split_jitter", [0, 0]),
-                               start=kc.get("start", "random"))  # fmt: skip
+                               start=kc.get("start", "random"), version_sign=kc.get("version_sign", 1.0))  # fmt: skip
     G_xi, G_c = torch.as_tensor(gd["xi"]), torch.as_tensor(gd["q_c"][:, gctx]).contiguous()
     G_rows = [(G_xi[b], G_c[b]) for b in range(n1)]
 

@@ -58,7 +58,9 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
                              gaze_context=payload["config"]["task"]["context_joints"])
     from vmtorch.sim.fixation import Fixator
 
-    ctl.fixator = Fixator(kinematics=ctl.kin, intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]))
+    vsign = float((payload["config"]["task"].get("kinematic") or {}).get("version_sign", 1.0))  # the map's split rule
+    ctl.fixator = Fixator(kinematics=ctl.kin, intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]),
+                          version_sign=vsign)
     # warm-up: the first inverse query of an IMLE map builds its cached factors; keep that out of the cycle timings
     ctl.arm_target(ctl.gaze_target(np.array([-0.3, 0.1, 0.0]), np.radians([-25.0, 0, 0, -15.0, 0, 12.0])))
     return robot, scene, ctl

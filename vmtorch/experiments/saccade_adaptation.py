@@ -71,12 +71,13 @@ def biretinal_error(kin, target: torch.Tensor, q_head: torch.Tensor, intr=None) 
     return torch.cat(xi, 1), torch.stack(depth, 1)
 
 
-def split_rule_posture(pitch, yaw, vergence, eye_share: float = 0.3) -> np.ndarray:
-    """Head joints (..., 6) of the babbling's eye/neck split (``imle_training.sample_gaze_kinematic``): eyes tilt /
-    version = k * neck pitch / yaw, k = eye_share / (1 - eye_share); neck roll 0."""
+def split_rule_posture(pitch, yaw, vergence, eye_share: float = 0.3, version_sign: float = 1.0) -> np.ndarray:
+    """Head joints (..., 6) of the babbling's eye/neck split (``imle_training.sample_gaze_kinematic``): eyes tilt =
+    k * neck pitch, version = version_sign * k * neck yaw, k = eye_share / (1 - eye_share); neck roll 0. Use the
+    gaze map's own ``version_sign`` (its checkpoint's ``task.kinematic``; see ``sample_gaze_kinematic``)."""
     k = eye_share / (1.0 - eye_share)
     pitch, yaw, vergence = np.broadcast_arrays(*(np.asarray(a, float) for a in (pitch, yaw, vergence)))
-    return np.stack([pitch, np.zeros_like(pitch), yaw, k * pitch, k * yaw, vergence], -1)
+    return np.stack([pitch, np.zeros_like(pitch), yaw, k * pitch, float(version_sign) * k * yaw, vergence], -1)
 
 
 def running_median(y: np.ndarray, window: int) -> np.ndarray:
@@ -169,6 +170,7 @@ def run_saccade_adaptation(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, A
     if s.get("adapt_alpha") is not None:
         model.alpha = float(s.adapt_alpha)
     ctx = [int(c) for c in payload["config"]["task"]["context_joints"]]
+    vsign = float((payload["config"]["task"].get("kinematic") or {}).get("version_sign", 1.0))  # the map's split rule
     saccade = GazeSaccade(None)
     if s.get("gaze_ds"):
         from vmtorch.models.cds import JOINT_STATE_REPRESENTATION, load_cds
@@ -181,7 +183,7 @@ def run_saccade_adaptation(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, A
     if s.get("fixation_refine", False):
         from vmtorch.sim.fixation import Fixator
 
-        fixator = Fixator(kinematics=kin, intrinsics=intr, eye_share=float(s.start.eye_share))
+        fixator = Fixator(kinematics=kin, intrinsics=intr, eye_share=float(s.start.eye_share), version_sign=vsign)
     rng = np.random.default_rng(int(s.seed))
     lo, hi = limits("head")
     st = s.start
@@ -211,7 +213,7 @@ def run_saccade_adaptation(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, A
     for i in tqdm(range(n_trials), desc="double-step trials", disable=not bool(s.progress)):
         for _ in range(1000):  # draw a start fixation and a target visible to both eyes before and after the jump
             q_s = split_rule_posture(np.radians(rng.uniform(*st.pitch_deg)), np.radians(rng.uniform(*st.yaw_deg)),
-                                     np.radians(rng.uniform(*st.vergence_deg)), float(st.eye_share))
+                                     np.radians(rng.uniform(*st.vergence_deg)), float(st.eye_share), vsign)
             p_s = _fixation(kin, q_s)
             p1 = box_c + (rng.random(3) - 0.5) * box_s
             p2 = p1 + (disp if mode == "fixed" else frac * (p1 - p_s))

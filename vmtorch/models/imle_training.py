@@ -103,6 +103,7 @@ def sample_gaze_kinematic(
     start: str = "random",
     chunk: int = 4000,
     progress: bool = False,
+    version_sign: float = 1.0,
 ) -> dict[str, np.ndarray]:
     """Gaze-map samples (fields of the ``gaze`` babbling data set) from the kinematics, without a fixation solver.
 
@@ -117,6 +118,13 @@ def sample_gaze_kinematic(
        fixation). Kept within limits, the target in front of and ``margin_px`` inside both images.
        ``xi = p_c - p_t`` (Eq. 4.3), ``dq = q_c - q_t`` (Eq. 4.6).
 
+    ``version_sign``: the split rule's azimuth part is ``version = version_sign * k * yaw``. In this kinematics a
+    positive neck yaw and a positive version turn the gaze to OPPOSITE sides (``ICubKinematics.fixation_point``), so
+    ``version_sign=-1`` is the documented rule (the eyes take ``eye_share`` of the rotation: azimuths up to
+    ``(1 + k) * 0.785`` rad) and ``+1`` (the default, what the maps shipped before were trained with) makes the eyes
+    counter-rotate against the neck (azimuths up to ``(1 - k) * 0.785`` = 0.45 rad). Elevation (tilt, pitch) has the
+    same sign either way.
+
     Returns arrays ``xi (n, 4)``, ``dq (n, 6)``, ``q_c (n, 6)``, ``q_t (n, 6)``, ``target (n, 3)``; ``acceptance``.
     """
     from tqdm.auto import tqdm
@@ -129,7 +137,10 @@ def sample_gaze_kinematic(
     intr = tuple(intr) if intr is not None else (CameraIntrinsics(), CameraIntrinsics())
     g = torch.Generator().manual_seed(int(seed))
     lo, hi = (torch.as_tensor(a, dtype=torch.float64) for a in limits("head"))
+    if float(version_sign) not in (1.0, -1.0):
+        raise ValueError(f"version_sign must be 1 or -1, got {version_sign}")
     k = eye_share / (1.0 - eye_share)
+    kv = float(version_sign) * k  # version = kv * yaw
     # vergence that fixates at a depth d straight ahead: 2 atan(b/2 / d), b = 0.068 m (iCub baseline)
     v_lo, v_hi = (2 * np.arctan(0.034 / float(depth_m[1])), 2 * np.arctan(0.034 / float(depth_m[0])))
     dq_max_t = torch.as_tensor(dq_max, dtype=torch.float64)
@@ -143,12 +154,13 @@ def sample_gaze_kinematic(
             u = torch.rand(m, 3, generator=g, dtype=torch.float64)
             pitch_hi = torch.minimum(hi[0], hi[3] / k)
             pitch_lo = torch.maximum(lo[0], lo[3] / k)
-            yaw_hi, yaw_lo = torch.minimum(hi[2], hi[4] / k), torch.maximum(lo[2], lo[4] / k)
+            v_yaw = (lo[4] / kv, hi[4] / kv) if kv > 0 else (hi[4] / kv, lo[4] / kv)  # yaw keeping version in limits
+            yaw_hi, yaw_lo = torch.minimum(hi[2], v_yaw[1]), torch.maximum(lo[2], v_yaw[0])
             pitch = pitch_lo + (pitch_hi - pitch_lo) * u[:, 0]
             yaw = yaw_lo + (yaw_hi - yaw_lo) * u[:, 1]
             verg = v_lo + (v_hi - v_lo) * u[:, 2]
             jit = (2 * torch.rand(m, 2, generator=g, dtype=torch.float64) - 1) * torch.as_tensor(split_jitter)
-            q_t = torch.stack([pitch, torch.zeros_like(pitch), yaw, k * pitch + jit[:, 0], k * yaw + jit[:, 1], verg], 1)
+            q_t = torch.stack([pitch, torch.zeros_like(pitch), yaw, k * pitch + jit[:, 0], kv * yaw + jit[:, 1], verg], 1)
             ok_t = ((q_t >= lo) & (q_t <= hi)).all(1)  # (m, 6) fixating head joints
             zeros3 = torch.zeros(m, 3, dtype=torch.float64)
             target, valid = kin.fixation_point(zeros3, q_t, on_parallel="nan", return_valid=True)
@@ -160,7 +172,7 @@ def sample_gaze_kinematic(
             if start == "fixation":  # q_c: the fixation posture (same split rule) of an earlier gaze direction
                 jit_c = (2 * torch.rand(m, 2, generator=g, dtype=torch.float64) - 1) * torch.as_tensor(split_jitter)
                 pc, yc, vc = pitch + dq5[:, 0], yaw + dq5[:, 1], verg + dq5[:, 4]
-                q_c = torch.stack([pc, torch.zeros_like(pc), yc, k * pc + jit_c[:, 0], k * yc + jit_c[:, 1], vc], 1)
+                q_c = torch.stack([pc, torch.zeros_like(pc), yc, k * pc + jit_c[:, 0], kv * yc + jit_c[:, 1], vc], 1)
                 dq = q_c - q_t
             else:
                 dq[:, list(HEAD_FREE)] = dq5
@@ -192,6 +204,7 @@ def load_gaze_data(cfg: DictConfig) -> dict[str, np.ndarray]:
             int(kc.n_samples), int(cfg.seed), intr=_intrinsics(cfg.task.get("camera")), depth_m=list(kc.depth_m),
             dq_max=list(kc.dq_max), eye_share=float(kc.eye_share), split_jitter=list(kc.get("split_jitter", [0, 0])),
             start=str(kc.get("start", "random")), progress=bool(cfg.task.get("progress", False)),
+            version_sign=float(kc.get("version_sign", 1.0)),
         )  # fmt: skip
     arrays = load_babbling(cfg.data, ["xi", "dq", "q_c", "q_t", "target", "q_torso"], "gaze",
                            bool(cfg.task.get("allow_incomplete", False)))  # fmt: skip

@@ -94,6 +94,16 @@ class Fixator:
         split_weight: weight of the split residuals in stage 1 (dimensionless, residuals are in radians).
         tol_px: success threshold on the pixel error.
         max_iter: LM iterations per stage.
+        version_sign: the split's azimuth part is ``version = version_sign * k * yaw``. In this kinematics a positive
+            neck yaw and a positive version turn the gaze to opposite sides, so ``-1`` is the rule of the module
+            docstring (the eyes take ``eye_share`` of the rotation) and ``+1`` (the default, kept for the data sets
+            babbled with it) makes the eyes counter-rotate against the neck.
+        exact_split: False (default): the two stages of the module docstring (the split is a soft preference).
+            True: the split rule holds exactly (the rule of the gaze map's saccade targets,
+            ``vmtorch.models.imle_training.sample_gaze_kinematic``): stage 2 keeps the split residuals with weight
+            ``exact_weight``, then tilt and version are set on the rule; a point whose split-rule fixation leaves
+            the joint limits fails (``at_joint_limit``) instead of relaxing the split.
+        exact_weight: weight of the split residuals in the exact mode's stage 2.
     """
 
     def __init__(
@@ -104,6 +114,9 @@ class Fixator:
         split_weight: float = 0.1,
         tol_px: float = 0.05,
         max_iter: int = 40,
+        version_sign: float = 1.0,
+        exact_split: bool = False,
+        exact_weight: float = 100.0,
     ):
         if kinematics is None:
             from vmtorch.sim.kinematics import ICubKinematics
@@ -120,6 +133,11 @@ class Fixator:
         self.w = float(split_weight)
         self.tol_px = float(tol_px)
         self.max_iter = int(max_iter)
+        if float(version_sign) not in (1.0, -1.0):
+            raise ValueError(f"version_sign must be 1 or -1, got {version_sign}")
+        self.kv = float(version_sign) * self.k  # version = kv * yaw on the split
+        self.exact_split = bool(exact_split)
+        self.exact_weight = float(exact_weight)
         lo, hi = limits("head")
         self.head_lo = torch.as_tensor(lo)
         self.head_hi = torch.as_tensor(hi)
@@ -152,11 +170,11 @@ class Fixator:
         f = torch.tensor([[i.fx, i.fy] for i in self.intr], dtype=x.dtype)
         return ((uv - c) / f).reshape(-1, 4), uv, z  # (B, 4) normalised image error ~ radians
 
-    def _split_residual(self, x):
+    def _split_residual(self, x, w: float):
         pitch, yaw, tilt, version = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-        return self.w * torch.stack([tilt - self.k * pitch, version - self.k * yaw], 1)  # (B, 2)
+        return w * torch.stack([tilt - self.k * pitch, version - self.kv * yaw], 1)  # (B, 2)
 
-    def _residual_and_jacobian(self, point, q_torso, x, with_split: bool):
+    def _residual_and_jacobian(self, point, q_torso, x, with_split: bool, w: float | None = None):
         """Residual (B, R) and its Jacobian (B, R, 5) w.r.t. the free joints, by autograd.
 
         One backward pass gives all 4 rows: the batch is replicated 4 times and copy ``k`` contributes only its
@@ -171,14 +189,15 @@ class Fixator:
         J = g.view(4, B, 5).transpose(0, 1)  # (B, 4, 5)
         r = r4[0].detach()  # (B, 4)
         if with_split:
-            rs = self._split_residual(x.detach())  # (B, 2)
+            w = self.w if w is None else w
+            rs = self._split_residual(x.detach(), w)  # (B, 2)
             Js = torch.zeros(B, 2, 5, dtype=x.dtype)
-            Js[:, 0, 2], Js[:, 0, 0] = self.w, -self.w * self.k
-            Js[:, 1, 3], Js[:, 1, 1] = self.w, -self.w * self.k
+            Js[:, 0, 2], Js[:, 0, 0] = w, -w * self.k
+            Js[:, 1, 3], Js[:, 1, 1] = w, -w * self.kv
             r, J = torch.cat([r, rs], 1), torch.cat([J, Js], 1)
         return r, J
 
-    def _lm(self, point, q_torso, x, with_split: bool) -> tuple[torch.Tensor, int]:
+    def _lm(self, point, q_torso, x, with_split: bool, w: float | None = None) -> tuple[torch.Tensor, int]:
         """Bounded Levenberg-Marquardt on (B, 5) free joints; returns the solution and the iterations used.
 
         Each sample leaves the batch when it is done: pixel error below 1e-4 px (projection stage), or no
@@ -188,7 +207,7 @@ class Fixator:
         B = x.shape[0]
         x = x.clone()
         mu = torch.full((B,), 1e-4, dtype=x.dtype)
-        r, J = self._residual_and_jacobian(point, q_torso, x, with_split)  # (B, R), (B, R, 5)
+        r, J = self._residual_and_jacobian(point, q_torso, x, with_split, w)  # (B, R), (B, R, 5)
         cost = 0.5 * (r**2).sum(1)  # (B,)
         stall = torch.zeros(B, dtype=torch.long)
         active = torch.ones(B, dtype=torch.bool)
@@ -212,7 +231,7 @@ class Fixator:
             A = H + mu[idx, None, None] * torch.diag_embed(diag + 1e-9) + torch.diag_embed(1.0 - free)
             step = -torch.linalg.solve(A, g)  # (b, 5)
             x_new = torch.minimum(torch.maximum(xa + step, self.lo), self.hi)
-            r_new, J_new = self._residual_and_jacobian(point[idx], q_torso[idx], x_new, with_split)
+            r_new, J_new = self._residual_and_jacobian(point[idx], q_torso[idx], x_new, with_split, w)
             cost_new = 0.5 * (r_new**2).sum(1)
             better = cost_new < cost[idx]
             gain = torch.where(better, cost[idx] - cost_new, torch.zeros_like(cost_new))
@@ -302,7 +321,13 @@ class Fixator:
 
     def _run(self, P, Qt, x0):
         x, it1 = self._lm(P, Qt, x0, with_split=True)
-        x, it2 = self._lm(P, Qt, x, with_split=False)
+        if self.exact_split:  # keep the split (strong weight), then put tilt and version exactly on the rule
+            x, it2 = self._lm(P, Qt, x, with_split=True, w=self.exact_weight)
+            x = x.clone()
+            x[:, 2], x[:, 3] = self.k * x[:, 0], self.kv * x[:, 1]
+            x = torch.minimum(torch.maximum(x, self.lo), self.hi)
+        else:
+            x, it2 = self._lm(P, Qt, x, with_split=False)
         with torch.no_grad():
             _, uv, z = self._proj_residual(P, Qt, x)
             c = torch.tensor([[i.cx, i.cy] for i in self.intr], dtype=x.dtype)
