@@ -139,6 +139,33 @@ def test_robot_contacts_report_the_touching_links(world):
         scene.robot_contacts("teapot")
 
 
+def test_hand_touches_only_for_hand_links_on_the_target(world):
+    robot, scene, ctl = world
+    c = _start(robot, scene, ctl, (-0.285, 0.095))
+    assert not ctl.hand_touches()  # ~10 cm away
+    g, R = grasp_frame(c, 0.0)
+    ik = ctl.arm.solve(g + np.array([0.0, -0.015, 0.0]), R, ctl.q_torso, robot.joints("arm"), max_iter=200)
+    robot.reset_joints("arm", ik.q_arm)
+    assert ctl.hand_touches() and not ctl.hand_touches("table")
+
+
+def test_gaze_ik_eye_centring_keeps_the_fixation_and_turns_the_neck(world):
+    """The null-space secondary task must not cost fixation accuracy; it moves the eyes off their version limit."""
+    from vmtorch.control.gaze_ik import GazeIK
+
+    robot, _, ctl = world
+    point = np.array([-0.40, 0.18, 0.0])  # far right: the eyes alone would sit at their limit
+    q0 = np.radians([-30.0, 0.0, -10.0, 10.0, 30.0, 12.0])  # eyes at +30 deg version, neck turned away
+    plain = GazeIK(intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]), tol_px=0.05)
+    centred = GazeIK(intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]), tol_px=0.05, center_eyes=0.2)
+    a = plain.solve(point, ctl.q_torso, q0, max_iter=40)
+    b = centred.solve(point, ctl.q_torso, q0, max_iter=40)
+    assert a.success and b.error_px < 0.1
+    assert abs(b.q_head[4]) < abs(a.q_head[4]) - np.radians(10.0)  # version left its limit
+    with pytest.raises(ValueError, match="center_eyes"):
+        GazeIK(center_eyes=1.5)
+
+
 def test_via_point_segment_then_grasp(world):
     """Two segments with the same learned CDS: palm to a via-point above the glass (gaze on the glass), then the
     default grasp segment; the log tags the cycles of each segment and the via-point is passed within tolerance."""

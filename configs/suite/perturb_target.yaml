@@ -48,4 +48,8 @@ controller:            # vmtorch.control.ControllerConfig
   torso_range_deg: null  # e.g. [[0.0, 40.0]]: tighter torso pitch limits
   check_lift: true     # an approach yaw must reach the lifted pose too
   touch_approach_m: 0.015  # grasp reflex: finish the approach until the palm touches the glass (<= 1.5 cm)
+  touch_trigger_m: 0.03 # a touch of the glass by the hand (palm or a finger) within |xi_a| <= 3 cm starts the
+                        # grasp reflex at once (the closing thumb pushed raised glasses off their column)
+  gaze_center_eyes: 0.2 # gaze IK re-centres the eyes in the null space, the neck takes over (far-right glasses:
+                        # eyes at their version limit lost the fixation when the torso moved)
   orient_near_m: 0.05  # palm orientation coupled to |xi_a|: start orientation -> grasp orientation at 5 cm

@@ -58,7 +58,11 @@ from vmtorch.sim.hand import hand_posture
 __all__ = ["CDSController", "ControllerConfig", "TrialResult", "TrialState", "Segment", "ResolvedSegment", "LOG_KEYS"]
 
 LOG_KEYS = ("t", "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des", "target_est", "target_true", "palm", "vision_ok",
-            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment", "target_moved")
+            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment", "target_moved", "touch")
+
+
+HAND_LINKS = frozenset({"r_hand", "r_palm"} | {f"r_{f}_{i}" for f in ("index", "ring", "little", "thumb") for i in range(4)}
+                       | {f"r_middle_{i}" for i in (1, 2, 3)})
 
 
 @dataclass
@@ -80,6 +84,7 @@ class ControllerConfig:
     head_kinematic: bool = True  # eye/neck commands reset kinematically (saccade speed; config/robot comment)
     vision_every: int = 1  # run vision every n-th cycle (others keep the last estimate, like drop-outs)
     gaze_iters: int = 3
+    gaze_center_eyes: float = 0.0  # GazeIK secondary task: re-centre the eyes, the neck taking over (0: off)
     cds_substeps: int = 4  # Euler substeps of the CDS per control cycle (the hand DS has fast modes)
     smoothing: float = 0.3  # estimate <- estimate + smoothing (measurement - estimate) for changes below jump_m
     jump_m: float = 0.015  # a larger change of the estimate (the target moved) is taken at once
@@ -95,6 +100,9 @@ class ControllerConfig:
     check_lift: bool = True  # an approach yaw must also reach the lifted pose (grasp + lift_m up)
     touch_approach_m: float = 0.0  # grasp reflex: after the approach, continue along the approach direction until
     # the palm touches the object (pybullet contact, the iCub's palm skin) or this far (0: off)
+    touch_trigger_m: float | None = None  # grasp segment: a touch of the target by the hand (palm or a finger link,
+    # pybullet contact: the iCub's skin and fingertip sensors) while |xi_a| <= this starts the grasp reflex at once
+    # (None: off). Without it the closing thumb pushed raised glasses off their support on the last 1-2 cm
     orient_near_m: float | None = None  # palm orientation coupled to the arm state (None: the attractor's orientation
     # throughout): slerp from the start orientation (|xi_a| >= its start value) to the attractor's (|xi_a| <= this)
 
@@ -216,7 +224,7 @@ class CDSController:
         self.spec = specs[self.cfg.target]
         self.min_ray_angle = float(dict(vision.get("stereo") or {}).get("min_ray_angle_rad", 1e-3))
         self.gaze = GazeIK(kinematics=kinematics, intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]),
-                           max_iter=self.cfg.gaze_iters, tol_px=0.05)
+                           max_iter=self.cfg.gaze_iters, tol_px=0.05, center_eyes=self.cfg.gaze_center_eyes)
         self.arm = ArmIK(kinematics=kinematics, max_iter=self.cfg.arm_iters, torso_dofs=self.cfg.torso_dofs,
                          torso_cost=self.cfg.torso_cost,
                          torso_range=None if self.cfg.torso_range_deg is None else np.radians(self.cfg.torso_range_deg))
@@ -425,8 +433,18 @@ class CDSController:
         state.k += 1
         reached = bool(np.linalg.norm(xi_a) <= seg.tol_m and
                        (not seg.grasp or np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad))
+        touch = bool(seg.grasp and cfg.touch_trigger_m is not None and not reached
+                     and np.linalg.norm(xi_a) <= cfg.touch_trigger_m and self.hand_touches())
+        state.log["touch"].append(touch)
+        reached = reached or touch
         return {"reached": reached, "segment": seg, "xi_e": xi_e, "xi_a": xi_a, "xi_h": xi_h_new,
                 "xi_a_des": xi_a_des, "xi_h_des": xi_h_des}
+
+    def hand_touches(self, what: str | None = None, distance_m: float = 0.0005) -> bool:
+        """Does the hand (palm or any finger link) touch ``what`` (default: the target)? pybullet contact
+        distances, standing in for the iCub's palm skin and fingertip sensors."""
+        links = self.scene.robot_contacts(self.cfg.target if what is None else what, distance_m)
+        return any(n in HAND_LINKS for n in links)
 
     def palm_rotation(self, state: "TrialState", seg: "ResolvedSegment", xi_a_norm: float) -> np.ndarray:
         """Palm orientation command for an arm state of norm ``xi_a_norm``: the attractor's orientation, or with
@@ -435,7 +453,7 @@ class CDSController:
         ``w = clip((|xi_a| - near) / (|xi_a|_0 - near), 0, 1)``, so the hand turns into the grasp orientation
         during the transport and back out of it when the target moves away."""
         near = self.cfg.orient_near_m
-        if near is None or state.palm_rotation0 is None:
+        if near is None or state.palm_rotation0 is None or seg.palm_rotation is None:  # None: position-only IK
             return seg.palm_rotation
         span = max(state.xi_a0_norm - near, 1e-6)
         w = float(np.clip((xi_a_norm - near) / span, 0.0, 1.0))

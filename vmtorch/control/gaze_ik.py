@@ -16,6 +16,12 @@ The redundancy (4 residuals of rank ~3, 5 joints) is resolved by the weighted mi
 costs ``neck_cost`` times more than moving the eyes, so the eyes do most of a small gaze shift and the neck
 takes over when the eyes reach their limits. Joints at a limit whose step points outwards are frozen (active set)
 and every iterate is clipped to the limits, never beyond.
+
+Optional secondary task (``center_eyes`` > 0, off by default): in the null space of the image residuals, the eye
+tilt and version are pulled towards the centre of their range by ``center_eyes`` (fraction per iteration), the
+neck taking over the rotation, as the iCub gaze controller and humans do (the eyes lead a gaze shift, the head
+follows and re-centres them). Without it the minimum-norm steps can leave the eyes at their version limit with the
+neck turned the other way: a fixation that is kept only until the torso moves (a branch near the limits).
 """
 
 from __future__ import annotations
@@ -51,10 +57,11 @@ class GazeIK:
         damping: Levenberg-Marquardt damping (normalised image units).
         tol_px: success threshold.
         max_iter: Gauss-Newton iterations per call.
+        center_eyes: gain in [0, 1] of the null-space re-centring of the eye tilt and version (0: off).
     """
 
     def __init__(self, kinematics=None, intrinsics=None, neck_cost: float = 3.0, damping: float = 1e-3,
-                 tol_px: float = 0.5, max_iter: int = 8):
+                 tol_px: float = 0.5, max_iter: int = 8, center_eyes: float = 0.0):
         if kinematics is None:
             from vmtorch.sim.kinematics import ICubKinematics
 
@@ -69,6 +76,10 @@ class GazeIK:
         w[:2] = float(neck_cost)
         self.w_inv = 1.0 / w  # inverse joint weights (5,)
         self.damping, self.tol_px, self.max_iter = float(damping), float(tol_px), int(max_iter)
+        if not 0.0 <= center_eyes <= 1.0:
+            raise ValueError(f"center_eyes must be in [0, 1], got {center_eyes}")
+        self.center_eyes = float(center_eyes)
+        self._eye_centre = 0.5 * (lo + hi)[list(_FREE)] * np.array([0, 0, 1, 1, 0])  # tilt, version only
 
     def pixels(self, point: np.ndarray, q_torso: np.ndarray, q_head: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Projections (2, 2) = [right, left] of ``point`` (3,) and their depths (2,)."""
@@ -108,14 +119,15 @@ class GazeIK:
         f = np.array([[ir.fx, ir.fy], [il.fx, il.fy]])
         free = list(_FREE)
         err_px, it, z = np.inf, 0, np.ones(2)
-        for it in range(1, (max_iter or self.max_iter) + 1):
+        n_iter = max_iter or self.max_iter
+        for it in range(1, n_iter + 1):
             qt = torch.as_tensor(q, dtype=self.kin.dtype)
             Jfull = torch.autograd.functional.jacobian(lambda x: self._project(x, point, q_torso)[0], qt)  # (2, 2, 6)
             with torch.no_grad():
                 uv, zt = self._project(qt, point, q_torso)
             uv, z = uv.numpy(), zt.numpy()
             err_px = float(np.linalg.norm(uv - target, axis=1).max())
-            if err_px <= self.tol_px or np.any(z <= 0):
+            if (err_px <= self.tol_px and (self.center_eyes == 0.0 or it == n_iter)) or np.any(z <= 0):
                 break
             r = ((uv - target) / f).reshape(4)  # (4,) normalised image error
             Jn = (Jfull.numpy() / f[:, :, None]).reshape(4, 6)[:, free]  # (4, 5)
@@ -123,7 +135,11 @@ class GazeIK:
             qf, lo, hi = q[free], self.lo[free], self.hi[free]
             for _ in range(2):  # active set: freeze joints at a limit whose step points outwards
                 JW = Jn * wi
-                dq = -wi * (Jn.T @ np.linalg.solve(JW @ Jn.T + self.damping**2 * np.eye(4), r))
+                Jsharp = wi[:, None] * (Jn.T @ np.linalg.inv(JW @ Jn.T + self.damping**2 * np.eye(4)))  # (5, 4)
+                dq = -Jsharp @ r
+                if self.center_eyes > 0.0:  # secondary task in the null space of the image residuals
+                    sec = -self.center_eyes * (qf - self._eye_centre) * np.array([0, 0, 1, 1, 0])
+                    dq = dq + (np.eye(5) - Jsharp @ Jn) @ (wi * sec) / wi.max()
                 out = ((qf <= lo + 1e-9) & (dq < 0)) | ((qf >= hi - 1e-9) & (dq > 0))
                 if not out.any():
                     break
