@@ -244,6 +244,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in metrics.items()}
     metrics = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in metrics.items()}
     tables = _tables(metrics)
+    metrics = {k: v for k, v in metrics.items() if v is not None}  # undefined rates (no instance) are left out
     (out_dir / "attention_tables.md").write_text(tables)
     if s.get("plot", True):
         _figures(frames, keep, fig_frames, out_dir, pipe)

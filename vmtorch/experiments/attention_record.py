@@ -7,7 +7,8 @@ approach yaw; checked for every trial). Every control cycle records, at the mome
 
 * both 320x240 eye images (the ones the controller segments) and the ground truth of every object in each image
   (bounding box and visible area from pybullet's segmentation mask);
-* the "proj" joints (torso 3 + head 6) of that cycle;
+* the "proj" joints (torso 3 + head 6) of that cycle, as measured (the reach suite's arm IK leans the torso; version 1
+  of the cache had the configured torso here, up to 13 deg off);
 * the palm path the controller would follow from the current state: the CDS rollout (``FrozenCDS.rollout``, batched
   forward simulation) from the cycle's ``(xi_e, xi_a, xi_h)``, mapped to root-frame palm positions with the cycle's
   target estimate and approach yaw (``palm = grasp(c) + Rz(yaw) xi_a``).
