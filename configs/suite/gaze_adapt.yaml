@@ -13,7 +13,7 @@ eval_at: [0, 250, 1000, 2500, 5000, 10000, 20000]   # samples of the changed rob
 batch_size: 10
 adapt_alpha: 0.999         # forgetting factor while adapting (the map's own is 0.9995)
 forget: 0.01               # IMLE.forget(factor) once before adapting: old statistics weigh 1% (1.0 = plain update();
-                           # with forget 1.0, adapt_alpha 0.99: 5.5 px after 5k samples, 2.8 px after 20k)
+                           # previous map: with forget 1.0, adapt_alpha 0.99: 5.5 px after 5k samples, 2.8 px after 20k)
 n_test: 300
 goal_px: 2.0
 plot: true
