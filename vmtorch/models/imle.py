@@ -71,8 +71,8 @@ candidate set. The rules and results are the batched torch path's (``tests/test_
 the shipped maps); ``fast_single=False`` turns the numpy path off. (A spatial index over the experts' centres was
 measured and not adopted: the gaze-arm experts' output marginals are thin, condition number ~1e3, because the
 fixating head joints live near a 3-D manifold, so the 64 Euclidean nearest centres hold the best expert for only
-92 % of queries, 256 for 99.4 %; and a k-d tree query alone costs about as much as the product over all 2314
-experts.) Batches are answered by the torch path in blocks of ``inverse_chunk`` queries, with estimates for the
+92 % of queries, 256 for 99.4 % (the previous gaze-arm map, 2314 experts); and a k-d tree query alone costs more
+than the product over all experts, docs/results/imle.md.) Batches are answered by the torch path in blocks of ``inverse_chunk`` queries, with estimates for the
 candidates only.
 :meth:`IMLE.forget` discounts all statistics once (a robot known to have changed, ``suite=gaze_adapt``).
 
