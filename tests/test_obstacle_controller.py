@@ -113,6 +113,7 @@ def test_obstacle_at_the_grasp_position_ends_as_target_blocked_without_moving(wo
     _start(oc.ctl, robot, scene, [-0.285, 0.09], [-0.285, 0.14])
     q0 = robot.joints("arm")
     r = oc.run_trial()
+    oc.close()
     assert r.outcome == "target_blocked"
     assert not r.result.success
     np.testing.assert_allclose(robot.joints("arm"), q0, atol=1e-3)  # the robot has not moved
@@ -124,6 +125,81 @@ def test_controller_bad_input(world):
         _controller(robot, scene, obstacles=["target"])
     with pytest.raises(ValueError, match="unknown object"):
         _controller(robot, scene, obstacles=["vase"])
+
+
+def test_clearance_checker_copy_matches_the_scene_closest_points(world):
+    """The checker's kinematic copy (own client, obstacles as static cylinders from the planner's Cylinder)
+    gives the same signed robot-obstacle distance as pybullet's closest points in the real scene, for a clear
+    and for a penetrating placement."""
+    from vmtorch.control.obstacle_controller import ClearanceChecker
+    from vmtorch.control.planning import Cylinder
+
+    robot, scene = world
+    oc = _controller(robot, scene)
+    try:
+        _start(oc.ctl, robot, scene, [-0.30, 0.05], [-0.30, 0.16])
+        palm = robot.palm_pose()[0]
+        ch = ClearanceChecker(robot, oc.ctl.arm, oc._rest)
+        for xy in ([-0.30, 0.16], [palm[0] - 0.05, palm[1] + 0.08]):
+            scene.move_object("obstacle", xy)
+            o = scene.object_position("obstacle")
+            ref = scene.robot_contacts("obstacle", 0.2)
+            ch.set_obstacles({"obstacle": oc.cylinder("obstacle", o)})
+            for g in ("arm", "torso", "hand"):
+                ch.copy.reset_joints(g, robot.joints(g))
+            d, link = ch.distance()
+            assert ref, "the placements are within 0.2 m of the robot"
+            assert d == pytest.approx(min(ref.values()), abs=1e-3)
+            assert link == min(ref, key=ref.get)
+        # a cylinder through the palm centre (the scene refuses such a placement): penetration
+        ch.set_obstacles({"obstacle": Cylinder.from_center(palm, 0.015, 0.12)})
+        d, link = ch.distance()
+        assert d < 0
+        assert link.startswith("r_")
+        ch.close()
+    finally:
+        oc.close()
+
+
+def test_clearance_choice_beats_the_thesis_via_point_and_is_the_best_candidate(world):
+    """With the clearance check the chosen via-point's predicted whole-robot clearance is the largest among the
+    reachable candidates and not below that of the thesis' via-point (d_safety on the tagged side, at the palm
+    height) on the same predicted segments; the pre-grasp point is pregrasp_height_m above the grasp."""
+    from vmtorch.control.planning import plan_obstacles, via_point
+    from vmtorch.data.demos import grasp_frame
+
+    robot, scene = world
+    oc = _controller(robot, scene)
+    try:
+        _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
+        st = oc.ctl.begin_trial()
+        cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
+        paths, _ = oc.plan(st)
+        tag = plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0]
+        assert tag.kind == "certain"
+        best = oc.choose_via(st, tag, cyls)
+        assert best is not None
+        ok = [c[-1]["clearance_m"] for c in oc.candidates
+              if c[-1]["max_position_error_m"] <= 2 * oc.ocfg.via_reach_tol_m]
+        assert best["clearance_m"] == pytest.approx(max(ok))
+        v0 = via_point(cyls["obstacle"], tag.side, oc.pcfg.d_safety_m, float(tag.closest_point[2]))
+        pts, rots, hands = oc.predicted_segments(st, robot.palm_pose()[0], v0, oc.passing_hand)
+        r0 = oc.checker.path(pts, rots, hands, robot.joints("arm"), st.q_torso_cmd, oc.ctl.q_torso)
+        assert best["clearance_m"] >= r0["clearance_m"]
+        g, _ = grasp_frame(st.est, st.yaw)
+        np.testing.assert_allclose(oc.pregrasp_point(st), g + [0, 0, oc.ocfg.pregrasp_height_m])
+    finally:
+        oc.close()
+
+
+def test_clearance_options_bad_input(world):
+    robot, scene = world
+    with pytest.raises(ValueError, match="pregrasp_height_m"):
+        _controller(robot, scene, pregrasp_height_m=0.0)
+    with pytest.raises(ValueError, match="via_base"):
+        _controller(robot, scene, via_base="middle")
+    with pytest.raises(ValueError, match="check_stride"):
+        _controller(robot, scene, check_stride=0)
 
 
 @pytest.mark.slow

@@ -45,6 +45,30 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   via_above_top: true
   on_table: true
   vision: true
+  # whole-arm clearance (iCub addition, docs/obstacle.md): the via-point and the approach yaw are chosen by the
+  # predicted clearance of the whole robot (arm IK along the CDS-predicted segments in a kinematic copy, pybullet
+  # closest points), once per (re-)tag; then pre-grasp point above the glass and a descent
+  clearance_check: true
+  via_distance_scale: [1.4]    # x d_safety_m: 0.099 m from the axis (the open iCub hand reaches 9.5 cm)
+  via_dz_m: [0.03, 0.06]       # candidate heights above the base height
+  via_base: top                # base height: the enlarged obstacle top (at least the palm start height - 4 cm)
+  over_height_m: 0.03          # also a via-point above the axis (top + margin + 3 cm + via_dz_m)
+  via_hands: [open]            # hand held in the via segment (the flexed passing hand curls towards the obstacle)
+  pregrasp_height_m: 0.10      # pre-grasp point 10 cm above the grasp, then the descent
+  pregrasp_tol_m: 0.01
+  descent_hand: open
+  freeze_target_above: true
+  eye_arm_above: false
+  jump_passed_m: 0.06          # a passed obstacle is re-tagged only for a jump above this (occlusion shifts 2-9 cm)
+  check_stride: 2
+  check_iters: 15
+  clearance_yaw: true
+  yaw_gain_m: 0.003
+  side_switch_gain_m: 0.01
+  stall_s: 1.0
+  stall_progress_m: 0.002
+  stall_pass_m: 0.04
+  min_clearance_m: null
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]
@@ -56,7 +80,7 @@ controller:            # vmtorch.control.ControllerConfig (as suite reach, a lon
   hold_s: 1.0
   success_lift_m: 0.05
   timeout_s: 12.0
-  yaw_candidates_deg: [0.0, -20.0, 20.0]
+  yaw_candidates_deg: [0.0, -20.0, 20.0, -40.0]   # the clearance check picks among the reachable ones
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015

@@ -53,6 +53,9 @@ class ObstacleConfig:
     smoothing: float = 0.3
     jump_m: float = 0.03  # a larger change of an obstacle estimate: it moved (re-tag at once); the arm occluding
     # part of the obstacle shifts its centroid by up to ~2 cm
+    jump_passed_m: float | None = None  # jump threshold of an obstacle already passed (None: jump_m); its
+    # estimate is frozen otherwise. The hand descending beside it occludes it and shifts the stereo estimate by
+    # 2-9 cm, which re-tagged it and sent the hand back up
     free_rotation: bool = True  # via segments: position-only arm IK (ViaSegment)
     hold_passing_hand: bool = True  # via segments: the hand holds the passing preshape. The arm-hand coupling of
     # cds.pt was learned on grasps only: with the passing configuration as the hand DS' attractor it still opens
@@ -69,6 +72,39 @@ class ObstacleConfig:
     via_reach_tol_m: float = 0.005  # a via-point the arm IK reaches within this is reachable
     on_table: bool = True  # obstacles stand on the table: their height from the table top, not from stereo
     vision: bool = True  # False: obstacle positions from the simulator (ground truth), for tests of the scheme
+    # --- whole-arm clearance (engineering addition for the iCub's hand and forearm, see docs/obstacle.md) ---
+    clearance_check: bool = False  # choose the via-point (side, distance, height) and the approach yaw by the
+    # predicted clearance of the whole robot (ClearanceChecker: arm IK along the CDS-predicted segments, pybullet
+    # closest points in a kinematic copy of the robot); once per (re-)tag, not every cycle
+    via_distance_scale: Sequence[float] = (1.0, 1.4)  # candidate via distances, times d_safety_m
+    via_dz_m: Sequence[float] = (0.0, 0.04, 0.08)  # candidate via heights above the base height (below)
+    via_base: str = "top"  # base height of the candidates: "top" (enlarged obstacle top, at least the palm's
+    # start height minus 4 cm) or "path" (the predicted palm height where it passes, the thesis' via-point)
+    pregrasp_height_m: float | None = None  # after the via-point: a pre-grasp point this high above the grasp,
+    # then the descent to the grasp (the side grasp's lateral approach sweeps an obstacle standing 6-10 cm beside
+    # the glass); None: via-point -> grasp, as in the thesis
+    pregrasp_tol_m: float = 0.02
+    freeze_target_above: bool = True  # pre-grasp and descent segments keep the target estimate: the hand above
+    # the glass occludes it, the estimate jumped by 1-3 cm and the eye-arm coupling (retinal error -> the
+    # demonstrations' start offset) pushed the palm 3-5 cm sideways into the obstacle
+    eye_arm_above: bool = False  # pre-grasp and descent segments: the gaze attractor is the target (True) or the
+    # point the eyes fixate (False: no eye-arm coupling there; the torso lean of the arm IK moves the cameras, the
+    # retinal error of the glass grew to 3-8 px and the coupling pushed the palm 3-5 cm sideways into the obstacle)
+    descent_hand: str = "open"  # hand held during the descent from the pre-grasp point (hand_posture preset)
+    check_stride: int = 3  # clearance check: every n-th point of the predicted segments
+    check_iters: int = 15  # arm IK iterations per checked point (warm started along the path)
+    min_clearance_m: float | None = None  # best predicted clearance below this: outcome "blocked" (None: go)
+    stall_s: float = 1.0  # a via / pre-grasp segment whose |xi_a| improved by less than stall_progress_m in this
+    stall_progress_m: float = 0.002  # time while below stall_pass_m counts as reached (0: off)
+    stall_pass_m: float = 0.04
+    over_height_m: float | None = None  # also a candidate via-point above the obstacle axis, this high above
+    # the enlarged top (plus via_dz_m); None: anterior / posterior only (the thesis' sides)
+    clearance_yaw: bool = True  # with clearance_check: the approach yaw (of the controller's candidates) whose
+    # grasp posture keeps the robot farthest from the obstacles
+    side_switch_gain_m: float = 0.01  # a re-tag switches the side only for this much more predicted clearance
+    yaw_gain_m: float = 0.003  # a later yaw candidate must improve the grasp posture's clearance by this
+    via_hands: Sequence[str] = ("passing",)  # candidate hand postures held in the via segment: "passing" (the
+    # model's passing configuration), "start" (the hand as it is at the start), or a hand_posture preset
 
 
 @dataclass
@@ -87,6 +123,9 @@ class ObstacleTrial:
     fixated: dict  # obstacle name -> its retinal error fell below fixation_px during a via segment
     first_tag: dict  # obstacle name -> (kind, side) of the first tagging (None: ignored at the start)
     log: dict = field(default_factory=dict)
+    clearance_check_ms: list = field(default_factory=list)  # cost of each via choice with the clearance check
+    contact_cycles: dict = field(default_factory=dict)  # cycle -> (segment: obstacle name / pre / descent /
+    # target, robot links touching an obstacle) for every cycle with a contact
 
 
 @dataclass
@@ -97,6 +136,7 @@ class ViaSegment(Segment):
 
     free_rotation: bool = True
     hold_hand: Any = None  # (9,) hand posture commanded throughout the segment instead of the hand DS output
+    fixed_rotation: bool = False  # the attractor's orientation throughout (no orientation coupling to |xi_a|)
 
 
 class _CachingController(CDSController):
@@ -104,6 +144,7 @@ class _CachingController(CDSController):
     honouring :class:`ViaSegment`'s free orientation."""
 
     images: dict = {}
+    freeze_target: bool = False  # perceive() keeps the last target estimate (pre-grasp and descent segments)
 
     def cycle(self, state, segment=None):
         hold = getattr(segment, "hold_hand", None)
@@ -126,12 +167,15 @@ class _CachingController(CDSController):
     def palm_rotation(self, state, seg, xi_a_norm):
         if seg.palm_rotation is None:  # a free (position-only) ViaSegment
             return None
+        if getattr(seg, "fixed_rotation", False):  # pre-grasp and descent: already in the grasp orientation
+            return seg.palm_rotation
         return super().palm_rotation(state, seg, xi_a_norm)
 
     def resolve_segment(self, segment, state):
         out = super().resolve_segment(segment, state)
         if getattr(segment, "free_rotation", False):
             out.palm_rotation = None  # ArmIK.solve: position only
+        out.fixed_rotation = bool(getattr(segment, "fixed_rotation", False))
         return out
 
     def perceive(self):
@@ -143,10 +187,83 @@ class _CachingController(CDSController):
 
         self.robot.render = render
         try:
-            return super().perceive()
+            out = super().perceive()
         finally:
             del self.robot.render  # back to the class method
             self.images = {s: (im, self.robot.camera_pose(s)) for s, im in imgs.items()}
+        if self.freeze_target:  # the images still serve the obstacles; the target estimate is kept (a drop-out)
+            return None, None
+        return out
+
+
+class ClearanceChecker:
+    """Whole-robot clearance along a predicted palm path, in a kinematic copy of the robot.
+
+    The copy (:class:`~vmtorch.sim.robot.ICub` on its own pybullet client, the same URDF) never runs physics:
+    for every checked palm point the controller's arm IK (with the rest posture the controller would use there,
+    warm started from the previous point, as in the closed loop) gives the posture, the copy is reset to it
+    (arm, torso, hand) and pybullet's closest points between all robot links and the obstacle cylinders (static
+    bodies at the estimated positions) give the signed distance. This is what the obstacle demonstrations'
+    teacher measures, applied to the controller's own predicted path.
+    """
+
+    def __init__(self, robot, arm_ik, rest_fn, max_distance_m: float = 0.2):
+        from vmtorch.sim.robot import ICub
+
+        self.copy = ICub(urdf=robot.urdf_path)
+        self.arm, self.rest_fn, self.max_d = arm_ik, rest_fn, float(max_distance_m)
+        self.bodies: dict[str, tuple[int, tuple]] = {}
+        self.names = {i: n for n, i in self.copy._link_index.items()}
+
+    def set_obstacles(self, cyls: Mapping[str, Cylinder]) -> None:
+        """Place the obstacle cylinders (their true size, no margin: the margin is the clearance itself)."""
+        import pybullet as p
+
+        c = self.copy.client
+        for n in [n for n in self.bodies if n not in cyls]:
+            p.removeBody(self.bodies.pop(n)[0], physicsClientId=c)
+        for n, cyl in cyls.items():
+            key = (round(cyl.radius, 6), round(cyl.z_top - cyl.z_bottom, 6))
+            if n not in self.bodies or self.bodies[n][1] != key:
+                if n in self.bodies:
+                    p.removeBody(self.bodies[n][0], physicsClientId=c)
+                col = p.createCollisionShape(p.GEOM_CYLINDER, radius=key[0], height=key[1], physicsClientId=c)
+                self.bodies[n] = (p.createMultiBody(0.0, col, -1, physicsClientId=c), key)
+            p.resetBasePositionAndOrientation(self.bodies[n][0], [cyl.x, cyl.y, 0.5 * (cyl.z_bottom + cyl.z_top)],
+                                              [0, 0, 0, 1], physicsClientId=c)
+
+    def distance(self) -> tuple[float, str]:
+        """Smallest signed distance [m] between the copy's links and the obstacles, and the link."""
+        import pybullet as p
+
+        best, link = self.max_d, "-"
+        for bid, _ in self.bodies.values():
+            for pt in p.getClosestPoints(self.copy.id, bid, self.max_d, physicsClientId=self.copy.client):
+                if pt[8] < best:
+                    best, link = float(pt[8]), self.names.get(pt[3], str(pt[3]))
+        return best, link
+
+    def path(self, points, rotations, hands, q_arm0, q_torso0, q_torso_rest, iters: int = 15) -> dict:
+        """Clearance along palm ``points`` (N, 3) with palm ``rotations`` (N entries, None: position only) and
+        hand postures (N, 9): ``{"clearance_m", "link", "index", "max_position_error_m", "q_arm", "q_torso"}``."""
+        q, qt = np.asarray(q_arm0, float).copy(), np.asarray(q_torso0, float).copy()
+        out = {"clearance_m": self.max_d, "link": "-", "index": -1, "max_position_error_m": 0.0, "distances": []}
+        for i, (x, R, h) in enumerate(zip(points, rotations, hands)):
+            r = self.arm.solve(x, R, qt, q, max_iter=iters, q_rest=self.rest_fn(x), q_torso_rest=q_torso_rest)
+            q, qt = r.q_arm, r.q_torso
+            out["max_position_error_m"] = max(out["max_position_error_m"], r.position_error_m)
+            self.copy.reset_joints("arm", q)
+            self.copy.reset_joints("torso", qt)
+            self.copy.reset_joints("hand", h)
+            d, link = self.distance()
+            out["distances"].append(d)
+            if d < out["clearance_m"]:
+                out.update(clearance_m=d, link=link, index=i)
+        out["q_arm"], out["q_torso"] = q, qt
+        return out
+
+    def close(self) -> None:
+        self.copy.close()
 
 
 class ObstacleController:
@@ -182,6 +299,8 @@ class ObstacleController:
             if self.ocfg.vision and name not in specs:
                 raise ValueError(f"no colour spec for the obstacle {name!r} (have {sorted(specs)})")
             self.specs[name] = specs.get(name)
+        self._obs_area: dict = {}
+        self._last_side: dict = {}
         if self.ocfg.passing_hand_deg is not None:
             self.passing_hand = np.radians(np.asarray(self.ocfg.passing_hand_deg, float))
             if self.passing_hand.shape != (9,):
@@ -190,6 +309,22 @@ class ObstacleController:
             self.passing_hand = np.asarray(rest_posture.passing_hand, float)
         else:
             raise ValueError("give obstacle.passing_hand_deg or a rest-posture model with a passing hand")
+        if self.ocfg.pregrasp_height_m is not None and not self.ocfg.pregrasp_height_m > 0:
+            raise ValueError(f"pregrasp_height_m must be > 0 or None, got {self.ocfg.pregrasp_height_m}")
+        if self.ocfg.via_base not in ("top", "path"):
+            raise ValueError(f"via_base must be 'top' or 'path', got {self.ocfg.via_base!r}")
+        if self.ocfg.check_stride < 1 or not len(self.ocfg.via_distance_scale) or not len(self.ocfg.via_dz_m):
+            raise ValueError("check_stride must be >= 1 and via_distance_scale, via_dz_m non-empty")
+        from vmtorch.sim.hand import hand_posture
+
+        self.descent_hand = hand_posture(self.ocfg.descent_hand)
+        self.checker = ClearanceChecker(robot, self.ctl.arm, self._rest) if self.ocfg.clearance_check else None
+
+    def close(self) -> None:
+        """Close the clearance checker's pybullet client (the robot and the scene are the caller's)."""
+        if self.checker is not None:
+            self.checker.close()
+            self.checker = None
 
     # ------------------------------------------------------------------ perception
     def perceive_obstacles(self) -> dict[str, np.ndarray]:
@@ -206,6 +341,16 @@ class ObstacleController:
             b = {s: self.ctl.segmenter.segment(imgs[s][0], spec) for s in ("left", "right")}
             if not (b["left"].found and b["right"].found):
                 continue
+            # occlusion gate (as the target's, CDSController.perceive): the arm passing in front of the obstacle
+            # hides part of it and shifts its centroid by centimetres; a blob that shrank below occlusion_frac of
+            # its area at the last accepted detection is skipped (for at most occlusion_max_cycles in a row)
+            areas = np.array([b["left"].area_px, b["right"].area_px], float)
+            ref, n_occ = self._obs_area.get(name, (None, 0))
+            if ref is not None and np.any(areas < self.ctl.cfg.occlusion_frac * ref) and \
+                    n_occ < self.ctl.cfg.occlusion_max_cycles:
+                self._obs_area[name] = (ref, n_occ + 1)
+                continue
+            self._obs_area[name] = (areas, 0)
             try:
                 est = triangulate(b["left"].uv, b["right"].uv, imgs["left"][1], imgs["right"][1],
                                   self.robot.intrinsics["left"], self.robot.intrinsics["right"],
@@ -261,6 +406,153 @@ class ObstacleController:
                 return n
         return None
 
+    def choose_yaw_for_clearance(self, st, cyls: dict) -> float:
+        """Among the approach yaws the controller accepts (``ControllerConfig.yaw_candidates_deg``: grasp and lift
+        reachable, the glass fixatable), the one whose grasp posture (the arm IK from the current posture, the rest
+        posture of the model, the descent hand) keeps the robot farthest from the obstacles; a later candidate
+        must be ``yaw_gain_m`` better than the earlier ones to be taken."""
+        ctl = self.ctl
+        cands = list(ctl.cfg.yaw_candidates_deg)
+        self.checker.set_obstacles(cyls)
+        q0 = self.robot.joints("arm")
+        best_yaw, best_d = st.yaw, -np.inf
+        try:
+            for y in cands:
+                ctl.cfg.yaw_candidates_deg = [y]
+                yaw = ctl.choose_yaw(st.est, st.q_torso_cmd)
+                if yaw is None:
+                    continue
+                g, R = grasp_frame(st.est, yaw)
+                r = ctl.arm.solve(g, R, st.q_torso_cmd, q0, max_iter=200, q_rest=self._rest(g),
+                                  q_torso_rest=ctl.q_torso)
+                self.checker.copy.reset_joints("arm", r.q_arm)
+                self.checker.copy.reset_joints("torso", r.q_torso)
+                self.checker.copy.reset_joints("hand", self.descent_hand)
+                d = self.checker.distance()[0]
+                if d > best_d + self.ocfg.yaw_gain_m:
+                    best_yaw, best_d = yaw, d
+        finally:
+            ctl.cfg.yaw_candidates_deg = cands
+        return float(best_yaw)
+
+    def _fixation_point(self, ctl, st) -> np.ndarray:
+        """Gaze attractor of the pre-grasp and descent segments without the eye-arm coupling: the point the eyes
+        fixate now (retinal error ~0), or the target estimate where the optical axes do not meet."""
+        p = ctl._gaze_point(self.robot.joints("head"), st.q_torso_cmd)
+        return st.est.copy() if p is None or not np.all(np.isfinite(p)) else p
+
+    def pregrasp_point(self, st) -> np.ndarray | None:
+        """The pre-grasp point (3,): ``pregrasp_height_m`` above the grasp position of the target estimate."""
+        h = self.ocfg.pregrasp_height_m
+        if h is None:
+            return None
+        return grasp_frame(st.est, st.yaw)[0] + np.array([0.0, 0.0, float(h)])
+
+    def _segment_path(self, start: np.ndarray, attractor: np.ndarray, yaw: float) -> np.ndarray:
+        """CDS-predicted palm path (every ``check_stride``-th point, the end included) of a segment from ``start``
+        to ``attractor`` (the arm DS with the gaze on its target, xi_e = 0)."""
+        from vmtorch.data.demos import _rz
+
+        A, _ = self.planner.rollout(np.zeros(2), (np.asarray(start, float) - attractor) @ _rz(yaw))
+        P = palm_path(A, attractor, yaw)
+        idx = np.unique(np.r_[np.arange(1, len(P), self.ocfg.check_stride), len(P) - 1])
+        return P[idx]
+
+    def predicted_segments(self, st, palm: np.ndarray, via: np.ndarray, via_hand=None) -> tuple[list, list, list]:
+        """The palm points, palm rotations (None: free) and hand postures the controller is predicted to go
+        through: start -> via-point (free orientation, passing hand), [via -> pre-grasp (grasp orientation,
+        passing hand), pre-grasp -> grasp (grasp orientation, descent hand) | via -> grasp]."""
+        g, R = grasp_frame(st.est, st.yaw)
+        pre = self.pregrasp_point(st)
+        R_via = None if self.ocfg.free_rotation else R
+        hv = self.passing_hand if via_hand is None else via_hand
+        pts, rots, hands = [], [], []
+        segs = [(palm, via, R_via, hv)]
+        if pre is not None:
+            segs += [(via, pre, R, hv), (pre, g, R, self.descent_hand)]
+        else:
+            segs += [(via, g, R, self.descent_hand)]
+        for a, b, rot, hand in segs:
+            P = self._segment_path(a, b, st.yaw)
+            pts += list(P)
+            rots += [rot] * len(P)
+            hands += [hand] * len(P)
+        return pts, rots, hands
+
+    def choose_via(self, st, tag, cyls: dict) -> dict | None:
+        """The via-point for the tagged obstacle ``tag``: with ``clearance_check`` the candidate (side: the
+        tagged side first; distance ``d_safety_m`` times ``via_distance_scale``; height ``via_dz_m`` above the
+        base height) whose predicted segments keep the whole robot farthest from the obstacles; else the
+        thesis' via-point on the tagged side (the other side if that one is not reachable or free).
+        Returns ``{name, side, kind, via, switched, clearance_m, link}`` or None (no side possible)."""
+        cyl = cyls[tag.name]
+        sides = [tag.side] + [x for x in ("anterior", "posterior") if x != tag.side]
+        base = {"name": tag.name, "kind": tag.kind, "clearance_m": float("nan"), "link": None}
+        if self.checker is None:
+            R = grasp_frame(st.est, st.yaw)[1]
+            for side in sides:
+                v = via_point(cyl, side, self.pcfg.d_safety_m, self._via_z(tag, cyl, side))
+                if self._via_free(v, tag.name, cyls, R):
+                    return {**base, "side": side, "via": v, "switched": side != tag.side}
+            return None
+        palm = self.robot.palm_pose()[0]
+        E = cyl.enlarged(self.pcfg.margin_m)
+        z0 = max(E.z_top, palm[2] - 0.04) if self.ocfg.via_base == "top" else float(tag.closest_point[2])
+        self.checker.set_obstacles(cyls)
+        q0, qt0 = self.robot.joints("arm"), st.q_torso_cmd
+        keep = self._last_side.get(tag.name)  # re-tag of an obstacle that moved: its side is kept unless the
+        if keep is not None:                  # other side is side_switch_gain_m clearer
+            sides = [keep] + [x for x in sides if x != keep]
+        best, self.candidates = None, []  # (side, distance scale, dz, checker result) of every candidate
+        hands_c = {h: self._hand(h) for h in self.ocfg.via_hands}
+        if self.ocfg.over_height_m is not None:
+            sides = sides + ["over"]
+        for side, ds, dz, hn in ((a, b, c, d) for a in sides for b in self.ocfg.via_distance_scale
+                                 for c in self.ocfg.via_dz_m for d in hands_c):
+            if side == "over":  # above the axis (an iCub addition: its hand is as wide as the gaps it passes)
+                if ds != self.ocfg.via_distance_scale[0]:
+                    continue
+                v = np.array([cyl.x, cyl.y, E.z_top + self.ocfg.over_height_m + float(dz)])
+            else:
+                v = via_point(cyl, side, self.pcfg.d_safety_m * float(ds), z0 + float(dz))
+            if not self._outside_others(v, tag.name, cyls):
+                continue
+            pts, rots, hands = self.predicted_segments(st, palm, v, hands_c[hn])
+            r = self.checker.path(pts, rots, hands, q0, qt0, self.ctl.q_torso, self.ocfg.check_iters)
+            self.candidates.append((side, round(float(ds), 2), float(dz), hn, r))
+            if r["max_position_error_m"] > 2 * self.ocfg.via_reach_tol_m:
+                continue  # the arm cannot follow the predicted path
+            gain = 1e-4 if best is None or best["side"] == side or keep is None else self.ocfg.side_switch_gain_m
+            if best is None or r["clearance_m"] > best["clearance_m"] + gain:
+                best = {**base, "side": side, "via": v, "switched": side != tag.side,
+                        "clearance_m": float(r["clearance_m"]), "link": r["link"],
+                        "distance_m": self.pcfg.d_safety_m * float(ds), "dz_m": float(dz),
+                        "hand": hands_c[hn], "hand_name": hn}
+        if best is not None:
+            self._last_side[tag.name] = best["side"]
+        if best is not None and self.ocfg.min_clearance_m is not None and \
+                best["clearance_m"] < self.ocfg.min_clearance_m:
+            return None
+        return best
+
+    def _hand(self, name: str) -> np.ndarray:
+        """A via-segment hand posture by name (``ObstacleConfig.via_hands``)."""
+        from vmtorch.sim.hand import hand_posture
+
+        if name == "passing":
+            return self.passing_hand
+        if name == "start":
+            return self.robot.joints("hand")
+        return hand_posture(name)
+
+    def _outside_others(self, v: np.ndarray, name: str, cyls: dict) -> bool:
+        for n, c in cyls.items():
+            if n != name:
+                E = c.enlarged(self.pcfg.margin_m)
+                if np.hypot(v[0] - c.x, v[1] - c.y) <= E.radius and E.z_bottom <= v[2] <= E.z_top:
+                    return False
+        return True
+
     def plan(self, st) -> tuple[list, float]:
         """Predicted paths (T, 3) of the hand points (the palm first) of the direct reach from the current state,
         and the cost [ms]."""
@@ -286,13 +578,26 @@ class ObstacleController:
         """
         ctl, cfg, ocfg, robot, scene = self.ctl, self.ctl.cfg, self.ocfg, self.robot, self.scene
         start_pos = {n: scene.object_position(n) for n in self.specs}
+        ctl.freeze_target = False
         st = ctl.begin_trial(record_images=record_images)
+        self._last_side = {}  # obstacle name -> side of its last via-point (kept on re-tags, see choose_via)
+        self._obs_area = {}  # obstacle name -> (blob areas (2,) of the last accepted detection, rejections in a row)
         if isinstance(st, TrialResult):
             return self._finish(st, st.outcome, [], [], [], {}, {}, start_pos, perturbed)
         est_obs: dict[str, np.ndarray] = {}
         passed: set[str] = set()
         active = None  # dict(name, side, kind, via, center)
-        tags_log, plans, planning_ms = [], [], []
+        tags_log, plans, planning_ms, check_ms = [], [], [], []
+        if self.checker is not None and ocfg.clearance_yaw:
+            t_check = time.perf_counter()
+            seen = self.perceive_obstacles()
+            if seen:
+                st.yaw = self.choose_yaw_for_clearance(st, {n: self.cylinder(n, c) for n, c in seen.items()})
+            check_ms.append(1000 * (time.perf_counter() - t_check))
+        first_contact: dict = {}  # cycle -> (segment mode, links) of the cycles with contact
+        pass_hand = self.passing_hand
+        prev_stall: list = [None, []]  # segment mode, |xi_a| history (stall detection of via / pre-grasp segments)
+        approach = None  # after a via-point: "pre" (-> pre-grasp point), "descent" (-> grasp), None (direct)
         fixated = {n: False for n in self.specs}
         first_tag: dict = {}
         contact_links: set = set()
@@ -305,13 +610,14 @@ class ObstacleController:
             # 1. obstacle perception (images of the last target perception)
             for n, new in self.perceive_obstacles().items():
                 old = est_obs.get(n)
-                if old is None or np.linalg.norm((new - old)[:2]) > ocfg.jump_m:
+                jump = ocfg.jump_passed_m if (n in passed and ocfg.jump_passed_m is not None) else ocfg.jump_m
+                if old is None or np.linalg.norm((new - old)[:2]) > jump:
                     est_obs[n] = new
                     if old is not None:
                         passed.discard(n)  # a moved obstacle is planned for again
                         if active is not None and active["name"] == n:
                             active = None
-                elif np.linalg.norm(robot.palm_pose()[0] - old) > cfg.near_m:
+                elif n not in passed and np.linalg.norm(robot.palm_pose()[0] - old) > cfg.near_m:
                     est_obs[n] = old + ocfg.smoothing * (new - old)
             cyls = {n: self.cylinder(n, c) for n, c in est_obs.items()}
             blocked_by = self.target_blocked(st.est, st.yaw, cyls)
@@ -334,24 +640,25 @@ class ObstacleController:
                 tagged = [t for t in tags if t.tagged]
                 if tagged:
                     t = tagged[0]
-                    R = grasp_frame(st.est, st.yaw)[1]
-                    sides = [t.side] + [s for s in ("anterior", "posterior") if s != t.side]
-                    for side in sides:
-                        v = via_point(cyls[t.name], side, self.pcfg.d_safety_m, self._via_z(t, cyls[t.name], side))
-                        if self._via_free(v, t.name, cyls, R):
-                            active = {"name": t.name, "side": side, "kind": t.kind, "via": v,
-                                      "switched": side != t.side}
-                            break
+                    t_check = time.perf_counter()
+                    active = self.choose_via(st, t, cyls)
+                    check_ms.append(1000 * (time.perf_counter() - t_check))
                     if active is None:
                         outcome = "blocked"
                         break
+                    approach = None
                     plans.append({"cycle": st.k, "path": path, "via": active["via"], "obstacle": t.name,
-                                  "kind": t.kind, "side": active["side"]})
+                                  "kind": t.kind, "side": active["side"], "clearance_m": active["clearance_m"],
+                                  "link": active["link"]})
                 elif not plans or plans[-1].get("via") is not None:
                     plans.append({"cycle": st.k, "path": path, "via": None})
             elif active is not None:  # follow the (smoothed) estimate of the obstacle
                 c = cyls[active["name"]]
-                active["via"] = via_point(c, active["side"], self.pcfg.d_safety_m, active["via"][2])
+                if active["side"] == "over":
+                    active["via"] = np.array([c.x, c.y, active["via"][2]])
+                else:
+                    active["via"] = via_point(c, active["side"], active.get("distance_m") or self.pcfg.d_safety_m,
+                                              active["via"][2])
             palm = robot.palm_pose()[0]
             q_rest = self._rest(palm)
             if active is not None:
@@ -359,16 +666,27 @@ class ObstacleController:
                 active["released"] = active.get("released", False) or \
                     np.linalg.norm(palm - active["via"]) < ocfg.gaze_release_m
                 release = active["released"]
+                pass_hand = active.get("hand", self.passing_hand)
                 seg = ViaSegment(gaze_point=None if release else est_obs[active["name"]], palm_position=active["via"],
-                                 hand_posture=self.passing_hand, q_rest=q_rest, grasp=False, tol_m=ocfg.pass_tol_m,
+                                 hand_posture=pass_hand, q_rest=q_rest, grasp=False, tol_m=ocfg.pass_tol_m,
                                  free_rotation=ocfg.free_rotation,
-                                 hold_hand=self.passing_hand if ocfg.hold_passing_hand else None)
-            else:
+                                 hold_hand=pass_hand if ocfg.hold_passing_hand else None)
+            gz_above = None if ocfg.eye_arm_above else self._fixation_point
+            if approach == "pre" and active is None:  # via-point -> pre-grasp point above the grasp
+                seg = ViaSegment(gaze_point=gz_above, palm_position=lambda c, s: self.pregrasp_point(s),
+                                 palm_rotation=lambda c, s: grasp_frame(s.est, s.yaw)[1], q_rest=q_rest,
+                                 grasp=False, tol_m=ocfg.pregrasp_tol_m, free_rotation=False, fixed_rotation=True,
+                                 hold_hand=pass_hand if ocfg.hold_passing_hand else None)
+            elif approach == "descent" and active is None:  # pre-grasp point -> grasp, the hand held open
+                seg = ViaSegment(gaze_point=gz_above, q_rest=q_rest, grasp=True, free_rotation=False,
+                                 fixed_rotation=True, hold_hand=self.descent_hand)
+            elif active is None:
                 seg = Segment(q_rest=q_rest)
-            mode = "target" if active is None else active["name"]
+            mode = active["name"] if active is not None else (approach or "target")
             if mode != prev_mode:  # segments are numbered in the order they run (log["segment"])
                 seg_index, prev_mode = seg_index + (prev_mode is not None), mode
             st.segment_index = seg_index
+            ctl.freeze_target = bool(ocfg.freeze_target_above and approach in ("pre", "descent"))
             info = ctl.cycle(st, seg)
             # 4. bookkeeping: contacts, distances, fixation
             d_min = np.inf
@@ -376,7 +694,10 @@ class ObstacleController:
                 cl = scene.robot_contacts(n, distance=0.2)
                 if cl:
                     d_min = min(d_min, min(cl.values()))
-                    contact_links.update(k for k, v in cl.items() if v <= ocfg.contact_distance_m)
+                    now = [k for k, v in cl.items() if v <= ocfg.contact_distance_m]
+                    contact_links.update(now)
+                    if now:
+                        first_contact.setdefault(st.k - 1, (mode, sorted(now)))
             palm = robot.palm_pose()[0]
             dp = [np.hypot(*(palm[:2] - scene.object_position(n)[:2])) for n in self.specs]
             extra["palm_obstacle_m"].append(min(dp) if dp else np.nan)
@@ -388,13 +709,29 @@ class ObstacleController:
             prev_palm = palm
             if active is not None and not release and np.linalg.norm(info["xi_e"]) < ocfg.fixation_px:
                 fixated[active["name"]] = True
+            if not info["reached"] and mode in (prev_stall[0],) and ocfg.stall_s > 0:
+                # a via / pre-grasp segment whose palm stopped short of its attractor (the arm settles a few cm
+                # away from some high via-points): passed when near enough and no progress for stall_s
+                prev_stall[1].append(float(np.linalg.norm(info["xi_a"])))
+                n_st = int(round(ocfg.stall_s / cfg.dt))
+                h = prev_stall[1]
+                if not info["segment"].grasp and len(h) > n_st and h[-1] < ocfg.stall_pass_m and \
+                        h[-n_st - 1] - h[-1] < ocfg.stall_progress_m:
+                    info["reached"] = True
+            else:
+                prev_stall[:] = [mode, [float(np.linalg.norm(info["xi_a"]))]]
             if info["reached"]:
+                prev_stall[:] = [None, []]
                 if active is not None:
                     passed.add(active["name"])
                     active = None
+                    approach = "pre" if ocfg.pregrasp_height_m is not None else None
+                elif approach == "pre":
+                    approach = "descent"
                 else:
                     grasp_cycle, grasp_seg = st.k - 1, seg
                     break
+        ctl.freeze_target = False
         lift = 0.0
         if grasp_cycle is not None:
             outcome, lift = ctl.grasp_and_lift(st, grasp_seg)
@@ -407,8 +744,11 @@ class ObstacleController:
         ttg = grasp_cycle * cfg.dt if grasp_cycle is not None else float("nan")
         fe = float(np.linalg.norm(arrays["xi_a"][-1])) if len(arrays.get("xi_a", [])) else float("nan")
         res = TrialResult(outcome, outcome == "success", ttg, fe, lift, log=arrays, timings_ms=st.timings)
-        return self._finish(res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,
-                            contact_links)
+        trial = self._finish(res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,
+                             contact_links)
+        trial.clearance_check_ms = check_ms
+        trial.contact_cycles = first_contact
+        return trial
 
     def _finish(self, res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,
                 contact_links=()) -> ObstacleTrial:

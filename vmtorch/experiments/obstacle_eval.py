@@ -175,6 +175,7 @@ def _worker(args) -> list[dict]:
                 row["plans"] = r.plans
             out.append(row)
     finally:
+        oc.close()
         robot.close()
     return out
 
@@ -209,7 +210,11 @@ def trial_summary(r, sc: dict, obstacle_end: np.ndarray) -> dict:
          "first_tag": (r.first_tag.get("obstacle") or (None, None))[0],
          "first_side": (r.first_tag.get("obstacle") or (None, None))[1],
          "fixated": bool(r.fixated.get("obstacle", False)),
-         "vias": [(p.get("obstacle"), p.get("kind"), p.get("side")) for p in r.plans if p.get("via") is not None]}
+         "vias": [(p.get("obstacle"), p.get("kind"), p.get("side")) for p in r.plans if p.get("via") is not None],
+         "via_clearance_m": [p.get("clearance_m") for p in r.plans if p.get("via") is not None],
+         "clearance_check_ms": [float(x) for x in r.clearance_check_ms],
+         "first_contact": (lambda k: None if k is None else [int(k), r.contact_cycles[k][0], r.contact_cycles[k][1]])(
+             min(r.contact_cycles) if r.contact_cycles else None)}
     L = r.log
     if len(L.get("palm", [])) > 2:
         palm = L["palm"]
@@ -278,6 +283,9 @@ def _metrics(rows: list[dict], n: int) -> dict:
          "min_obstacle_distance_m_median": _median(rows, "min_palm_obstacle_m"),
          "min_robot_obstacle_distance_m_median": _median(rows, "min_robot_obstacle_m"),
          "planning_ms_median": _median(rows, "planning_ms_median"),
+         "clearance_check_ms_median": (lambda v: float(np.median(v)) if v else None)(
+             [x for r in rows for x in r.get("clearance_check_ms", [])]),
+         "clearance_checks_per_trial_mean": float(np.mean([len(r.get("clearance_check_ms", [])) for r in rows])),
          "time_to_grasp_s_median": _median([r for r in rows if r["success"]], "time_to_grasp_s"),
          "tagged_rate": float(np.mean([r.get("first_tag") is not None for r in rows])),
          "failures_obstacle_related_n": len(obstacle_fail), "failures_reach_related_n": len(reach_fail),
