@@ -346,9 +346,18 @@ def test_tracker_estimates_the_obstacle_and_makes_it_a_motor_plan():
     assert len(plans) == 2 and np.allclose(plans[1], est[None])
     r = tr.step(imgs, np.zeros(9), path)
     assert r.kind == "motor" and r.detections[0]["obstacle"].found and len(tr.last_plans) == 2
-    none = AttentionTracker(pipe, "histogram", obstacles=("obstacle",), robust_px=15, reachable=lambda x: False)
-    none.step(imgs, np.zeros(9), path)
+    none = AttentionTracker(pipe, "histogram", obstacles=("obstacle",), robust_px=15, reachable=lambda x: False,
+                            bootstrap_windows=120, bootstrap_cycles=2)  # fmt: skip
+    r = none.step(imgs, np.zeros(9), path)
+    assert len(r.anchors[0]) == 120 and none.mode == "peripersonal"  # waits for the obstacle (bootstrap look)
     assert none.estimates == {} and len(none.plans(path)) == 1  # out of reach: no motor plan
+    r = none.step(imgs, np.zeros(9), path)
+    assert len(r.anchors[0]) == 120 and none.mode == "motor"  # gave up waiting after bootstrap_cycles
+    hist7 = AttentionTracker(pipe, "histogram", obstacles=("obstacle",), robust_px=15, history=7)
+    for _ in range(3):
+        hist7.step(imgs, np.zeros(9), None)  # peripersonal looks: the estimate is the median of the accepted ones
+    acc = np.stack(hist7._accepted["obstacle"])
+    assert len(acc) == 3 and np.allclose(hist7.estimates["obstacle"], np.median(acc, 0))
     with pytest.raises(ValueError, match="obstacle"):
         AttentionTracker(pipe, "histogram", obstacles=("target",))
 

@@ -51,6 +51,9 @@ plans:                   # the motor plans of the motor plans-primed landscape (
   tracked_variant: true
   max_reproj_px: 8.0     # tracker: an obstacle estimate is kept when its stereo reprojection error is at most this
   reach_check: true      # tracker: ... and when the arm IK reaches it (vmtorch.vision.attention_tracker.ReachCheck)
+  bootstrap_windows: 150 # tracker: windows per image of the peripersonal looks while an obstacle has no estimate
+  bootstrap_cycles: 3    # tracker: at most this many peripersonal cycles waiting for the obstacles' estimates
+  history: 7             # tracker: an obstacle estimate is the median of its last 7 accepted triangulations
 curve:                   # recall vs speed-up over the budget (budget_curve.json, fig_budget_curve.png); null: off
   every: 3               # every 3rd frame, one timing run per pass
   n_windows: [25, 50, 100, 150, 200]            # histogram windows per image

@@ -431,7 +431,9 @@ def _tracker_trials(frames, n, pipe, Tracker, s, roles, tol, min_area, source: s
     reach_check = _reach_check(s) if obstacles and pl.get("reach_check", True) else None
     for t in np.unique(frames["trial"][:n]):
         tr = Tracker(pipe, "histogram", "target", obstacles=obstacles, max_reproj_px=float(pl.get("max_reproj_px", 8.0)),
-                     reachable=reach_check)  # fmt: skip
+                     reachable=reach_check, bootstrap_windows=pl.get("bootstrap_windows"),
+                     bootstrap_cycles=int(pl.get("bootstrap_cycles", 1)), cluster_px=pl.get("cluster_px"),
+                     history=int(pl.get("history", 1)))  # fmt: skip
         for i in np.flatnonzero(frames["trial"][:n] == t):
             plans_of[i] = tr.plans(reach[i])  # what the tracker knows before this cycle
             n_est += int(len(plans_of[i]) > 1)

@@ -156,11 +156,13 @@ class AttentionPipeline:
             raise ValueError("no keypoint detector configured")
         return self.kp.detect(image, mask)
 
-    def run(self, images: np.ndarray, q_proj: Any, kind: str, detector: str, path: Any = None) -> StereoPass:
+    def run(self, images: np.ndarray, q_proj: Any, kind: str, detector: str, path: Any = None,
+            n_windows: int | None = None) -> StereoPass:
         """One stereo pass. ``images`` (2, H, W, 3) uint8 (left, right); ``q_proj`` (9,) torso + head [rad];
         ``path`` (motor plans only): one motor plan (T, 3) of root-frame positions [m] (e.g. the planned hand path),
         or a list of motor plans (T_k, 3) -- the landscape is then the sum of their landscapes (Eq. 5.7 per plan:
-        each plan has unit mass), thesis 5.2.3 / 5.3.2 (the target's reach and the obstacles)."""
+        each plan has unit mass), thesis 5.2.3 / 5.3.2 (the target's reach and the obstacles). ``n_windows``: this
+        pass' number of histogram windows per image (default: the settings')."""
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         if detector not in DETECTORS:
@@ -182,10 +184,10 @@ class AttentionPipeline:
             q_head = q[3:][None]
             out.out_of_range = bool(self.att.out_of_range(q_head, self.s.range_tol_rad)[0])
             if not out.out_of_range or self.s.out_of_range == "flag":
-                todo = self._attended(out, images, self._peripersonal(q_head, detector, times), detector)
+                todo = self._attended(out, images, self._peripersonal(q_head, detector, times), detector, n_windows)
         elif kind == "motor" and path is not None:
             lams = self._motor(_plans(path), q, times, out)
-            todo = self._attended(out, images, lams, detector)
+            todo = self._attended(out, images, lams, detector, n_windows)
         for j in todo:  # baseline or fallback
             t0 = self.clock()
             out.detections[j] = self._detect(detector, images[j])
@@ -249,14 +251,18 @@ class AttentionPipeline:
                 times["landscape"] += self.clock() - t3
         return lams
 
-    def _attended(self, out: StereoPass, images: np.ndarray, lams: list[np.ndarray], detector: str) -> list[int]:
+    def _attended(self, out: StereoPass, images: np.ndarray, lams: list[np.ndarray], detector: str,
+                  n_windows: int | None = None) -> list[int]:  # fmt: skip
+        M = self.s.n_windows if n_windows is None else int(n_windows)
+        if M < 1:
+            raise ValueError(f"n_windows must be >= 1, got {n_windows}")
         out.landscapes = np.stack(lams)
         todo = []
         for j in range(2):
             t0 = self.clock()
             try:
                 if detector == "histogram":
-                    a = gibbs_sample(lams[j], self.s.n_windows, self.rng, n_chains=self.s.n_chains)
+                    a = gibbs_sample(lams[j], M, self.rng, n_chains=self.s.n_chains)
                     out.anchors[j] = a
                 else:
                     m = threshold_by_budget(lams[j], self.n_pixels, self.s.threshold_subsample).mask
@@ -422,7 +428,8 @@ class AttentionTracker:
 
     def __init__(self, pipeline: AttentionPipeline, detector: str = "histogram", target: str = "target",
                  robust_px: float | None = None, obstacles: tuple[str, ...] | list[str] = (),
-                 max_reproj_px: float = 8.0, reachable=None):  # fmt: skip
+                 max_reproj_px: float = 8.0, reachable=None, bootstrap_windows: int | None = None,
+                 bootstrap_cycles: int = 1, cluster_px: float | None = None, history: int = 1):  # fmt: skip
         if detector not in DETECTORS:
             raise ValueError(f"detector must be one of {DETECTORS}, got {detector!r}")
         if robust_px is not None and not float(robust_px) > 0:
@@ -435,14 +442,25 @@ class AttentionTracker:
         self.robust_px = None if robust_px is None else float(robust_px)
         self.obstacles, self.max_reproj_px = tuple(str(o) for o in obstacles), float(max_reproj_px)
         self.reachable = reachable
+        if bootstrap_windows is not None and int(bootstrap_windows) < 1:
+            raise ValueError(f"bootstrap_windows must be >= 1 or None, got {bootstrap_windows}")
+        if int(bootstrap_cycles) < 1:
+            raise ValueError(f"bootstrap_cycles must be >= 1, got {bootstrap_cycles}")
+        self.bootstrap_windows = None if bootstrap_windows is None else int(bootstrap_windows)
+        self.bootstrap_cycles = int(bootstrap_cycles)
+        self.cluster_px = None if cluster_px is None else float(cluster_px)
+        if int(history) < 1:
+            raise ValueError(f"history must be >= 1, got {history}")
+        self.n_history = int(history)
         self.reset()
 
     def reset(self) -> None:
-        self.mode, self.n_lost, self.history = "peripersonal", 0, []
+        self.mode, self.n_lost, self.history, self.n_boot = "peripersonal", 0, [], 0
         self.estimates: dict[str, np.ndarray] = {}
         self.last_plans: list[np.ndarray] | None = None
         self.estimate_s = 0.0  # time of the last cycle's obstacle triangulation [s]
         self._rejected: list[np.ndarray] = []  # candidate points found out of reach
+        self._accepted: dict[str, list[np.ndarray]] = {}  # the last accepted triangulations per obstacle
 
     def plans(self, path: Any) -> list[np.ndarray] | None:
         """The motor plans of a cycle: the reach plan ``path`` (T, 3) (or a list of plans given by the controller)
@@ -454,11 +472,16 @@ class AttentionTracker:
     def step(self, images: np.ndarray, q_proj: Any, path: Any = None) -> StereoPass:
         kind = self.mode if (self.mode != "motor" or path is not None) else "peripersonal"
         self.last_plans = self.plans(path) if kind == "motor" else None
-        res = self.p.run(images, q_proj, kind, self.detector, self.last_plans)
+        missing = [o for o in self.obstacles if o not in self.estimates]
+        boot = kind == "peripersonal" and bool(missing) and self.bootstrap_windows is not None
+        res = self.p.run(images, q_proj, kind, self.detector, self.last_plans,
+                         self.bootstrap_windows if boot else None)  # fmt: skip
         seen = [bool(d.get(self.target) is not None and d[self.target].found) for d in res.detections]
         self.history.append(kind)
         self._update_obstacles(res, q_proj)
-        if all(seen):
+        self.n_boot += int(kind == "peripersonal")
+        done = all(o in self.estimates for o in self.obstacles) or self.n_boot >= self.bootstrap_cycles
+        if all(seen) and done:
             self.n_lost = 0
             self.mode = "motor"  # bootstrapped: the planned movement guides the next cycles
         else:
@@ -472,19 +495,23 @@ class AttentionTracker:
         left x right pair triangulated at once; the pair of least reprojection error is kept if that error is at most
         ``max_reproj_px`` and (with ``reachable``) the point lies in the reachable space."""
         t0 = self.p.clock()
-        r = self.robust_px or 30.0
+        r = self.cluster_px or self.robust_px or 30.0
         for o in self.obstacles:
             dets = [d.get(o) for d in res.detections]
             if not all(d is not None and d.found and len(d.positives) for d in dets):
                 continue
-            cl = [[c for c, _ in clusters(d.positives, r, 2)] for d in dets]
-            pairs = np.array([[a, b] for a in cl[0] for b in cl[1]])  # (P, 2, 2)
+            cl = [clusters(d.positives, r, 2) for d in dets]
+            pairs = np.array([[a, b] for a, _ in cl[0] for b, _ in cl[1]])  # (P, 2, 2)
+            size = np.array([na + nb for _, na in cl[0] for _, nb in cl[1]])
             xs, errs = triangulate_learned(self.p.proj, pairs, q_proj, self.estimates.get(o))
-            for k in np.argsort(errs):
-                if errs[k] > self.max_reproj_px:
-                    break
+            # stereo-consistent pairs, the biggest pair of clusters first (a nearer, reachable object gets more
+            # windows than a far same-colour one; two different objects can lie on one epipolar line)
+            for k in sorted(np.flatnonzero(errs <= self.max_reproj_px), key=lambda k: (-size[k], errs[k])):
                 if self._reachable(o, xs[k]):
-                    self.estimates[o] = xs[k]
+                    acc = self._accepted.setdefault(o, [])
+                    acc.append(xs[k])
+                    del acc[: -self.n_history]
+                    self.estimates[o] = np.median(np.stack(acc), 0)  # robust to a wrong pairing now and then
                     break
         self.estimate_s = self.p.clock() - t0
 
