@@ -166,6 +166,31 @@ def test_gaze_ik_eye_centring_keeps_the_fixation_and_turns_the_neck(world):
         GazeIK(center_eyes=1.5)
 
 
+def test_yaw_choice_margin_picks_the_feasible_yaw_farthest_from_the_arm_limits(world):
+    from vmtorch.sim import joints as J
+
+    robot, _, ctl = world
+    c = np.array([-0.36, 0.12, 0.0])
+    lo, hi = J.limits("arm")
+
+    def margin(yaw):
+        g, R = grasp_frame(c, yaw)
+        q = ctl.arm.solve(g, R, ctl.q_torso, ctl.arm.q_rest, max_iter=200, q_torso_rest=ctl.q_torso).q_arm
+        return np.min(np.minimum(q - lo, hi - q) / (hi - lo))
+
+    first = ctl.choose_yaw(c)
+    ctl.cfg.yaw_choice = "margin"
+    try:
+        best = ctl.choose_yaw(c)
+        assert first is not None and best is not None
+        assert margin(best) >= margin(first) - 1e-9
+        ctl.cfg.yaw_choice = "bogus"
+        with pytest.raises(ValueError, match="yaw_choice"):
+            ctl.choose_yaw(c)
+    finally:
+        ctl.cfg.yaw_choice = "first"
+
+
 def test_via_point_segment_then_grasp(world):
     """Two segments with the same learned CDS: palm to a via-point above the glass (gaze on the glass), then the
     default grasp segment; the log tags the cycles of each segment and the via-point is passed within tolerance."""

@@ -37,6 +37,7 @@ controller:            # vmtorch.control.ControllerConfig
   success_lift_m: 0.05
   timeout_s: 8.0
   yaw_candidates_deg: [0.0, -20.0, 20.0]
+  yaw_choice: margin   # the feasible yaw whose grasp posture is farthest from the arm limits (first: the first feasible)
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015

@@ -80,6 +80,7 @@ class ControllerConfig:
     success_lift_m: float = 0.05
     timeout_s: float = 8.0
     yaw_candidates_deg: Sequence[float] = (0.0, -20.0, 20.0)
+    yaw_choice: str = "first"  # first feasible candidate, or "margin": the feasible one farthest from the arm limits
     target: str = "target"  # scene object and colour spec name
     head_kinematic: bool = True  # eye/neck commands reset kinematically (saccade speed; config/robot comment)
     vision_every: int = 1  # run vision every n-th cycle (others keep the last estimate, like drop-outs)
@@ -265,13 +266,20 @@ class CDSController:
         return np.asarray(est.point_root, float), uv_r
 
     def choose_yaw(self, c: np.ndarray, q_torso: np.ndarray | None = None) -> float | None:
-        """First approach yaw whose grasp pose (and, with ``check_lift``, the pose ``lift_m`` above it) the arm IK
+        """Approach yaw whose grasp pose (and, with ``check_lift``, the pose ``lift_m`` above it) the arm IK
         reaches from the torso ``q_torso`` (default the configured one) and, where the torso moves
-        (``torso_dofs``), from whose torso the eyes can fixate the glass; None: unreachable."""
+        (``torso_dofs``), from whose torso the eyes can fixate the glass; None: unreachable.
+        ``yaw_choice: first`` takes the first feasible candidate in ``yaw_candidates_deg``; ``margin`` the feasible
+        one whose grasp posture keeps the largest distance from the arm joint limits (relative to their range)."""
         qt = self.q_torso if q_torso is None else np.asarray(q_torso, float)
+        if self.cfg.yaw_choice not in ("first", "margin"):
+            raise ValueError(f"yaw_choice must be 'first' or 'margin', got {self.cfg.yaw_choice!r}")
+        lo, hi = J.limits("arm")
+        best, best_margin = None, -np.inf
         for yaw_deg in self.cfg.yaw_candidates_deg:
             g, R = grasp_frame(c, np.radians(yaw_deg))
             r = self.arm.solve(g, R, qt, self.arm.q_rest, max_iter=200, q_torso_rest=self.q_torso)
+            q_grasp = r.q_arm
             if r.success and self.cfg.check_lift:
                 r = self.arm.solve(g + np.array([0.0, 0.0, self.cfg.lift_m]), R, r.q_torso, r.q_arm, max_iter=200,
                                    q_torso_rest=self.q_torso)
@@ -280,9 +288,14 @@ class CDSController:
                 # cannot look down at a glass close to the body: neck pitch and eye tilt at their limits)
                 gz = self.gaze.solve(c, r.q_torso, self.robot.joints("head"), max_iter=30)
                 r.success = bool(gz.success)
-            if r.success:
+            if not r.success:
+                continue
+            if self.cfg.yaw_choice == "first":
                 return float(np.radians(yaw_deg))
-        return None
+            margin = float(np.min(np.minimum(q_grasp - lo, hi - q_grasp) / (hi - lo)))
+            if margin > best_margin:
+                best, best_margin = float(np.radians(yaw_deg)), margin
+        return best
 
     # ------------------------------------------------------------------ segments
     def resolve_segment(self, segment: "Segment | None", state: "TrialState") -> "ResolvedSegment":
