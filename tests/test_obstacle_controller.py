@@ -192,6 +192,40 @@ def test_clearance_choice_beats_the_thesis_via_point_and_is_the_best_candidate(w
         oc.close()
 
 
+def test_perturbation_falls_back_to_a_jump_target_outside_the_robot(world):
+    from vmtorch.experiments.obstacle_eval import _retry_jump_targets
+
+    robot, scene = world
+    robot.reset_home()
+    robot.reset_joints("torso", np.radians([15.0, 0.0, 0.0]))
+    from vmtorch.data.demos import grasp_frame
+    from vmtorch.control.arm_ik import ArmIK
+
+    g, R = grasp_frame(np.array([-0.30, 0.05, 0.0]), 0.0)
+    robot.reset_joints("arm", ArmIK().solve(g + [0.0, 0.12, 0.0], R, np.radians([15.0, 0, 0]), ArmIK().q_rest,
+                                            max_iter=200).q_arm)
+    scene.move_object("target", [-0.30, 0.05])
+    scene.move_object("obstacle", [-0.45, -0.10])
+    palm = robot.palm_pose()[0]
+    inside, free = palm[:2], np.array([-0.45, -0.12])
+    try:
+        scene.perturbations.clear()
+        pert = scene.add_perturbation("obstacle", 1.0, inside)  # fires at once; its target is in the hand
+        _retry_jump_targets(scene, pert, [inside + [0.001, 0.0], free])
+        assert scene.check_perturbations() == ["obstacle"]
+        assert pert.fired and pert.alternative_used == 2
+        np.testing.assert_allclose(scene.object_position("obstacle")[:2], free, atol=1e-9)
+        # without a free alternative the scene's error stands
+        scene.__dict__.pop("move_object")
+        pert2 = scene.add_perturbation("obstacle", 1.0, inside)
+        _retry_jump_targets(scene, pert2, [inside + [0.001, 0.0]])
+        with pytest.raises(ValueError, match="inside the robot"):
+            scene.check_perturbations()
+    finally:
+        scene.perturbations.clear()
+        scene.__dict__.pop("move_object", None)
+
+
 def test_clearance_options_bad_input(world):
     robot, scene = world
     with pytest.raises(ValueError, match="pregrasp_height_m"):
@@ -212,13 +246,16 @@ def test_few_trial_physics_run(world):
     from vmtorch.data.obstacle_demos import protocol_positions
 
     robot, scene = world
-    oc = _controller(robot, scene, timeout_s=8.0)
     t = np.array([-0.345, 0.08])  # the glass of suite human_protocol
     pp = protocol_positions(t)
     res = {}
-    for j, o in ((3, pp["obstacles"][2]), (8, t + np.array([-0.14, 0.08]))):
+    # obs "8": the approach yaw stays at 0 (clearance_yaw off): rotated by the clearance choice (up to -40 deg) the
+    # open fingertips sweep farther forward, and the tagging geometry of this test is for the yaw-0 hand
+    for j, o, opts in ((3, pp["obstacles"][2], {}), (8, t + np.array([-0.14, 0.08]), {"clearance_yaw": False})):
+        oc = _controller(robot, scene, timeout_s=8.0, **opts)
         _start(oc.ctl, robot, scene, t, o, offset=(0.03, 0.18, 0.08))
         res[j] = oc.run_trial()
+        oc.close()
     r3, r8 = res[3], res[8]
     assert r3.first_tag["obstacle"][0] == "certain"
     assert any(p.get("via") is not None for p in r3.plans)
@@ -226,8 +263,7 @@ def test_few_trial_physics_run(world):
     # contact bookkeeping: a penetration seen by the closest-point check is reported as contact, never as success
     if r3.min_robot_obstacle_m < 0:
         assert r3.contact and not r3.result.success
-    # (not asserted: a contact-free pass. The palm reaches the via-point, but the iCub's forearm and hand still touch
-    # obs3 in the measured runs, docs/obstacle.md.)
+    # (not asserted: a contact-free pass; see the contact rates in docs/obstacle.md.)
     assert r8.first_tag["obstacle"] is None
     assert not r8.fixated["obstacle"]
     assert all(p.get("via") is None for p in r8.plans)

@@ -12,5 +12,7 @@ name: perturb_obstacle
 perturbation:
   jump_m: [0.04, 0.08]             # horizontal, random direction
   min_target_distance_m: 0.075     # keeps it clear of the glass (radius 0.02 + 0.015 + margin 0.025 + 1.5 cm)
+  n_alternatives: 10               # fall-back jump targets (same distribution, drawn after the scene) for a first
+                                   # one that lies inside the arm when the jump fires (Scene refuses it: an `error` row)
   trigger_distance_m: [0.05, 0.08] # palm - obstacle distance that fires it. The thesis' 0.09-0.15 m is for a palm
                                    # starting ~0.2 m from the obstacle; here it starts 0.07-0.10 m from it

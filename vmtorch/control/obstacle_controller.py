@@ -22,6 +22,14 @@ Every control cycle, before :meth:`CDSController.cycle`:
    obstacle; the shoulder pitch, shoulder roll and elbow parts are applied (the controller of issue 4 holds the torso
 fixed, and the demonstrations keep it there).
 
+With ``clearance_check`` (the suites' setting; an engineering addition for the iCub's hand, docs/obstacle.md) the
+via-point is chosen among candidates (both sides, 1.4 x d_safety, heights above the obstacle top, and a point above
+the obstacle axis) by the whole robot's predicted clearance (:class:`ClearanceChecker`: the arm IK along the
+CDS-predicted segments in a kinematic copy of the robot, pybullet closest points), once per (re-)tag; the approach
+yaw likewise at the start. With ``pregrasp_height_m`` the via-point is followed by a pre-grasp point above the grasp
+and the descent to it (three attractors of the same CDS); in those two segments the target estimate is kept and the
+eye-arm coupling is off (gaze attractor = the current fixation point).
+
 An obstacle whose enlarged cylinder contains the grasp position of the palm, or that overlaps the target, makes the
 grasp impossible without touching it: the trial ends as ``"target_blocked"`` before moving (or as soon as it is
 seen there). Contacts: every cycle pybullet's closest points between the robot (any link) and every obstacle;

@@ -92,7 +92,46 @@ def sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], kind: str, i
                 break
         out["new_obstacle"] = new
         out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
+        # fall-back jump targets (same distribution), in order, for a first one that lies inside the robot when the
+        # jump fires (an obstacle cannot be put into the arm); drawn after the scene, so the scene is unchanged
+        alt = []
+        for _ in range(int(p.get("n_alternatives", 0))):
+            for _ in range(1000):
+                a = rng.uniform(0, 2 * np.pi)
+                cand = out["obstacle"] + rng.uniform(*p["jump_m"]) * np.array([np.cos(a), np.sin(a)])
+                if np.linalg.norm(cand - out["target"]) >= p["min_target_distance_m"]:
+                    break
+            alt.append(cand)
+        out["new_obstacle_alternatives"] = alt
     return out
+
+
+def _retry_jump_targets(scene, pert, alternatives) -> None:
+    """Make the scripted jump of ``pert`` fall back to the next of ``alternatives`` (x, y) when its target lies
+    inside the robot at firing time (``Scene.move_object`` refuses it); the one used is ``pert.new_position``, its
+    index (1 = the first alternative) ``pert.alternative_used``. Without a free alternative the error stands."""
+    if not alternatives:
+        return
+    real = scene.move_object
+
+    def move_object(name, position):
+        if name != pert.obj or pert.fired or not np.allclose(np.asarray(position, float)[:2], pert.new_position[:2]):
+            return real(name, position)
+        try:
+            return real(name, position)
+        except ValueError as err:
+            if "inside the robot" not in str(err):
+                raise
+            for i, alt in enumerate(alternatives, start=1):
+                try:
+                    pos = real(name, alt)
+                except ValueError:
+                    continue
+                pert.new_position, pert.alternative_used = np.asarray(pos, float), i
+                return pos
+            raise
+
+    scene.move_object = move_object
 
 
 def _worker(args) -> list[dict]:
@@ -125,6 +164,7 @@ def _worker(args) -> list[dict]:
             for attempt in range(int(suite.get("max_resample", 20))):
                 sc = sample_scenario(rng, suite, kind, index=int(i))
                 scene.perturbations.clear()
+                scene.__dict__.pop("move_object", None)  # a previous trial's jump fall-back (_retry_jump_targets)
                 robot.reset_home()
                 robot.reset_joints("torso", ctl.q_torso)
                 try:
@@ -152,7 +192,8 @@ def _worker(args) -> list[dict]:
             robot.reset_joints("head", gz.q_head)
             perturbed = ()
             if kind == "perturb":
-                scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
+                pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
+                _retry_jump_targets(scene, pert, sc.get("new_obstacle_alternatives", []))
                 perturbed = ("obstacle",)
             try:
                 r = oc.run_trial(record_images=keep_logs and i == indices[0], perturbed=perturbed)
@@ -169,7 +210,8 @@ def _worker(args) -> list[dict]:
             if kind == "perturb":
                 pert = scene.perturbations[0]
                 row["perturbation_fired"] = bool(pert.fired)
-                row["new_obstacle"] = np.asarray(sc["new_obstacle"]).tolist()
+                row["new_obstacle"] = np.asarray(pert.new_position[:2]).tolist()
+                row["jump_alternative_used"] = int(getattr(pert, "alternative_used", 0))
             if keep_logs:
                 row["log"] = {k: v for k, v in r.log.items()}
                 row["plans"] = r.plans
@@ -509,8 +551,8 @@ def suite_config(name: str) -> dict:
 
 def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 8) -> dict:
     """One obstacle trial for ``make demo`` (~20 s on an idle core): the protocol scene with the obstacle at
-    ``position`` (default obs8, tagged by the fingertips and passed posteriorly: the one protocol position whose
-    trial grasps without contact in the measured run; the others touch the obstacle, see docs/obstacle.md);
+    ``position`` (default obs8, tagged by the fingertips and passed posteriorly; it grasps without contact in the
+    measured run, like 6 of the 7 other positions, see docs/obstacle.md);
     writes ``obstacle_paths.png`` (predicted vs executed path) and ``obstacle_trial.gif``; returns its summary."""
     s = suite_config(suite)
     out = Path(out_dir)
