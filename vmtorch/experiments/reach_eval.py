@@ -375,3 +375,49 @@ def _plots(rows, out: Path, perturb: bool) -> None:
 
         imgs = [Image.fromarray(np.asarray(f)) for f in frames]
         imgs[0].save(out / "trial.gif", save_all=True, append_images=imgs[1:], duration=200, loop=0)
+
+
+def workspace_feasibility(cfg: DictConfig) -> tuple[dict, dict]:
+    """Which glass positions the robot can grasp, lift and fixate at all (``CDSController.choose_yaw``: grasp pose,
+    the pose ``lift_m`` above it, fixation from the grasp torso), on an ``n`` x ``n`` grid over the suite's
+    workspace in x and y (corners included) at each height of ``z_m``, for each lift of ``lift_m``. No physics and
+    no control: this is the limit of the iCub's arm and head, before the controller is involved.
+    Returns ``(metrics, {"feasible": {lift: (n, n, len(z)) bool}})``; ``feasible_lift<cm>_z<mm>`` keys per level."""
+    from hydra.utils import instantiate
+    from tqdm.auto import tqdm
+
+    from vmtorch.control import CDSController
+    from vmtorch.models.cds import load_cds
+    from vmtorch.sim.robot import ICub
+
+    suite = to_container(OmegaConf.load(CONFIGS / "suite" / f"{cfg.suite}.yaml"))
+    c, size = np.asarray(suite["workspace"]["center"], float), np.asarray(suite["workspace"]["size"], float)
+    n = int(cfg.n)
+    if n < 2:
+        raise ValueError(f"n must be >= 2 (grid points per axis), got {n}")
+    xs = np.linspace(c[0] - size[0] / 2, c[0] + size[0] / 2, n)
+    ys = np.linspace(c[1] - size[1] / 2, c[1] + size[1] / 2, n)
+    zs = np.asarray(cfg.z_m, float)
+    robot = ICub()
+    out, grids = {}, {}
+    try:
+        scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
+        vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+        from hydra.utils import to_absolute_path
+
+        model = load_cds(to_absolute_path(str(cfg.ckpt or Path(cfg.ckpt_dir) / "cds.pt")))
+        for lift in cfg.lift_m:
+            ctl_cfg = dict(suite["controller"], lift_m=float(lift))
+            ctl = CDSController(robot, scene, model, vision, config=ctl_cfg)
+            robot.reset_home()
+            robot.reset_joints("torso", ctl.q_torso)
+            ok = np.zeros((n, n, len(zs)), bool)
+            for i, j, k in tqdm(list(np.ndindex(ok.shape)), desc=f"lift {lift} m", disable=not cfg.progress):
+                ok[i, j, k] = ctl.choose_yaw(np.array([xs[i], ys[j], zs[k]])) is not None
+            grids[float(lift)] = ok
+            for k, z in enumerate(zs):
+                out[f"feasible_lift{round(100 * lift)}cm_z{round(1000 * z)}mm"] = float(ok[:, :, k].mean())
+    finally:
+        robot.close()
+    out["n_grid"] = n
+    return out, {"feasible": grids}
