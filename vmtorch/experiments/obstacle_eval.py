@@ -550,8 +550,8 @@ def suite_config(name: str) -> dict:
 
 
 def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 8) -> dict:
-    """One obstacle trial for ``make demo`` (~20 s on an idle core): the protocol scene with the obstacle at
-    ``position`` (default obs8, tagged by the fingertips and passed posteriorly; it grasps without contact in the
+    """One obstacle trial for ``make demo`` (24 s CPU, 37 s wall on the loaded machine): the protocol scene with
+    the obstacle at ``position`` (default obs8, tagged by the fingertips and passed posteriorly; it grasps without contact in the
     measured run, like 6 of the 7 other positions, see docs/obstacle.md);
     writes ``obstacle_paths.png`` (predicted vs executed path) and ``obstacle_trial.gif``; returns its summary."""
     s = suite_config(suite)
