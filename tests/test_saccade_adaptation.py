@@ -46,6 +46,13 @@ def test_exponential_fit_recovers_a_known_rate_constant():
     assert f["y_inf"] == pytest.approx(0.7, abs=0.01) and f["y0"] == pytest.approx(1.0, abs=0.01)
 
 
+def test_exponential_fit_of_a_straight_line_is_not_ok():
+    """A slow linear drift drives tau to its bound; its extrapolated asymptote must not be reported as a fit."""
+    n = np.arange(60)
+    f = fit_exponential(0.83 + 0.001 * n)
+    assert not f["ok"]
+
+
 def test_biretinal_error_matches_the_gaze_sampler():
     from vmtorch.models.imle_training import sample_gaze_kinematic
     from vmtorch.sim.kinematics import ICubKinematics

@@ -91,7 +91,8 @@ def fit_exponential(y: np.ndarray, smooth: int = 1) -> dict[str, float]:
     """Least-squares fit of ``y(n) = y_inf + (y_0 - y_inf) exp(-n / tau)`` to a per-trial series (n = 0, 1, ...),
     after a running median of ``smooth`` trials (single outlying saccades would dominate a least-squares fit).
     Returns ``{y0, y_inf, tau, ok}``; ``ok`` is False when the fit did not converge (then tau = n_trials, the
-    series shows no resolvable exponential change)."""
+    series shows no resolvable exponential change) or when tau exceeds 5 n_trials (the curvature is not resolved
+    within the data, e.g. a straight line: the extrapolated ``y_inf`` means nothing)."""
     from scipy.optimize import curve_fit
 
     y = running_median(y, smooth) if smooth > 1 else np.asarray(y, float)
@@ -102,7 +103,7 @@ def fit_exponential(y: np.ndarray, smooth: int = 1) -> dict[str, float]:
     try:
         p, _ = curve_fit(f, n, y, p0=p0, bounds=([-np.inf, -np.inf, 1.0], [np.inf, np.inf, 50.0 * len(y)]),
                          maxfev=20000)
-        return {"y0": float(p[0]), "y_inf": float(p[1]), "tau": float(p[2]), "ok": True}
+        return {"y0": float(p[0]), "y_inf": float(p[1]), "tau": float(p[2]), "ok": bool(p[2] <= 5.0 * len(y))}
     except (RuntimeError, ValueError):
         return {"y0": p0[0], "y_inf": p0[1], "tau": float(len(y)), "ok": False}
 
@@ -260,7 +261,8 @@ def run_saccade_adaptation(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, A
         _plot_snapshots(out / "snapshots.png", kin, intr, snaps)
     print(f"[saccade_adaptation] {n_trials} trials ({mode}): landing error {metrics['initial_error_px_median']:.1f} "
           f"-> {metrics['final_error_px_median']:.2f} px, tau {metrics['rate_constant_saccades']:.0f} saccades, "
-          f"gain change {100 * metrics['gain_change_rate']:+.1f} %")
+          f"gain change {100 * metrics['gain_change_observed']:+.1f} % observed"
+          + (f", {100 * metrics['gain_change_rate']:+.1f} % fit" if metrics["gain_fit_ok"] else ", no gain fit"))
     return metrics, {"rows": rows, "fits": fits, "model": model, "out_dir": out}
 
 
@@ -281,6 +283,7 @@ def _summarise(rows, mode: str, frac: float, rejected: int) -> tuple[dict[str, A
         "error_rate_constant_saccades": fe["tau"], "gain_rate_constant_saccades": fg["tau"],
         "gain_initial_median": g0, "gain_final_median": float(np.median(gain[-k:])),
         "gain_change_rate": float((fg["y_inf"] - fg["y0"]) / fg["y0"]) if fg["y0"] else 0.0,
+        "gain_fit_ok": bool(fg["ok"]),  # False: the gain fit is a straight line, gain_change_rate is meaningless
         "gain_change_observed": float((np.median(gain[-k:]) - g0) / g0) if g0 else 0.0,
         "corrective_saccades_mean": float(np.mean([r["n_corrective"] for r in rows])),
         "update_rate": float(np.mean([r["updated"] for r in rows])), "rejected_draws": int(rejected),
