@@ -45,7 +45,7 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   jump_m: 0.015
   near_m: 0.06
   cds_substeps: 4
-cartesian_controller:  # the chapter-3 controller of suite=reach (vmtorch.control.ControllerConfig)
+cartesian_controller:  # the chapter-3 controller with the settings of suite=perturb_target (vmtorch.control.ControllerConfig)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]
   grasp_tol_m: 0.008
@@ -57,8 +57,17 @@ cartesian_controller:  # the chapter-3 controller of suite=reach (vmtorch.contro
   success_lift_m: 0.05
   timeout_s: 8.0
   yaw_candidates_deg: [0.0, -20.0, 20.0]
+  yaw_choice: margin
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015
-  near_m: 0.06
+  near_m: 0.10
+  jump_near_m: 0.03
   cds_substeps: 4
+  torso_dofs: [0]
+  torso_cost: 4.0
+  check_lift: true
+  touch_approach_m: 0.015
+  touch_trigger_m: 0.03
+  gaze_center_eyes: 0.2
+  orient_near_m: 0.05
