@@ -79,7 +79,8 @@ class GazeIK:
         if not 0.0 <= center_eyes <= 1.0:
             raise ValueError(f"center_eyes must be in [0, 1], got {center_eyes}")
         self.center_eyes = float(center_eyes)
-        self._eye_centre = 0.5 * (lo + hi)[list(_FREE)] * np.array([0, 0, 1, 1, 0])  # tilt, version only
+        self._eyes = np.array([0.0, 0.0, 1.0, 1.0, 0.0])  # of the free joints: eye tilt and version
+        self._eye_centre = 0.5 * (lo + hi)[list(_FREE)] * self._eyes
 
     def pixels(self, point: np.ndarray, q_torso: np.ndarray, q_head: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Projections (2, 2) = [right, left] of ``point`` (3,) and their depths (2,)."""
@@ -138,7 +139,7 @@ class GazeIK:
                 Jsharp = wi[:, None] * (Jn.T @ np.linalg.inv(JW @ Jn.T + self.damping**2 * np.eye(4)))  # (5, 4)
                 dq = -Jsharp @ r
                 if self.center_eyes > 0.0:  # secondary task in the null space of the image residuals
-                    sec = -self.center_eyes * (qf - self._eye_centre) * np.array([0, 0, 1, 1, 0])
+                    sec = -self.center_eyes * (qf - self._eye_centre) * self._eyes
                     dq = dq + (np.eye(5) - Jsharp @ Jn) @ (wi * sec) / wi.max()
                 out = ((qf <= lo + 1e-9) & (dq < 0)) | ((qf >= hi - 1e-9) & (dq > 0))
                 if not out.any():

@@ -172,9 +172,7 @@ class _CachingController(CDSController):
         state.q_hand_cmd = hold.copy()
         return out
 
-    def palm_rotation(self, state, seg, xi_a_norm):
-        if seg.palm_rotation is None:  # a free (position-only) ViaSegment
-            return None
+    def palm_rotation(self, state, seg, xi_a_norm):  # a free ViaSegment (palm_rotation None): the base returns None
         if getattr(seg, "fixed_rotation", False):  # pre-grasp and descent: already in the grasp orientation
             return seg.palm_rotation
         return super().palm_rotation(state, seg, xi_a_norm)

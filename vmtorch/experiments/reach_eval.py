@@ -117,23 +117,28 @@ def set_up_trial(ctl, robot, scene, sc: Mapping[str, Any], suite: Mapping[str, A
     return c, bool(ik.success)
 
 
+def _world(suite: Mapping[str, Any]):
+    """A fresh robot (torso at the controller's ``q_torso_deg``), the suite's scene and its vision config."""
+    from hydra.utils import instantiate
+
+    from vmtorch.sim.robot import ICub
+
+    robot = ICub()
+    robot.reset_joints("torso", np.radians(dict(suite["controller"]).get("q_torso_deg", [15.0, 0.0, 0.0])))
+    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
+    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+    return robot, scene, vision
+
+
 def _worker(args) -> list[dict]:
     """Run trials ``indices`` in one process (own robot, scene, controller)."""
     suite, ckpt, indices, seed, perturb, keep_logs = args
     torch.set_num_threads(1)
-    from hydra.utils import instantiate
-
     from vmtorch.control import CDSController
     from vmtorch.models.cds import load_cds
-    from vmtorch.sim.robot import ICub
 
-    robot = ICub()
-    ctl_cfg = dict(suite["controller"])
-    robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
-    scene_cfg = OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml")
-    scene = instantiate(scene_cfg, robot=robot)
-    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
-    ctl = CDSController(robot, scene, load_cds(ckpt), vision, config=ctl_cfg)
+    robot, scene, vision = _world(suite)
+    ctl = CDSController(robot, scene, load_cds(ckpt), vision, config=dict(suite["controller"]))
     out = []
     try:
         for i in indices:
@@ -383,12 +388,11 @@ def workspace_feasibility(cfg: DictConfig) -> tuple[dict, dict]:
     workspace in x and y (corners included) at each height of ``z_m``, for each lift of ``lift_m``. No physics and
     no control: this is the limit of the iCub's arm and head, before the controller is involved.
     Returns ``(metrics, {"feasible": {lift: (n, n, len(z)) bool}})``; ``feasible_lift<cm>_z<mm>`` keys per level."""
-    from hydra.utils import instantiate
+    from hydra.utils import to_absolute_path
     from tqdm.auto import tqdm
 
     from vmtorch.control import CDSController
     from vmtorch.models.cds import load_cds
-    from vmtorch.sim.robot import ICub
 
     suite = to_container(OmegaConf.load(CONFIGS / "suite" / f"{cfg.suite}.yaml"))
     c, size = np.asarray(suite["workspace"]["center"], float), np.asarray(suite["workspace"]["size"], float)
@@ -398,13 +402,9 @@ def workspace_feasibility(cfg: DictConfig) -> tuple[dict, dict]:
     xs = np.linspace(c[0] - size[0] / 2, c[0] + size[0] / 2, n)
     ys = np.linspace(c[1] - size[1] / 2, c[1] + size[1] / 2, n)
     zs = np.asarray(cfg.z_m, float)
-    robot = ICub()
+    robot, scene, vision = _world(suite)
     out, grids = {}, {}
     try:
-        scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
-        vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
-        from hydra.utils import to_absolute_path
-
         model = load_cds(to_absolute_path(str(cfg.ckpt or Path(cfg.ckpt_dir) / "cds.pt")))
         for lift in cfg.lift_m:
             ctl_cfg = dict(suite["controller"], lift_m=float(lift))
