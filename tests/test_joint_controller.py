@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from vmtorch.experiments.joint_eval import CONFIGS, _build, _set_up
+from vmtorch.experiments.joint_eval import CONFIGS, _build, _set_up, load_suite
 
 
 @pytest.fixture(scope="module")
 def rig():
-    suite = OmegaConf.to_container(OmegaConf.load(CONFIGS / "suite" / "reach_joint.yaml"), resolve=True)
+    suite = load_suite("reach_joint")
     suite["controller"]["mode"] = "open_loop"
     robot, scene, ctl = _build(suite)
     yield suite, robot, scene, ctl
@@ -22,7 +22,8 @@ def test_open_loop_saccade_runs_without_vision_and_lands_on_the_map_target(rig):
     from vmtorch.experiments.reach_eval import _sample_scenario
 
     suite, robot, scene, ctl = rig
-    _set_up(ctl, robot, scene, _sample_scenario(np.random.default_rng(3), suite, False), False)
+    _set_up(ctl, robot, scene, _sample_scenario(np.random.default_rng(3), suite["chapter3"], False), suite["chapter3"],
+            False)
     calls = []
     perceive = ctl.perceive
     ctl.perceive = lambda: (calls.append(ctl.robot.joints("head")), perceive())[1]
@@ -71,3 +72,57 @@ def test_wrong_model_and_mode_fail_clearly(rig):
         JointCDSController(robot, scene, load_cds("checkpoints/cds.pt"), ctl.gaze_map, ctl.gaze_arm_map, vision)
     with pytest.raises(ValueError, match="mode"):
         JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, config={"mode": "fast"})
+
+
+def _compose(name):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        return OmegaConf.to_container(compose(config_name="evaluate", overrides=[f"suite={name}"]).suite, resolve=True)
+
+
+@pytest.mark.parametrize("joint,chapter3", [("reach_joint", "reach"), ("perturb_target_joint", "perturb_target")])
+def test_joint_suites_carry_the_chapter3_suites_scenarios(joint, chapter3):
+    """The joint suites' scenario keys and Cartesian controller are the chapter-3 suite's (one place, no copy), both
+    as Hydra composes them and as load_suite reads them (scripts inside a Hydra app); the joint controller's grasp
+    and reachability settings follow the chapter-3 controller's."""
+    from vmtorch.experiments.reach_eval import _sample_scenario
+
+    js, cs = _compose(joint), _compose(chapter3)
+    assert js == load_suite(joint)
+    assert {k: v for k, v in js["chapter3"].items()} == cs
+    for key in ("lift_m", "touch_trigger_m", "touch_approach_m", "torso_dofs", "yaw_choice", "timeout_s"):
+        assert js["controller"][key] == cs["controller"][key]
+    for seed in range(5):
+        a = _sample_scenario(np.random.default_rng(seed), js["chapter3"], chapter3 == "perturb_target")
+        b = _sample_scenario(np.random.default_rng(seed), cs, chapter3 == "perturb_target")
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_joint_and_chapter3_trials_start_from_the_same_scene(rig):
+    """Same seed -> same glass (and support column), same palm start, same gaze point in both controllers' set-up;
+    only the start head posture differs (the gaze map's eye/neck split vs the gaze IK)."""
+    from vmtorch.control import CDSController
+    from vmtorch.experiments.reach_eval import _sample_scenario, _world, set_up_trial
+    from vmtorch.models.cds import load_cds
+
+    suite, robot, scene, ctl = rig
+    ch3 = _compose("reach")
+    r2, s2, vision = _world(ch3)
+    try:
+        cart = CDSController(r2, s2, load_cds("checkpoints/cds.pt"), vision, config=ch3["controller"])
+        raised = 0
+        for seed in range(6):
+            sc = _sample_scenario(np.random.default_rng(seed), suite["chapter3"], False)
+            c1, _ = _set_up(ctl, robot, scene, sc, suite["chapter3"], False)
+            c2, _ = set_up_trial(cart, r2, s2, _sample_scenario(np.random.default_rng(seed), ch3, False), ch3, False)
+            np.testing.assert_allclose(c1, c2, atol=1e-9)
+            assert ("support" in scene.objects) == ("support" in s2.objects)
+            raised += "support" in scene.objects
+            if "support" in scene.objects:
+                np.testing.assert_allclose(scene.object_position("support"), s2.object_position("support"), atol=1e-9)
+            np.testing.assert_allclose(robot.palm_pose()[0], r2.palm_pose()[0], atol=2e-3)
+            np.testing.assert_allclose(robot.joints("torso"), r2.joints("torso"), atol=1e-6)
+        assert raised > 0  # the draw includes glasses on the support column
+    finally:
+        r2.close()

@@ -1,24 +1,24 @@
 # Joint-space controller (thesis Algorithm 2, vmtorch.experiments.joint_eval.evaluate_reach_joint) on the scenarios of
 # suite=reach, compared in the same run with the chapter-3 Cartesian controller (cartesian_* keys).
-#   python scripts/evaluate.py suite=reach_joint suite.n_trials=20 seed=0
-#   python scripts/evaluate.py suite=reach_joint suite.controller.mode=open_loop
+#   python scripts/evaluate.py suite=reach_joint suite.n_trials=20 seed=0 threads=1 suite.n_workers=1
+#   python scripts/evaluate.py suite=reach_joint suite.controller.mode=open_loop suite.compare_cartesian=false
+# The scenarios (workspace, support column, palm start offsets and orientation, gaze start) and the Cartesian
+# controller are NOT repeated here: `chapter3` is configs/suite/reach.yaml itself (Hydra defaults entry), so the two
+# suites draw the same scenes for the same seed (tests/test_joint_controller.py). Override them as
+# suite.chapter3.workspace.size=... etc.; suite.chapter3.n_trials / n_workers / plot are not used (the keys below are).
+defaults:
+  - reach@chapter3
+  - _self_
 run:
   _target_: vmtorch.experiments.joint_eval.evaluate_reach_joint
   _partial_: true
 ckpt: checkpoints/cds_joint.pt          # the joint-space CDS (ckpt= overrides)
 gaze_map: checkpoints/imle_gaze.pt      # IMLE gaze map (Eqs. 4.5-4.6)
 gaze_arm_map: checkpoints/imle_gaze_arm.pt   # IMLE gaze-arm map (Eq. 4.7)
-compare_cartesian: true
+compare_cartesian: true                 # run suite.chapter3's controller (suite=reach's) on the same scenarios
 cartesian_ckpt: checkpoints/cds.pt
 n_trials: 20
 n_workers: 1           # trial processes (each its own pybullet client); trial i is seeded with seed + i
-scene: reach
-vision: full_image
-workspace:             # as suite=reach
-  center: [-0.285, 0.095, 0.0]
-  size: [0.10, 0.15, 0.0]
-start_offset_m: {x: [0.02, 0.06], y: [0.07, 0.11], z: [0.02, 0.05]}
-gaze_start_offset_m: [0.05, 0.12]
 plot: true
 progress: true
 controller:            # vmtorch.control.joint_controller.JointControllerConfig
@@ -27,44 +27,29 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   fixation_tol_rad: 0.01
   fixation_vision_every: 5
   refine_m: 0.004
-  dt: 0.04
-  q_torso_deg: [15.0, 0.0, 0.0]
-  hand_tol_rad: 2.0
-  close_extra_s: 0.6
-  lift_m: 0.08
-  lift_s: 1.0
-  hold_s: 1.0
-  success_lift_m: 0.05
-  timeout_s: 8.0
-  yaw_candidates_deg: [0.0, -20.0, 20.0]
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015
   near_m: 0.06
   cds_substeps: 4
-cartesian_controller:  # the chapter-3 controller with the settings of suite=reach (vmtorch.control.ControllerConfig)
-  dt: 0.04
-  q_torso_deg: [15.0, 0.0, 0.0]
-  grasp_tol_m: 0.008
-  hand_tol_rad: 2.0
-  close_extra_s: 0.6
-  lift_m: 0.08
-  lift_s: 1.0
-  hold_s: 1.0
-  success_lift_m: 0.05
-  timeout_s: 8.0
-  yaw_candidates_deg: [0.0, -20.0, 20.0]
-  yaw_choice: margin
-  vision_every: 1
-  smoothing: 0.3
-  jump_m: 0.015
-  near_m: 0.10
-  jump_near_m: 0.03
-  cds_substeps: 4
-  torso_dofs: [0]
-  torso_cost: 4.0
-  check_lift: true
-  touch_approach_m: 0.015
-  touch_trigger_m: 0.03
-  gaze_center_eyes: 0.2
-  orient_near_m: 0.05
+  # the trial, grasp, lift and reachability settings are the chapter-3 controller's (suite.chapter3.controller):
+  dt: ${..chapter3.controller.dt}
+  q_torso_deg: ${..chapter3.controller.q_torso_deg}
+  hand_tol_rad: ${..chapter3.controller.hand_tol_rad}
+  close_extra_s: ${..chapter3.controller.close_extra_s}
+  lift_m: ${..chapter3.controller.lift_m}
+  lift_s: ${..chapter3.controller.lift_s}
+  hold_s: ${..chapter3.controller.hold_s}
+  success_lift_m: ${..chapter3.controller.success_lift_m}
+  timeout_s: ${..chapter3.controller.timeout_s}
+  yaw_candidates_deg: ${..chapter3.controller.yaw_candidates_deg}
+  yaw_choice: ${..chapter3.controller.yaw_choice}
+  check_lift: ${..chapter3.controller.check_lift}
+  touch_approach_m: ${..chapter3.controller.touch_approach_m}   # grasp reflex completed by touch
+  touch_trigger_m: ${..chapter3.controller.touch_trigger_m}     # a hand touch within |xi_a| <= 3 cm starts the reflex
+  gaze_center_eyes: ${..chapter3.controller.gaze_center_eyes}   # (gaze IK of the fixation check in choose_yaw)
+  # feedback mode: the IK refinement of the map's arm target may lean the torso pitch like the chapter-3 arm IK,
+  # the torso following the joint-space arm state (joint_controller module); open_loop keeps the start torso
+  torso_dofs: ${..chapter3.controller.torso_dofs}
+  torso_cost: ${..chapter3.controller.torso_cost}
+  torso_range_deg: ${..chapter3.controller.torso_range_deg}

@@ -98,9 +98,11 @@ class JointCDSController(CDSController):
         self.lo_arm, self.hi_arm = J.limits("arm")
 
     # ------------------------------------------------------------------ the reference-frame maps (Eqs. 4.5-4.7)
-    def biretinal_error(self, est: np.ndarray, q_head: np.ndarray) -> np.ndarray:
-        """``xi_g = p_c - p_t`` (4: left u, v, right u, v; Eq. 4.3) of the target estimate at head joints q_head."""
-        uv = self.gaze.pixels(est, self.q_torso, q_head)[0]  # (2, 2): right, left
+    def biretinal_error(self, est: np.ndarray, q_head: np.ndarray, q_torso: np.ndarray | None = None) -> np.ndarray:
+        """``xi_g = p_c - p_t`` (4: left u, v, right u, v; Eq. 4.3) of the target estimate at head joints q_head
+        (torso: the measured one unless given)."""
+        qt = self.robot.joints("torso") if q_torso is None else q_torso
+        uv = self.gaze.pixels(est, qt, q_head)[0]  # (2, 2): right, left
         il, ir = self.robot.intrinsics["left"], self.robot.intrinsics["right"]
         return np.r_[np.array([il.cx, il.cy]) - uv[1], np.array([ir.cx, ir.cy]) - uv[0]]
 
@@ -132,16 +134,20 @@ class JointCDSController(CDSController):
         x_t, _ = gaze_arm_inverse(self.gaze_arm_map, q_t[None], int(self.cfg.map_refine_steps))
         return np.clip(x_t[0].numpy(), self.lo_arm, self.hi_arm)
 
-    def refine_arm_target(self, x_t: np.ndarray, est: np.ndarray, yaw: float) -> np.ndarray:
-        """Feedback mode: the arm IK from the map's solution to the side-grasp pose of the visual estimate."""
+    def refine_arm_target(self, x_t: np.ndarray, est: np.ndarray, yaw: float,
+                          q_torso: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Feedback mode: the arm IK from the map's solution to the side-grasp pose of the visual estimate.
+        Returns ``(arm joints, torso joints)``; the torso moves only in ``torso_dofs`` (rest: ``q_torso_deg``)."""
         from vmtorch.data.demos import grasp_frame
 
         g, R = grasp_frame(est, yaw)
-        return self.arm.solve(g, R, self.q_torso, x_t, max_iter=60).q_arm
+        qt = self.robot.joints("torso") if q_torso is None else q_torso
+        r = self.arm.solve(g, R, qt, x_t, max_iter=60, q_torso_rest=self.q_torso)
+        return r.q_arm, np.asarray(r.q_torso, float)
 
-    def _fixation_error(self, q_t: np.ndarray, est: np.ndarray) -> float:
+    def _fixation_error(self, q_t: np.ndarray, est: np.ndarray, q_torso: np.ndarray | None = None) -> float:
         """Distance of the fixation point of the gaze target joints from the target estimate [m] (NaN: no fixation)."""
-        p = self._gaze_point(q_t)
+        p = self._gaze_point(q_t, q_torso)
         return float(np.linalg.norm(p - est)) if p is not None else float("nan")
 
     def palm_of(self, q_arm: np.ndarray) -> np.ndarray:
@@ -156,12 +162,14 @@ class JointCDSController(CDSController):
             return st
         for k in ("gaze_map", "arm_map"):
             st.timings[k] = []
-        for k in ("q_head", "q_t", "x_c", "x_t", "xi_e_q", "xi_a_q", "reach_err_m", "gaze_target_err_m", "efference"):
+        for k in ("q_head", "q_t", "x_c", "x_t", "xi_e_q", "xi_a_q", "reach_err_m", "gaze_target_err_m", "efference",
+                  "q_torso"):
             st.log[k] = []
         st.log["events"] = []
         self._pending = "first_pass"
         self._pending_gaze, self._n_corrective = False, 0
-        self._q_t = self._x_t = None
+        self._q_t = self._x_t = self._torso_t = None
+        self._torso_from, self._xa_ref = st.q_torso_cmd.copy(), 1.0
         self._est_at_target = st.est.copy()
         return st
 
@@ -174,6 +182,7 @@ class JointCDSController(CDSController):
         dt_t = self.model.dtype
         q_head = robot.joints("head")
         x_c = robot.joints("arm")
+        q_torso = robot.joints("torso")
         at_fixation = self._q_t is not None and float(np.linalg.norm(q_head - self._q_t)) < cfg.fixation_tol_rad
         # 1. vision: first pass; at fixations (perturbation detection); every vision_every cycles in feedback mode
         t0 = time.perf_counter()
@@ -219,15 +228,17 @@ class JointCDSController(CDSController):
             self._x_t = x_map
             if cfg.mode == "feedback":
                 t0 = time.perf_counter()
-                self._x_t = self.refine_arm_target(x_map, state.est, state.yaw)
+                self._x_t, self._torso_t = self.refine_arm_target(x_map, state.est, state.yaw, state.q_torso_cmd)
                 t_ik = 1000 * (time.perf_counter() - t0)
+                self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
             self._est_at_target = state.est.copy()
             state.log["events"].append((k, self._pending))
             self._pending = None
         elif cfg.mode == "feedback" and float(np.linalg.norm(state.est - self._est_at_target)) > cfg.refine_m:
             t0 = time.perf_counter()
-            self._x_t = self.refine_arm_target(self._x_t, state.est, state.yaw)
+            self._x_t, self._torso_t = self.refine_arm_target(self._x_t, state.est, state.yaw, state.q_torso_cmd)
             t_ik = 1000 * (time.perf_counter() - t0)
+            self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
             self._est_at_target = state.est.copy()
         tm["gaze_map"].append(t_gm)
         tm["arm_map"].append(t_am)
@@ -254,6 +265,13 @@ class JointCDSController(CDSController):
         (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", q_head_cmd)
         state.q_arm_cmd = np.clip(x_t + xi_a_n, self.lo_arm, self.hi_arm)
         robot.set_targets("arm", state.q_arm_cmd)
+        if cfg.torso_dofs and self._torso_t is not None:
+            # feedback mode with torso_dofs: the torso lean of the IK refinement, coupled to the joint-space arm
+            # state (a scripted coupling, like orient_near_m in chapter 3: the maps and the CDS know no torso),
+            # torso = target + w (torso when the target was set - target), w = |xi_a'| / |xi_a| then
+            w = float(np.clip(np.linalg.norm(xi_a_n) / max(self._xa_ref, 1e-6), 0.0, 1.0))
+            state.q_torso_cmd = self._torso_t + w * (self._torso_from - self._torso_t)
+            robot.set_targets("torso", state.q_torso_cmd)
         lo, hi = J.limits("hand")
         state.q_hand_cmd = np.clip(h_t + xi_h_n, lo, hi)
         xi_h_new = state.q_hand_cmd - h_t
@@ -263,9 +281,9 @@ class JointCDSController(CDSController):
         palm = robot.palm_pose()[0]
         seg = self.resolve_segment(None, state)
         c0 = state.c0
-        xi_e_px = self.gaze.pixels(state.est, self.q_torso, q_head)[0][0] - c0
+        xi_e_px = self.gaze.pixels(state.est, q_torso, q_head)[0][0] - c0
         xi_a_m = (palm - seg.palm_position) @ _rz(seg.yaw)
-        fix = self._gaze_point(q_head)
+        fix = self._gaze_point(q_head, q_torso)
         xi_a_des, xi_h_des = out["xi_a_des"][0].numpy(), out["xi_h_des"][0].numpy()
         for key, v in (("t", k * cfg.dt), ("xi_e", xi_e_px), ("xi_a", xi_a_m), ("xi_h", xi_h_new),
                        ("xi_a_des", xi_a_des), ("xi_h_des", xi_h_des), ("target_est", state.est),
@@ -275,7 +293,8 @@ class JointCDSController(CDSController):
                        ("q_head", q_head), ("q_t", q_t.copy()), ("x_c", x_c), ("x_t", x_t.copy()), ("xi_e_q", xi_e),
                        ("xi_a_q", xi_a),
                        ("reach_err_m", float(np.linalg.norm(self.palm_of(self._x_map) - state.est))),
-                       ("gaze_target_err_m", self._fixation_error(q_t, state.est)),
+                       ("gaze_target_err_m", self._fixation_error(q_t, state.est, q_torso)),
+                       ("q_torso", q_torso),
                        ("efference", pulse is not None)):
             state.log[key].append(v)
         if state.record_images and k % 5 == 0:
@@ -288,6 +307,11 @@ class JointCDSController(CDSController):
             state.log["target_moved"].append(cfg.target in (moved or ()))
         state.k += 1
         reached = bool(np.linalg.norm(xi_a) <= cfg.arm_tol_rad and np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad)
+        # the chapter-3 touch trigger: a touch of the glass by the hand near the grasp pose starts the grasp reflex
+        touch = bool(cfg.touch_trigger_m is not None and not reached
+                     and np.linalg.norm(xi_a_m) <= cfg.touch_trigger_m and self.hand_touches())
+        state.log["touch"].append(touch)
+        reached = reached or touch
         return {"reached": reached, "segment": seg, "xi_e": xi_e, "xi_a": xi_a, "xi_h": xi_h_new,
                 "xi_a_des": xi_a_des, "xi_h_des": xi_h_des}
 

@@ -47,8 +47,9 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
     robot = ICub()
     ctl_cfg = dict(suite["controller"])
     robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
-    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
-    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
+    ch3 = suite["chapter3"]  # the chapter-3 suite: scene and vision too
+    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{ch3['scene']}.yaml"), robot=robot)
+    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{ch3['vision']}.yaml"))
     model = load_cds(suite["ckpt"], expect_representation=JOINT_STATE_REPRESENTATION)
     if lesion:
         model = model.with_lesion("arm_hand")
@@ -66,31 +67,38 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
     return robot, scene, ctl
 
 
-def _set_up(ctl, robot, scene, sc: Mapping[str, Any], perturb: bool):
-    """The chapter-3 suites' start (vmtorch.experiments.reach_eval._worker): glass, palm, hand, gaze."""
-    from vmtorch.data.demos import HAND_REST, grasp_frame
+def _set_up(ctl, robot, scene, sc: Mapping[str, Any], chapter3: Mapping[str, Any], perturb: bool):
+    """The chapter-3 suites' start (:func:`vmtorch.experiments.reach_eval.set_up_trial`: glass on the table or its
+    support column, palm at the start offset in the start orientation, relaxed hand, perturbation), then the gaze on
+    the scenario's gaze point with the gaze map's eye/neck split. Returns ``(glass centre, start IK success)``."""
+    from vmtorch.experiments.reach_eval import set_up_trial
 
-    scene.perturbations.clear()
-    robot.reset_home()
-    robot.reset_joints("torso", ctl.q_torso)
-    scene.move_object(ctl.cfg.target, sc["target"])
-    c = scene.object_position(ctl.cfg.target)
-    g, R = grasp_frame(c, 0.0)
-    ik = ctl.arm.solve(g + sc["start_offset"], R, ctl.q_torso, ctl.arm.q_rest, max_iter=200)
-    robot.reset_joints("arm", ik.q_arm)
-    robot.reset_joints("hand", HAND_REST)
+    c, start_ok = set_up_trial(ctl, robot, scene, sc, chapter3, perturb)
     # the gaze starts fixating the scenario's gaze point with the eye/neck split of the babbling (the posture family
     # the IMLE gaze map was learned from; the chapter-3 suites use the gaze IK, whose eye-heavy postures the map
-    # reports as out of its domain); the gaze IK posture if the fixation fails
-    fx = ctl.fixator.solve(sc["gaze_point"], ctl.q_torso)
+    # reports as out of its domain); set_up_trial's gaze IK posture stays if the fixation fails
+    fx = ctl.fixator.solve(sc["gaze_point"], robot.joints("torso"))
     if bool(fx.success):
         robot.reset_joints("head", fx.q_head.numpy())
-    else:
-        gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
-        robot.reset_joints("head", gz.q_head)
-    if perturb:
-        scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
-    return c, bool(ik.success)
+    return c, start_ok
+
+
+def load_suite(name: str) -> dict:
+    """``configs/suite/<name>.yaml`` with its defaults entries ``<suite>@<key>`` (e.g. ``reach@chapter3``) merged
+    as Hydra composes them, for callers inside a running Hydra app (no second compose; ``scripts/lesion.py``) and
+    the tests. Resolved plain dict."""
+    raw = OmegaConf.load(CONFIGS / "suite" / f"{name}.yaml")
+    defaults = list(raw.pop("defaults", []) or [])
+    base = OmegaConf.create()
+    for entry in defaults:
+        entry = str(entry)
+        if entry == "_self_":
+            continue
+        opt, _, key = entry.partition("@")
+        if not key:
+            raise ValueError(f"{name}.yaml: defaults entry {entry!r} is not of the form <suite>@<key>")
+        base = OmegaConf.merge(base, {key: load_suite(opt)})
+    return to_container(OmegaConf.merge(base, raw))
 
 
 def _joint_summary(r, dt: float) -> dict:
@@ -124,8 +132,8 @@ def _worker(args) -> list[dict]:
     try:
         for i in indices:
             rng = np.random.default_rng(int(seed) + int(i))
-            sc = _sample_scenario(rng, suite, perturb)
-            c, start_ok = _set_up(ctl, robot, scene, sc, perturb)
+            sc = _sample_scenario(rng, suite["chapter3"], perturb)
+            c, start_ok = _set_up(ctl, robot, scene, sc, suite["chapter3"], perturb)
             try:
                 r = ctl.run_trial(record_images=keep_logs and i == indices[0])
             except ValueError as err:
@@ -184,7 +192,9 @@ def _metrics(rows, perturb: bool, joint: bool) -> dict:
          "time_to_grasp_s_median": _median([r for r in rows if r["success"]], "time_to_grasp_s"),
          "final_palm_error_m_median": _median(rows, "final_palm_error_m"),
          "gaze_lead_ms_median": _median(rows, "gaze_lead_ms"),
-         "gaze_leads_rate": float(np.mean(lead[np.isfinite(lead)] > 0)) if np.isfinite(lead).any() else 0.0,
+         # as reach_eval: over the trials where the lead is defined (NaN, i.e. left out, when it is in none)
+         "gaze_leads_rate": float(np.mean(lead[np.isfinite(lead)] > 0)) if np.isfinite(lead).any() else float("nan"),
+         "gaze_lead_measured_n": int(np.isfinite(lead).sum()),
          "gaze_arm_correlation_median": _median(rows, "gaze_arm_correlation"),
          "mga_time_norm_median": _median(rows, "mga_time_norm"),
          "vision_ms_median": _median(rows, "vision_ms_median"),
@@ -230,8 +240,9 @@ def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
     if s.get("compare_cartesian", True):
         from vmtorch.experiments.reach_eval import run_trials
 
-        cs = dict(s)
-        cs["controller"] = s["cartesian_controller"]
+        cs = dict(s["chapter3"])  # suite=reach / suite=perturb_target itself, its controller included
+        for key in ("n_trials", "n_workers", "plot", "progress"):
+            cs[key] = s[key]
         cart_rows = run_trials(cs, to_absolute_path(str(s["cartesian_ckpt"])), n, int(cfg.seed), perturb,
                                n_workers=int(s["n_workers"]), keep_logs=bool(s["plot"]),
                                progress=bool(s.get("progress", True)))
@@ -297,7 +308,7 @@ def lesion_grasp_trials(cfg: DictConfig, model=None) -> dict:
     CDS: ``success_rate_coupled``, ``success_rate_lesioned`` (``scripts/lesion.py``, ``grasp`` section)."""
     from hydra.utils import to_absolute_path
 
-    s = to_container(OmegaConf.load(CONFIGS / "suite" / "reach_joint.yaml"))  # (called inside a Hydra app: no compose)
+    s = load_suite("reach_joint")  # (called inside a Hydra app: no compose)
     s["ckpt"] = to_absolute_path(str(cfg.ckpt))
     for key in ("gaze_map", "gaze_arm_map"):
         s[key] = to_absolute_path(str(s[key]))
