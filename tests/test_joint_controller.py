@@ -72,6 +72,9 @@ def test_wrong_model_and_mode_fail_clearly(rig):
         JointCDSController(robot, scene, load_cds("checkpoints/cds.pt"), ctl.gaze_map, ctl.gaze_arm_map, vision)
     with pytest.raises(ValueError, match="mode"):
         JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, config={"mode": "fast"})
+    with pytest.raises(ValueError, match="refine_seed"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
+                           config={"refine_seed": "best"})
 
 
 def _compose(name):
@@ -126,3 +129,40 @@ def test_joint_and_chapter3_trials_start_from_the_same_scene(rig):
         assert raised > 0  # the draw includes glasses on the support column
     finally:
         r2.close()
+
+
+def test_gaze_lead_rate_is_left_out_when_no_trial_measures_it_as_in_reach_eval():
+    """One definition for both suites: the lead rate over the trials where the lead is defined; none -> the key is
+    left out (reach_eval: NaN, dropped), not 0.0; gaze_lead_measured_n says over how many trials."""
+    from vmtorch.experiments.joint_eval import _metrics
+
+    base = {"outcome": "success", "success": True, "time_to_grasp_s": 1.0, "final_palm_error_m": 0.004}
+    m = _metrics([dict(base, gaze_lead_ms=float("nan")), dict(base)], perturb=False, joint=True)
+    assert "gaze_leads_rate" not in m and "gaze_lead_ms_median" not in m and m["gaze_lead_measured_n"] == 0
+    m = _metrics([dict(base, gaze_lead_ms=400.0), dict(base, gaze_lead_ms=-40.0), dict(base, gaze_lead_ms=float("nan"))],
+                 perturb=False, joint=True)
+    assert m["gaze_leads_rate"] == 0.5 and m["gaze_lead_measured_n"] == 2 and m["gaze_lead_ms_median"] == 180.0
+
+
+@pytest.mark.slow
+def test_feedback_mode_grasps_a_near_raised_glass_leaning_the_torso(rig):
+    """reach_joint trial 4 (seed 0): a glass on its column at the near edge (x -0.279, z 0.073) that the fixed 15 deg
+    torso cannot grasp-and-lift (it was 'unreachable'); feedback mode leans the torso with the refinement IK, no
+    IK runs in the cycles between target changes, and the glass is lifted."""
+    from vmtorch.experiments.reach_eval import _sample_scenario
+
+    suite, robot, scene, ctl = rig
+    ctl.cfg.mode = "feedback"
+    try:
+        sc = _sample_scenario(np.random.default_rng(4), suite["chapter3"], False)
+        assert sc["target"][0] > -0.29 and sc["target"][2] > 0.06
+        _set_up(ctl, robot, scene, sc, suite["chapter3"], False)
+        torso0 = robot.joints("torso")[0]
+        r = ctl.run_trial()
+    finally:
+        ctl.cfg.mode = "open_loop"
+    assert r.outcome == "success", r.outcome
+    torso = np.asarray(r.log["q_torso"])[:, 0]
+    assert abs(torso[-1] - torso0) > np.radians(3)  # the torso moved (leaning back from the near glass)
+    ik = np.asarray(r.timings_ms["arm_ik"]) > 0
+    assert 1 <= ik.sum() <= 0.3 * len(ik)  # refinements at target changes only, not every cycle

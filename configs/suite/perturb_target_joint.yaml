@@ -27,6 +27,8 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   fixation_tol_rad: 0.01
   fixation_vision_every: 5
   refine_m: 0.004
+  refine_seed: map_or_current  # the refinement IK from the map's arm target and from the current arm, the nearer
+                               # solution taken (map only: its branch put the forearm on the table, docs/chapter4.md)
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015

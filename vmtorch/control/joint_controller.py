@@ -64,6 +64,8 @@ class JointControllerConfig(ControllerConfig):
     corrective_px: float = 4.0  # at a fixation, a retinal error above this (either eye) issues a corrective saccade
     max_corrective: int = 2  # corrective saccades per gaze target
     map_refine_steps: int = 0  # Gauss-Newton polish of the IMLE inverse predictions
+    refine_seed: str = "map"  # feedback-mode IK refinement started from the map's arm target ("map") or from it and
+    # the current arm posture, the solution nearer the current posture taken ("map_or_current")
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
 
@@ -89,6 +91,8 @@ class JointCDSController(CDSController):
         cfg = config if isinstance(config, JointControllerConfig) else JointControllerConfig(**dict(config or {}))
         if cfg.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
+        if cfg.refine_seed not in ("map", "map_or_current"):
+            raise ValueError(f"refine_seed must be 'map' or 'map_or_current', got {cfg.refine_seed!r}")
         if cfg.efference_pulse is not None and np.asarray(cfg.efference_pulse).shape != (6,):
             raise ValueError(f"efference_pulse must give 6 head-joint offsets [rad], got {cfg.efference_pulse}")
         super().__init__(robot, scene, model, vision, config=cfg, kinematics=kinematics)
@@ -143,6 +147,14 @@ class JointCDSController(CDSController):
         g, R = grasp_frame(est, yaw)
         qt = self.robot.joints("torso") if q_torso is None else q_torso
         r = self.arm.solve(g, R, qt, x_t, max_iter=60, q_torso_rest=self.q_torso)
+        if self.cfg.refine_seed == "map_or_current":
+            # the IK also from the current arm posture; the solution nearer the current posture is taken (the map's
+            # branch may lower the elbow: in perturb_target_joint trial 2 its forearm came down on the table and
+            # the joint-space arm stalled 5 cm from the glass)
+            x_c = self.robot.joints("arm")
+            r2 = self.arm.solve(g, R, qt, x_c, max_iter=60, q_torso_rest=self.q_torso)
+            if r2.success and (not r.success or np.linalg.norm(r2.q_arm - x_c) < np.linalg.norm(r.q_arm - x_c)):
+                r = r2
         return r.q_arm, np.asarray(r.q_torso, float)
 
     def _fixation_error(self, q_t: np.ndarray, est: np.ndarray, q_torso: np.ndarray | None = None) -> float:
