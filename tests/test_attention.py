@@ -33,7 +33,7 @@ def test_covariance_is_positive_definite_by_construction():
     with torch.no_grad():  # wild weights and inputs far outside any training range
         for p in net.parameters():
             p.mul_(50.0)
-    q = torch.randn(4000, 6) * 20.0
+    q = torch.randn(4000, 9) * 20.0
     mu, L = net(q)
     assert mu.shape == (4000, 2, 2) and L.shape == (4000, 2, 2, 2)
     assert torch.isfinite(L).all()
@@ -52,18 +52,24 @@ def test_unpack_matches_the_lambda_layout_and_flags_out_of_range_heads():
     assert mu[1, 1].tolist() == [16.0, 17.0]
     assert L[1, 1].tolist() == [[18.0, 0.0], [19.0, 20.0]]
     net = PeripersonalAttentionNet()
-    q = torch.rand(100, 6) * 0.4 - 0.2
+    q = torch.rand(100, 9) * 0.4 - 0.2
+    q[:, 1] = 0.0  # torso roll held constant in the training data
     net.fit_normalization(q, torch.rand(100, 10) + 1.0)
+    assert net.q_std[1] == 1.0  # a constant joint is not normalised by its zero std
     assert not net.out_of_range(q).any()
-    far = q[:2].clone()
-    far[1, 4] = 1.0  # eyes_version beyond the training range
-    assert net.out_of_range(far).tolist() == [False, True]
+    far = q[:3].clone()
+    far[1, 7] = 1.0  # eyes_version beyond the training range
+    far[2, 0] = -0.5  # torso pitch beyond the training range: the flag uses the torso too
+    assert net.out_of_range(far).tolist() == [False, True, True]
     with pytest.raises(ValueError, match="eyes_version"):
-        net.check_range(far)
+        net.check_range(far[:2])
+    with pytest.raises(ValueError, match="torso_pitch"):
+        net.check_range(far[2:])
     with pytest.raises(ValueError, match="outside the attention network's training range"):
         net.landscapes(far[1])
-    with pytest.raises(ValueError, match=r"\(B, 6\)"):
-        net(torch.zeros(3, 5))
+    assert net.out_of_range(far[:1] + torch.tensor([0.0, 0.01] + [0.0] * 7), tol=0.02).tolist() == [False]
+    with pytest.raises(ValueError, match=r"\(B, 9\) of the joints .*torso_pitch"):
+        net(torch.zeros(3, 6))  # the head joints alone (the version-1 input) are refused
 
 
 # ------------------------------------------------------------------------------------ peripersonal landscape
@@ -222,3 +228,96 @@ def test_attention_task_trains_saves_and_reloads(attention_folder):
 
     with pytest.raises(CheckpointError, match="expected 'projection'"):
         load_projection(out / "ckpt" / "attention.pt")
+
+
+def test_a_version_1_head_only_checkpoint_is_refused_with_an_input_dimension_error(tmp_path):
+    from vmtorch.models.projection import make_mlp
+    from vmtorch.utils import save_checkpoint
+
+    old = torch.nn.Module()  # the layout of the version-1 network: 6 head joints in
+    old.net = make_mlp(6, 10, (25, 25), "tanh")
+    state = {**old.state_dict(), "q_mean": torch.zeros(6), "q_std": torch.ones(6), "q_min": -torch.ones(6),
+             "q_max": torch.ones(6), "mu_mean": torch.zeros(2, 2), "mu_std": torch.ones(2, 2),
+             "diag_scale": torch.ones(2, 2), "l21_mean": torch.zeros(2), "l21_std": torch.ones(2)}  # fmt: skip
+    arch = {"architecture": {"hidden": [25, 25], "activation": "tanh", "min_diag_px": 0.5}}
+    save_checkpoint(tmp_path / "v1.pt", "attention", state, arch, 1)
+    with pytest.raises(CheckpointError, match=r"version 1 takes 6 input joints.*input dimension mismatch"):
+        load_attention(tmp_path / "v1.pt")
+    save_checkpoint(tmp_path / "v2_6.pt", "attention", state, arch, 2)  # a mislabelled one: caught by the shape
+    with pytest.raises(CheckpointError, match="takes 6 input joints"):
+        load_attention(tmp_path / "v2_6.pt")
+
+
+@pytest.fixture(scope="module")
+def reach_generator():
+    from omegaconf import OmegaConf
+
+    from vmtorch.data.babbling import make_generator
+
+    cfg = OmegaConf.to_container(OmegaConf.load(CONFIGS / "dataset" / "attention.yaml"))
+    cfg.update(OmegaConf.to_container(OmegaConf.load(CONFIGS / "dataset" / "attention_reach.yaml")))
+    cfg = {k: v for k, v in cfg.items() if k not in ("defaults", "datamodule")}
+    gen = make_generator("attention", cfg)  # the shipped checkpoint's data set (its cloud: 2000 points)
+    yield gen
+    gen.close()
+
+
+def test_the_torso_input_moves_the_shipped_landscape_like_the_projected_cloud(reach_generator):
+    """The shipped network against its independent reference, the generator's projected reachable cloud (the
+    Gaussian of its in-image part): for head postures of the reach, the torso leaning 8 and 28 deg (the range the
+    reach controller used) changes the landscape, and the network's landscape at each lean is closer to the
+    reference at that lean than to the reference at the other lean (a torso-blind network cannot be, for both)."""
+    ckpt = Path(__file__).resolve().parents[1] / "checkpoints" / "attention.pt"
+    net = load_attention(ckpt)
+
+    def lam_of(mu, L):  # (2, 2), (2, 2, 2) -> (2, H, W) landscapes of both cameras
+        return torch.stack([gaussian_landscape(torch.as_tensor(mu[j]), torch.as_tensor(L[j]), (240, 320))
+                            for j in range(2)]).double()  # fmt: skip
+
+    for hd in ([-25.0, 0.0, -5.0, -10.0, 10.0, 12.0], [-28.0, 0.0, 0.0, -25.0, 20.0, 10.0]):
+        q_head = np.radians(hd)
+        nets, refs = [], []
+        for pitch in (8.0, 28.0):
+            q_t = np.radians([pitch, 0.0, 0.0])
+            ref = reach_generator.summarise(q_t, q_head)
+            mu_r, L_r = PeripersonalAttentionNet.unpack(
+                torch.tensor(np.r_[ref["lambda_left"], ref["lambda_right"]])[None])  # fmt: skip
+            refs.append(lam_of(mu_r[0], L_r[0]))
+            nets.append(net.landscapes(torch.tensor(np.r_[q_t, q_head], dtype=torch.float32)).double())
+        d = [[float((nets[a] - refs[b]).abs().sum()) for b in range(2)] for a in range(2)]  # L1 of unit masses
+        assert float((refs[0] - refs[1]).abs().sum()) > 0.1, hd  # the lean changes the reference
+        assert d[0][0] < 0.7 * d[0][1] and d[1][1] < 0.7 * d[1][0], (hd, d)
+
+
+def test_the_cloud_torso_range_is_the_reachable_space_with_the_torso(reach_generator):
+    from vmtorch.data.babbling import make_generator
+    from vmtorch.data.runner import BabblingError
+
+    cfg = {"cloud_size": 60, "cloud_x_max_m": 1.0}
+    fixed = make_generator("attention", {**cfg, "torso_deg": [20.0, 0.0, 0.0]})
+    same = make_generator("attention", {**cfg, "cloud_torso_lo_deg": [20.0, 0, 0], "cloud_torso_hi_deg": [20.0, 0, 0]})
+    spread = make_generator("attention", {**cfg, "cloud_torso_lo_deg": [0.0, 0, 0], "cloud_torso_hi_deg": [40.0, 0, 0]})
+    try:  # a degenerate range is the fixed torso: the same arm draws, the same palms
+        np.testing.assert_allclose(same.cloud, fixed.cloud, atol=1e-9)
+        assert np.abs(spread.cloud - fixed.cloud).max() > 0.05
+    finally:
+        for g in (fixed, same, spread):
+            g.close()
+    g = reach_generator  # postures: torso pitch uniform in 0-40 deg, roll and yaw 0
+    rng = np.random.default_rng(0)
+    t = np.degrees(np.stack([_draw(g, rng)["q_torso"] for _ in range(20)]))
+    assert (t[:, 0] >= 0).all() and (t[:, 0] <= 40).all() and t[:, 0].std() > 5 and (t[:, 1:] == 0).all()
+    with pytest.raises(BabblingError, match="torso_lo_deg"):
+        make_generator("attention", {"cloud_size": 10, "torso_lo_deg": [0, 0, 0]})
+    with pytest.raises(BabblingError, match="within the torso limits"):
+        make_generator("attention", {"cloud_size": 10, "cloud_torso_lo_deg": [0, 0, 0], "cloud_torso_hi_deg": [90, 0, 0]})
+
+
+def _draw(gen, rng):
+    from vmtorch.data.runner import Rejected
+
+    while True:
+        try:
+            return gen.propose(rng)
+        except Rejected:
+            pass

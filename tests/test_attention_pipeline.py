@@ -192,6 +192,33 @@ def test_pipeline_fallbacks_and_bad_input():
         AttentionSettings(out_of_range="ignore")
 
 
+class _TorsoAtt(_Att):
+    """Stand-in whose Gaussian moves with the torso pitch (u = 52 + 100 q[0]); it records the inputs it got."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def __call__(self, q):
+        self.seen.append(q.clone())
+        mu, L = super().__call__(q)
+        mu[..., 0] += 100.0 * q[0, 0]
+        return mu, L
+
+
+def test_peripersonal_pass_gives_the_network_the_torso_and_the_flag_checks_it():
+    att = _TorsoAtt()
+    pipe, imgs = _pipe(att=att)
+    q = np.r_[0.3, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 0.1]
+    r = pipe.run(imgs, q, "peripersonal", "keypoints")
+    assert att.seen[-1].shape == (1, 9) and torch.allclose(att.seen[-1][0].double(), torch.tensor(q))
+    lam = r.landscapes[0]
+    u_peak = int(np.argmax(lam.max(0)))
+    assert abs(u_peak - 82) <= 1  # the torso pitch moved the landscape by 100 * 0.3 px
+    r = pipe.run(imgs, np.r_[0.9, np.zeros(8)], "peripersonal", "keypoints")  # torso outside the range
+    assert r.out_of_range and r.fallback == [True, True]
+
+
 def test_tracker_bootstraps_with_peripersonal_switches_to_motor_and_falls_back_when_lost():
     pipe, imgs = _pipe(lost_after=2)
     tr = AttentionTracker(pipe, "histogram")

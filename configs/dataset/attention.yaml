@@ -13,7 +13,7 @@ min_in_image: 0.05       # ... or less than this fraction of it inside an image
 datamodule:
   _target_: vmtorch.data.datasets.BabblingDataModule
   folder: data/babbling/attention
-  inputs: [q_head]
+  inputs: [q_torso, q_head]
   targets: [lambda_left, lambda_right]
   splits: [0.7, 0.15, 0.15]
   split_seed: 0

@@ -25,6 +25,9 @@ Five data sets, each a :class:`BabblingGenerator` registered under its name (``c
     The uniform arm babbling also reaches beside the head, so the summary uses the cloud points at least
     ``min_depth_m`` in front of the camera; postures with less than ``min_in_front`` of the cloud in front, or
     less than ``min_in_image`` of it inside the image, are redrawn (and counted).
+    Optional torso ranges (default off = the fixed torso): ``torso_lo_deg``/``torso_hi_deg`` draw each posture's
+    torso uniformly (the torso moves the cameras), ``cloud_torso_lo_deg``/``cloud_torso_hi_deg`` give each cloud
+    point its own torso (the hand's reachable space with the torso lean, fixed in the root frame).
 
 A generator draws in two phases so that the expensive part can be batched: ``propose(rng)`` (one draw, cheap,
 may raise :class:`Rejected`) and ``complete(proposals)`` (a batch, e.g. the fixation solver; each item becomes a
@@ -618,6 +621,14 @@ class AttentionGenerator(BabblingGenerator):
         "min_in_front": 0.5,
         "min_in_image": 0.05,
         "torso_deg": None,  # fixed torso [deg] for the cloud and every posture (overrides torso), e.g. the reach lean
+        # posture torso uniform in [torso_lo_deg, torso_hi_deg] (3 values each, within the limits; overrides torso and
+        # torso_deg for the postures): the torso leans the cameras (the network input is then torso + head)
+        "torso_lo_deg": None,
+        "torso_hi_deg": None,
+        # cloud = the hand's reachable space with the torso too: cloud point i draws its torso uniformly in
+        # [cloud_torso_lo_deg, cloud_torso_hi_deg] (after its arm joints, same stream); None: the fixed torso above
+        "cloud_torso_lo_deg": None,
+        "cloud_torso_hi_deg": None,
         "head_lo_deg": None,  # narrower head range [deg] (6 values, within the joint limits); None: the limits
         "head_hi_deg": None,
         "stats": "front",  # summary over the cloud points in front of the camera (front) or inside the image (image)
@@ -629,6 +640,8 @@ class AttentionGenerator(BabblingGenerator):
             raise BabblingError(f"attention: stats must be 'front' or 'image', got {self.cfg['stats']!r}")
         td = self.cfg["torso_deg"]
         self.q_torso_fixed = None if td is None else np.radians(np.asarray(td, float).reshape(3))
+        self.torso_range = self._torso_range("torso_lo_deg", "torso_hi_deg")
+        self.cloud_torso_range = self._torso_range("cloud_torso_lo_deg", "cloud_torso_hi_deg")
         lo, hi = limits("head")
         self.head_lo = lo if self.cfg["head_lo_deg"] is None else np.maximum(lo, np.radians(self.cfg["head_lo_deg"]))
         self.head_hi = hi if self.cfg["head_hi_deg"] is None else np.minimum(hi, np.radians(self.cfg["head_hi_deg"]))
@@ -641,19 +654,44 @@ class AttentionGenerator(BabblingGenerator):
         # torso at zero: same per-sample streams and the same draw as PeripersonalGenerator.propose.
         lo, hi = limits("arm")
         seed = int(self.cfg["cloud_seed"])
-        cloud = np.stack(
-            [_palm_samples(self.world, np.zeros(3) if self.q_torso_fixed is None else self.q_torso_fixed,
-                           sample_rng(seed, i).uniform(lo, hi)) for i in range(n)]
-        )  # (N, 3)
+        t_cloud = np.zeros(3) if self.q_torso_fixed is None else self.q_torso_fixed
+        cloud = []
+        for i in range(n):
+            r = sample_rng(seed, i)
+            q_arm = r.uniform(lo, hi)  # the draw of PeripersonalGenerator.propose
+            q_t = t_cloud if self.cloud_torso_range is None else r.uniform(*self.cloud_torso_range)
+            cloud.append(_palm_samples(self.world, q_t, q_arm))
+        cloud = np.stack(cloud)  # (N, 3)
         # Peripersonal space = the reachable points in front of the body (the uniform arm babbling also reaches
         # beside and behind the torso, x > 0, where nothing is looked at).
         self.cloud = cloud[cloud[:, 0] <= float(self.cfg["cloud_x_max_m"])]
         if len(self.cloud) < 3:
             raise BabblingError(f"attention: only {len(self.cloud)} cloud points with x <= cloud_x_max_m")
 
+    def _torso_range(self, lo_key: str, hi_key: str) -> tuple[np.ndarray, np.ndarray] | None:
+        lo_d, hi_d = self.cfg[lo_key], self.cfg[hi_key]
+        if lo_d is None and hi_d is None:
+            return None
+        if lo_d is None or hi_d is None:
+            raise BabblingError(f"attention: set both {lo_key} and {hi_key} (or neither)")
+        lo, hi = (np.radians(np.asarray(v, float).reshape(-1)) for v in (lo_d, hi_d))
+        tlo, thi = limits("torso")
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo > hi) or np.any(lo < tlo - 1e-9) or np.any(hi > thi + 1e-9):
+            raise BabblingError(f"attention: {lo_key}/{hi_key} must be 3 values each with lo <= hi within the torso "
+                                f"limits {np.degrees(tlo).tolist()} .. {np.degrees(thi).tolist()} deg, got {lo_d}, {hi_d}")
+        return lo, hi
+
     def propose(self, rng):
-        q_torso = self._torso(rng) if self.q_torso_fixed is None else self.q_torso_fixed.copy()
+        if self.torso_range is not None:
+            q_torso = rng.uniform(*self.torso_range)
+        else:
+            q_torso = self._torso(rng) if self.q_torso_fixed is None else self.q_torso_fixed.copy()
         q_head = rng.uniform(self.head_lo, self.head_hi)  # = _uniform(rng, "head") without a narrower range
+        return self.summarise(q_torso, q_head)
+
+    def summarise(self, q_torso: np.ndarray, q_head: np.ndarray) -> dict[str, np.ndarray]:
+        """One sample for the posture (``q_torso`` (3,), ``q_head`` (6,) [rad]): the cloud's Gaussian summary per
+        camera (raises :class:`Rejected` like a draw would)."""
         self.world.set("torso", q_torso)
         self.world.set("head", q_head)
         lam, front, inside = [], [], []
@@ -684,5 +722,7 @@ class AttentionGenerator(BabblingGenerator):
         d["cloud"] = (
             f"palm positions of samples [0, {c['cloud_size']}) of dataset=peripersonal seed={c['cloud_seed']} "
             f"with x <= {c['cloud_x_max_m']} m"
+            + ("" if c["cloud_torso_lo_deg"] is None else
+               f", torso of each point uniform in {c['cloud_torso_lo_deg']} .. {c['cloud_torso_hi_deg']} deg")
         )
         return d

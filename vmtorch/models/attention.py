@@ -1,9 +1,11 @@
 """Motor-primed attentional landscapes (thesis 5.2.2 peripersonal space, 5.2.3 motor plans).
 
 Peripersonal space-primed attention (Eqs. 5.2-5.5, 5.10)
-    :class:`PeripersonalAttentionNet` ``g_i: q_head (6, rad) -> lambda_i = [mu_u, mu_v, L11, L21, L22]`` for both
+    :class:`PeripersonalAttentionNet` ``g_i: q_proj (9, rad) -> lambda_i = [mu_u, mu_v, L11, L21, L22]`` for both
     cameras (Eq. 5.3): the mean ``mu_i`` (2, px) and the lower Cholesky factor ``L_i`` of the covariance of the
-    projected peripersonal cloud, ``Sigma_i = L_i L_i^T``. The diagonal of ``L`` goes through a softplus plus a
+    projected peripersonal cloud, ``Sigma_i = L_i L_i^T``. The thesis' Eq. 5.3 takes the neck-head-eye joints; ours
+    takes the torso too (the 9 joints of the projection network, torso 3 + head 6): the reach controller leans the
+    torso, which moves the cameras against the reachable space (``configs/dataset/attention_reach.yaml``). The diagonal of ``L`` goes through a softplus plus a
     floor (``min_diag_px``), so ``Sigma`` is symmetric positive definite *by construction* for every input -- no
     projection onto the PD cone at run time (the thesis' reason for the Cholesky form).
     :func:`gaussian_landscape` evaluates Eq. 5.4 only on the pixels inside the ``sigma``-ellipse of Eq. 5.5 (zero
@@ -30,7 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from vmtorch.models.projection import StereoProjectionNet, make_mlp
-from vmtorch.utils import load_checkpoint, save_checkpoint
+from vmtorch.utils import CheckpointError, load_checkpoint, save_checkpoint
 
 __all__ = [
     "PeripersonalAttentionNet",
@@ -42,26 +44,29 @@ __all__ = [
     "ATTENTION_KIND",
     "ATTENTION_VERSION",
     "HEAD_JOINTS",
+    "INPUT_JOINTS",
 ]
 
 ATTENTION_KIND = "attention"
-ATTENTION_VERSION = 1
+ATTENTION_VERSION = 2  # 2: input torso + head (9); 1: head only (6), refused with an explicit error
 HEAD_JOINTS = ("neck_pitch", "neck_roll", "neck_yaw", "eyes_tilt", "eyes_version", "eyes_vergence")
+INPUT_JOINTS = ("torso_pitch", "torso_roll", "torso_yaw") + HEAD_JOINTS  # = the projection network's q_proj
 _LN2 = math.log(2.0)
 
 
 class PeripersonalAttentionNet(nn.Module):
-    """Peripersonal attention parameters of both cameras from the head joints, thesis Eq. 5.3.
+    """Peripersonal attention parameters of both cameras from the torso + head joints (``INPUT_JOINTS``), Eq. 5.3.
 
     Args:
         hidden: hidden layer sizes; activation: hidden transfer function (linear output).
         min_diag_px: floor added to the diagonal of ``L`` [px] (keeps ``Sigma`` well conditioned).
     Buffers (set by :meth:`fit_normalization` from the training split):
-        q_mean, q_std, q_min, q_max (6,); mu_mean, mu_std (2, 2) [camera, (u, v)]; diag_scale (2, 2) [camera,
+        q_mean, q_std, q_min, q_max (9,) (a joint held constant in the training data, e.g. the torso roll, gets
+        std 1: its tiny deviations must not be amplified; the range check flags larger ones); mu_mean, mu_std (2, 2) [camera, (u, v)]; diag_scale (2, 2) [camera,
         (L11, L22)]: the median training diagonal (a zero network output gives it); l21_mean, l21_std (2,).
     """
 
-    n_in = 6
+    n_in = len(INPUT_JOINTS)
 
     def __init__(self, hidden: Sequence[int] = (25, 25), activation: str = "tanh", min_diag_px: float = 0.5):
         super().__init__()
@@ -71,10 +76,11 @@ class PeripersonalAttentionNet(nn.Module):
         self.activation = str(activation)
         self.min_diag_px = float(min_diag_px)
         self.net = make_mlp(self.n_in, 10, self.hidden, self.activation)
-        self.register_buffer("q_mean", torch.zeros(6))
-        self.register_buffer("q_std", torch.ones(6))
-        self.register_buffer("q_min", torch.full((6,), -float("inf")))
-        self.register_buffer("q_max", torch.full((6,), float("inf")))
+        n = self.n_in
+        self.register_buffer("q_mean", torch.zeros(n))
+        self.register_buffer("q_std", torch.ones(n))
+        self.register_buffer("q_min", torch.full((n,), -float("inf")))
+        self.register_buffer("q_max", torch.full((n,), float("inf")))
         self.register_buffer("mu_mean", torch.zeros(2, 2))
         self.register_buffer("mu_std", torch.ones(2, 2))
         self.register_buffer("diag_scale", torch.ones(2, 2))
@@ -94,10 +100,14 @@ class PeripersonalAttentionNet(nn.Module):
         return lam[..., :2], L  # (B, 2, 2), (B, 2, 2, 2)
 
     @torch.no_grad()
-    def fit_normalization(self, Q: torch.Tensor, lam: torch.Tensor, min_std: float = 1e-6) -> None:
-        """Set the buffers from training head joints ``Q`` (N, 6) and targets ``lam`` (N, 10)."""
-        if Q.ndim != 2 or Q.shape[1] != 6 or lam.shape != (Q.shape[0], 10) or Q.shape[0] < 2:
-            raise ValueError(f"need Q (N, 6) and lambda (N, 10), N >= 2; got {tuple(Q.shape)}, {tuple(lam.shape)}")
+    def fit_normalization(self, Q: torch.Tensor, lam: torch.Tensor, min_std: float = 1e-6,
+                          const_rad: float = 1e-3) -> None:  # fmt: skip
+        """Set the buffers from training joints ``Q`` (N, 9) (``INPUT_JOINTS``) and targets ``lam`` (N, 10).
+        A joint whose training std is below ``const_rad`` counts as constant (std 1)."""
+        n = self.n_in
+        if Q.ndim != 2 or Q.shape[1] != n or lam.shape != (Q.shape[0], 10) or Q.shape[0] < 2:
+            raise ValueError(f"need Q (N, {n}) (torso + head joints) and lambda (N, 10), N >= 2; got "
+                             f"{tuple(Q.shape)}, {tuple(lam.shape)}")  # fmt: skip
         if not (torch.isfinite(Q).all() and torch.isfinite(lam).all()):
             raise ValueError("training data hold NaN or inf")
         mu, L = self.unpack(lam.to(self.q_mean))
@@ -106,7 +116,8 @@ class PeripersonalAttentionNet(nn.Module):
             raise ValueError("target Cholesky factors must have a positive diagonal (Eq. 5.3)")
         Q = Q.to(self.q_mean)
         self.q_mean.copy_(Q.mean(0))
-        self.q_std.copy_(Q.std(0).clamp_min(min_std))
+        sd = Q.std(0)
+        self.q_std.copy_(torch.where(sd < const_rad, torch.ones_like(sd), sd))
         self.q_min.copy_(Q.min(0).values)
         self.q_max.copy_(Q.max(0).values)
         self.mu_mean.copy_(mu.mean(0))
@@ -117,15 +128,17 @@ class PeripersonalAttentionNet(nn.Module):
 
     # ------------------------------------------------------------------ inference
     def forward(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Eq. 5.3: head joints ``q`` (B, 6) [rad] -> ``mu`` (B, 2, 2) [camera, (u, v)] and ``L`` (B, 2, 2, 2) [px].
+        """Eq. 5.3: joints ``q`` (B, 9) [rad] (torso 3 + head 6, ``INPUT_JOINTS``) -> ``mu`` (B, 2, 2) [camera,
+        (u, v)] and ``L`` (B, 2, 2, 2) [px].
 
         ``L`` is lower triangular with ``L11, L22 >= min_diag_px > 0``: ``L L^T`` is positive definite for any q.
         """
-        if not isinstance(q, torch.Tensor) or q.ndim != 2 or q.shape[1] != 6:
+        if not isinstance(q, torch.Tensor) or q.ndim != 2 or q.shape[1] != self.n_in:
             shape = tuple(q.shape) if isinstance(q, torch.Tensor) else type(q).__name__
-            raise ValueError(f"q must be a tensor (B, 6) of head joints {HEAD_JOINTS}, got {shape}")
+            raise ValueError(f"q must be a tensor (B, {self.n_in}) of the joints {INPUT_JOINTS} (torso + head, like "
+                             f"the projection network's q_proj), got {shape}")  # fmt: skip
         if not torch.isfinite(q).all():
-            raise ValueError("head joints hold NaN or inf")
+            raise ValueError("torso / head joints hold NaN or inf")
         raw = self.net((q.to(self.q_mean) - self.q_mean) / self.q_std).view(-1, 2, 5)  # (B, 2, 5)
         mu = raw[..., :2] * self.mu_std + self.mu_mean  # (B, 2, 2)
         # softplus(0) = ln 2, so a zero output gives the median training diagonal; the floor keeps it > 0 even
@@ -146,23 +159,24 @@ class PeripersonalAttentionNet(nn.Module):
         return (e_mu.pow(2).sum((-2, -1)) + e_d.pow(2).sum((-2, -1)) + e_21.pow(2).sum(-1)).mean() / 10.0
 
     def out_of_range(self, q: torch.Tensor, tol: float = 0.0) -> torch.Tensor:
-        """(B,) bool: head configurations outside the training range (the network extrapolates there)."""
+        """(B,) bool: torso + head configurations ``q`` (B, 9) outside the training range by more than ``tol``
+        [rad] in any joint (the network extrapolates there)."""
         return ((q < self.q_min - tol) | (q > self.q_max + tol)).any(-1)
 
     def check_range(self, q: torch.Tensor, tol: float = 1e-6) -> None:
-        """Raise ``ValueError`` naming the first joint of ``q`` (B, 6) outside the training range."""
-        bad = (q < self.q_min - tol) | (q > self.q_max + tol)  # (B, 6)
+        """Raise ``ValueError`` naming the first joint of ``q`` (B, 9) outside the training range."""
+        bad = (q < self.q_min - tol) | (q > self.q_max + tol)  # (B, 9)
         if bad.any():
             b, j = (int(i) for i in bad.nonzero()[0])
             raise ValueError(
-                f"head configuration {b}: {HEAD_JOINTS[j]} = {float(q[b, j]):.4f} rad is outside the attention "
+                f"configuration {b}: {INPUT_JOINTS[j]} = {float(q[b, j]):.4f} rad is outside the attention "
                 f"network's training range [{float(self.q_min[j]):.4f}, {float(self.q_max[j]):.4f}] rad"
             )
 
     @torch.no_grad()
     def landscapes(self, q: torch.Tensor, shape: tuple[int, int] = (240, 320), sigma: float = 3.0,
                    mix: float | None = None, strict: bool = True) -> torch.Tensor:  # fmt: skip
-        """Landscapes of both cameras for one head configuration ``q`` (6,): (2, H, W), Eqs. 5.4-5.5 (5.10 with
+        """Landscapes of both cameras for one configuration ``q`` (9,) (torso + head): (2, H, W), Eqs. 5.4-5.5 (5.10 with
         ``mix``). ``strict``: raise for a configuration outside the training range."""
         q = q.reshape(1, -1)
         if strict:
@@ -305,8 +319,17 @@ def save_attention(path: str | Path, model: PeripersonalAttentionNet, config: Ma
 
 
 def load_attention(path: str | Path, map_location: str = "cpu") -> PeripersonalAttentionNet:
-    """Load an ``attention`` checkpoint written by :func:`save_attention` (raises ``CheckpointError``)."""
-    payload = load_checkpoint(path, kind=ATTENTION_KIND, version=ATTENTION_VERSION, map_location=map_location)
+    """Load an ``attention`` checkpoint written by :func:`save_attention` (raises ``CheckpointError``; a version-1
+    checkpoint, whose network takes the 6 head joints only, is refused with an input-dimension error)."""
+    payload = load_checkpoint(path, kind=ATTENTION_KIND, map_location=map_location)
+    n_in = tuple(payload["state_dict"].get("q_mean", torch.zeros(0)).shape)
+    if payload["version"] != ATTENTION_VERSION or n_in != (PeripersonalAttentionNet.n_in,):
+        raise CheckpointError(
+            f"{path}: attention checkpoint version {payload['version']} takes {n_in[0] if n_in else '?'} input joints; "
+            f"this code needs version {ATTENTION_VERSION} with {PeripersonalAttentionNet.n_in} inputs {INPUT_JOINTS} "
+            "(input dimension mismatch: the network takes the torso too). Retrain: python scripts/train.py "
+            "task=attention data=data/babbling/attention_reach (checkpoints/README.md)"
+        )
     a = payload["config"]["architecture"]
     model = PeripersonalAttentionNet(a["hidden"], a["activation"], a["min_diag_px"])
     model.load_state_dict(payload["state_dict"])

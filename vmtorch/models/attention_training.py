@@ -253,14 +253,15 @@ def _plot_errors(path: Path, errs: Sequence[np.ndarray], labels: Sequence[str]) 
 
 
 def train_attention(cfg: DictConfig) -> tuple[dict, dict]:
-    """Task ``attention`` (thesis 5.2.2, Eq. 5.3): learn ``g_i: q_head (6) -> lambda_i = [mu (2), L11, L21, L22]``
-    for both cameras from an ``attention`` babbling folder ``cfg.data``.
+    """Task ``attention`` (thesis 5.2.2, Eq. 5.3): learn ``g_i: [q_torso, q_head] (9) -> lambda_i = [mu (2), L11,
+    L21, L22]`` for both cameras from an ``attention`` babbling folder ``cfg.data`` (the torso input: see
+    :class:`~vmtorch.models.attention.PeripersonalAttentionNet`).
 
     Metrics on the test split: mean error of mu [px] per camera, mean absolute error of the Cholesky entries [px],
     the mean KL divergence between the predicted and the target Gaussians, and the time of one inference.
     """
     t = cfg.task
-    dm = _datamodule(cfg, ["q_head"], ["lambda_left", "lambda_right"], "attention")
+    dm = _datamodule(cfg, ["q_torso", "q_head"], ["lambda_left", "lambda_right"], "attention")
     torch.manual_seed(int(cfg.seed))
     model = PeripersonalAttentionNet(list(t.hidden), str(t.activation), min_diag_px=float(t.min_diag_px))
     Xtr, Ytr = _split_tensors(dm, "train")

@@ -255,14 +255,14 @@ def benchmark_attention(attention_ckpt: str = "checkpoints/attention.pt",
     att, proj = load_attention(attention_ckpt), load_projection(projection_ckpt)
     rng = np.random.default_rng(int(seed))
     lo, hi = att.q_min.numpy(), att.q_max.numpy()
-    q_head = torch.as_tensor(lo + (hi - lo) * rng.random(6), dtype=torch.float32)[None]  # (1, 6)
+    q_in = torch.as_tensor(lo + (hi - lo) * rng.random(att.n_in), dtype=torch.float32)[None]  # (1, 9) torso + head
     q = torch.tensor(_BENCH_Q)
     a, b = (torch.tensor(p) for p in _BENCH_PATH)
     path = a + (b - a) * torch.linspace(0, 1, 50)[:, None]  # (50, 3)
     out: dict[str, float] = {}
     with torch.no_grad():
-        mu, L = att(q_head)
-        out["infer_peripersonal_stereo_ms"] = _median_ms(lambda: att(q_head), repeats)
+        mu, L = att(q_in)
+        out["infer_peripersonal_stereo_ms"] = _median_ms(lambda: att(q_in), repeats)
         out["landscape_peripersonal_ms"] = _median_ms(lambda: gaussian_landscape(mu[0, 0], L[0, 0]), repeats)
         out["landscape_balanced_ms"] = _median_ms(lambda: gaussian_landscape(mu[0, 0], L[0, 0], mix=0.2), repeats)
         out["project_path_stereo_ms"] = _median_ms(lambda: proj.project(path, q), repeats)

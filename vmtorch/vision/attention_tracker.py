@@ -5,7 +5,7 @@
 =================  ===============================================  =============================================
 stage              peripersonal space-primed                        motor plans-primed
 =================  ===============================================  =============================================
-``infer``          attention parameters ``g(q_head)`` (Eq. 5.3)     planned palm path through ``f_i`` (Eq. 5.6)
+``infer``          attention parameters ``g(q_proj)`` (Eq. 5.3)     planned palm path through ``f_i`` (Eq. 5.6)
 ``landscape``      Gaussian inside 3 sigma (Eqs. 5.4-5.5, 5.10)     triangular-kernel smoothing (Eqs. 5.7-5.9)
 ``select``         histogram: Gibbs anchors; keypoints: threshold   (same)
 ``process``        the detector on the anchors' windows / the mask  (same)
@@ -13,7 +13,7 @@ stage              peripersonal space-primed                        motor plans-
 
 ``kind="full"`` is the baseline: the same detector on the whole image (``process`` only).
 
-Fallbacks (documented, flagged in the :class:`StereoPass`): a head configuration outside the attention network's
+Fallbacks (documented, flagged in the :class:`StereoPass`): a torso + head configuration outside the attention network's
 training range (more than ``range_tol_rad``; ``out_of_range="flag"`` uses the extrapolated landscape instead), a
 landscape that is zero on an image (the ellipse or the path outside the view) or a
 missing path -> full-image processing of that camera.
@@ -51,7 +51,7 @@ class AttentionSettings:
     peripersonal landscape (thesis 0.2); sigma: cut-off (3); bandwidth, kernel: Eqs. 5.7-5.9; pixel_fraction: the
     keypoint detector's time budget as a fraction of its measured full-image time (thesis: 30 % of the pixels);
     threshold_subsample: grid step of the threshold selection; n_chains: Gibbs chains; range_tol_rad: tolerance of
-    the head range check; out_of_range: ``full`` (fall back to full-image processing for a head configuration
+    the torso + head range check; out_of_range: ``full`` (fall back to full-image processing for a configuration
     outside the training range) or ``flag`` (use the network's extrapolation, flagged in the pass); motor_mix:
     weight of the peripersonal Gaussian mixed into the motor plans landscape (None: the pure motor landscape of the
     thesis; both parts normalised to unit mass first; attends objects off the planned path); lost_after: tracker cycles without the target before it returns to peripersonal."""
@@ -86,7 +86,7 @@ class AttentionSettings:
 class StereoPass:
     """detections: per camera (left, right) name -> :class:`Detection`; times_s: stage -> seconds (both cameras);
     anchors / masks: per camera (None where not used); landscapes: (2, H, W) or None; fallback: per camera, True
-    where full-image processing was used instead; out_of_range: the head configuration was outside the training
+    where full-image processing was used instead; out_of_range: the torso + head configuration was outside the training
     range; path_uv: (2, T, 2) projected path (motor: the first plan) or None; plans_uv: every plan's (2, T_k, 2)."""
 
     kind: str
@@ -181,10 +181,10 @@ class AttentionPipeline:
         if kind != "full" and detector == "keypoints" and self.n_pixels is None:
             self.measure_budget(images[0])
         if kind == "peripersonal":
-            q_head = q[3:][None]
-            out.out_of_range = bool(self.att.out_of_range(q_head, self.s.range_tol_rad)[0])
+            q_in = q[None]  # torso + head: the attention network's input
+            out.out_of_range = bool(self.att.out_of_range(q_in, self.s.range_tol_rad)[0])
             if not out.out_of_range or self.s.out_of_range == "flag":
-                todo = self._attended(out, images, self._peripersonal(q_head, detector, times), detector, n_windows)
+                todo = self._attended(out, images, self._peripersonal(q_in, detector, times), detector, n_windows)
         elif kind == "motor" and path is not None:
             lams = self._motor(_plans(path), q, times, out)
             todo = self._attended(out, images, lams, detector, n_windows)
@@ -196,11 +196,11 @@ class AttentionPipeline:
         return out
 
     @torch.no_grad()
-    def _peripersonal(self, q_head: torch.Tensor, detector: str, times: dict) -> list[np.ndarray]:
+    def _peripersonal(self, q_in: torch.Tensor, detector: str, times: dict) -> list[np.ndarray]:
         from vmtorch.models.attention import gaussian_landscape
 
         t0 = self.clock()
-        mu, L = self.att(q_head)
+        mu, L = self.att(q_in)
         t1 = self.clock()
         mix = self.s.mix if detector == "histogram" else None
         lams = [gaussian_landscape(mu[0, j], L[0, j], self.shape, self.s.sigma, mix).numpy() for j in range(2)]
@@ -237,10 +237,10 @@ class AttentionPipeline:
         out.plans_uv = [uv.permute(1, 0, 2).numpy() for uv in uvs]
         w = self.s.motor_mix
         if w:
-            q_head = q[3:][None]
-            out.out_of_range = bool(self.att.out_of_range(q_head, self.s.range_tol_rad)[0])
+            q_in = q[None]  # torso + head: the attention network's input
+            out.out_of_range = bool(self.att.out_of_range(q_in, self.s.range_tol_rad)[0])
             if not out.out_of_range or self.s.out_of_range == "flag":
-                peri = self._peripersonal(q_head, "keypoints", times)  # pure Gaussians (no uniform part)
+                peri = self._peripersonal(q_in, "keypoints", times)  # pure Gaussians (no uniform part)
                 t3 = self.clock()
                 for j in range(2):
                     m, g = lams[j].sum(), peri[j].sum()
