@@ -89,3 +89,45 @@ def test_fast_single_is_a_constructor_key_and_off_means_the_torch_path():
     assert not calls
     n = int(a.n_solutions[0])
     assert n == int(b.n_solutions[0]) and torch.allclose(a.solutions[0, :n], b.solutions[0, :n], atol=1e-10)
+
+
+def test_numpy_in_and_out_gives_the_same_prediction_and_bad_single_queries_still_raise():
+    """``as_numpy=True`` (numpy fields, the cheapest single-query call) and numpy / float32 / grad-carrying inputs
+    give the tensor path's answers; many candidates (> 62: the candidate sets no longer fit one int64 bit mask)
+    too; NaN / inf / wrong shapes / no candidates raise clear errors on the single-query path."""
+    torch.set_num_threads(1)
+    model, _ = load_map(ROOT / "checkpoints" / "imle_gaze_arm.pt", GAZE_ARM_KIND)
+    X, _ = _in_domain_queries(model, 12, seed=5)
+    for n_cand in (16, 80):
+        model.fast_single = False
+        batch = model.predict_inverse(X, n_candidates=n_cand, with_residual=True)
+        model.fast_single = True
+        both = model.predict_inverse(X, n_candidates=n_cand, with_residual=True, as_numpy=True)  # batched, numpy
+        assert isinstance(both.solutions, np.ndarray) and np.array_equal(both.solutions, batch.solutions.numpy(),
+                                                                         equal_nan=True)  # fmt: skip
+        for i in range(X.shape[0]):
+            one = model.predict_inverse(X[i].numpy(), n_candidates=n_cand, with_residual=True, as_numpy=True)
+            assert all(isinstance(v, np.ndarray) for v in one._fields())
+            assert one.solutions.shape == (1, model.max_solutions, model.d) and one.valid.dtype == bool
+            _assert_same(one.tensors(), batch, i, f"numpy query {i}, n_candidates {n_cand}")
+            assert np.allclose(one.residual[0, : int(one.n_solutions[0])], batch.residual[i, : int(one.n_solutions[0])].numpy(),
+                               atol=1e-8)  # fmt: skip
+            for x in (X[i].float(), X[i].clone().requires_grad_(True), X[i : i + 1]):  # float32, grad, (1, D)
+                model.fast_single = False
+                ref = model.predict_inverse(x.detach().reshape(1, -1), n_candidates=n_cand, with_residual=False)
+                model.fast_single = True
+                _assert_same(model.predict_inverse(x, n_candidates=n_cand, with_residual=False), ref, 0,
+                             f"query {i} as {x.dtype}, grad {x.requires_grad}, shape {tuple(x.shape)}")  # fmt: skip
+    x0 = X[0].numpy().copy()
+    for bad in (np.nan, np.inf):
+        x0[2] = bad
+        with pytest.raises(ValueError, match="NaN"):
+            model.predict_inverse(x0)
+        with pytest.raises(ValueError, match="NaN"):
+            model.predict_inverse(torch.as_tensor(x0), as_numpy=True)
+    with pytest.raises(ValueError, match="shape"):
+        model.predict_inverse(np.zeros(model.D + 1))
+    with pytest.raises(ValueError, match="n_candidates"):
+        model.predict_inverse(X[0], n_candidates=0)
+    with pytest.raises(ValueError, match="max_solutions"):
+        model.predict_inverse(X[0], max_solutions=-1)

@@ -88,6 +88,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -96,6 +97,8 @@ __all__ = ["IMLE", "ForwardPrediction", "InversePrediction", "CHECKPOINT_KIND", 
 CHECKPOINT_KIND = "imle"
 CHECKPOINT_VERSION = 1
 _LOG_2PI = math.log(2.0 * math.pi)
+_POW2 = 1 << np.arange(62, dtype=np.int64)  # bit masks of candidate sets
+_PLAN_KEYS = tuple(f"plan{i}" for i in range(16))  # cache keys of the single-query plans by context size
 _STATS = ("S_h", "S_z", "S_zz", "S_x", "S_xz", "S_xx", "Lambda0")
 _PARAMS = ("nu", "Sigma", "mu", "Lambda", "Psi", "V")
 
@@ -137,6 +140,18 @@ class InversePrediction:
         """(B, d_free) best solution of every query."""
         return self.solutions[:, 0]
 
+    def numpy(self) -> "InversePrediction":
+        """The same prediction with numpy arrays as fields (``predict_inverse(..., as_numpy=True)``)."""
+        return InversePrediction(*(v if isinstance(v, np.ndarray) else v.numpy() for v in self._fields()))
+
+    def tensors(self) -> "InversePrediction":
+        """The same prediction with tensors as fields (numpy fields become tensor views, no copy)."""
+        t = torch.from_numpy
+        return InversePrediction(*(t(v) if isinstance(v, np.ndarray) else v for v in self._fields()))
+
+    def _fields(self) -> tuple:
+        return (self.solutions, self.weights, self.valid, self.n_solutions, self.support, self.in_domain, self.residual)
+
 
 def _gammaincc_np(a: float, x):
     from scipy.special import gammaincc
@@ -156,6 +171,17 @@ def _chi2_ppf(p: float, dof: int) -> float:
     from scipy.stats import chi2
 
     return float(chi2.ppf(p, dof))
+
+
+class _SinglePlan:
+    """Per-expert numpy arrays of the single-query inverse (:meth:`IMLE._np_static`, key ``plan``): plain attributes,
+    so the per-query code reads them without dictionary or ``nn.Module`` look-ups."""
+
+    __slots__ = ("K", "q", "f", "n_c", "ThetaT", "iuf", "A_x", "A_c", "b1", "n_blk", "table", "z_std", "z_mean", "half_q")
+
+    def __init__(self, **kw: Any) -> None:
+        for k, v in kw.items():
+            setattr(self, k, v)
 
 
 class IMLE(nn.Module):
@@ -674,29 +700,40 @@ class IMLE(nn.Module):
         refine_steps: int = 0,
         n_candidates: int = 32,
         with_residual: bool = True,
+        as_numpy: bool = False,
     ) -> InversePrediction:
         """Inverse prediction: all input solutions z (the free inputs) that produce the outputs X (B, D).
 
         Args:
-            X: desired outputs (B, D) or (D,).
+            X: desired outputs (B, D) or (D,) (a tensor or a numpy array).
             context: known values of the LAST ``n_c`` inputs (B, n_c) or (n_c,), or None (all inputs free).
             max_solutions: cap on the solutions per query (default: the model's ``max_solutions``).
             refine_steps: Gauss-Newton steps of each solution on the forward mixture (module docstring).
             n_candidates: the best-weighted experts considered per query (the rest carry negligible weight).
             with_residual: also return the forward-model residual of every solution (costs one forward pass per
                 solution; ``residual`` is NaN when False).
+            as_numpy: the fields of the result are numpy arrays instead of tensors (same values; a single query
+                then skips the tensor wrapping, the cheapest call for a controller that works in numpy).
         """
-        self._require_experts("predict_inverse")
+        S_max = int(max_solutions or self.max_solutions)
+        if S_max < 1 or n_candidates < 1:
+            raise ValueError(f"predict_inverse needs max_solutions >= 1 and n_candidates >= 1, got {S_max}, {n_candidates}")
         if self.fast_single:  # one query: numpy path (same results, see _predict_inverse_one)
-            one = self._predict_inverse_one(X, context, int(max_solutions or self.max_solutions), refine_steps,
-                                            n_candidates, with_residual)  # fmt: skip
+            one = self._predict_inverse_one(X, context, S_max, refine_steps, int(n_candidates), with_residual, as_numpy)
             if one is not None:
                 return one
-        Xq = self._check("x", X, self.D)
+        self._require_experts("predict_inverse")
+        inv = self._predict_inverse_batched(X, context, S_max, refine_steps, int(n_candidates), with_residual)
+        return inv.numpy() if as_numpy else inv
+
+    def _predict_inverse_batched(self, X, context, S_max: int, refine_steps: int, n_candidates: int,
+                                 with_residual: bool) -> InversePrediction:  # fmt: skip
+        """The batched torch path of :meth:`predict_inverse` (any number of queries)."""
+        Xq = self._check("x", X, self.D).detach()  # the inverse is not differentiable (greedy grouping)
         B = Xq.shape[0]
         C = None
         if context is not None:
-            Cq = torch.as_tensor(context, dtype=torch.float64)
+            Cq = torch.as_tensor(context, dtype=torch.float64).detach()
             if Cq.ndim == 1:
                 Cq = Cq[None]
             n_c = Cq.shape[-1]
@@ -708,11 +745,11 @@ class IMLE(nn.Module):
             if Cq.shape[0] != B:
                 raise ValueError(f"context batch {Cq.shape[0]} does not match x batch {B}")
             C = (Cq - self.z_mean[self.d - n_c :]) / self.z_std[self.d - n_c :]
-        S_max = int(max_solutions or self.max_solutions)
         if B > self.inverse_chunk:  # bounded (chunk, K, D) temporaries: the same answers, block by block
             parts = [
-                self.predict_inverse(Xq[i : i + self.inverse_chunk], None if C is None else Cq[i : i + self.inverse_chunk],
-                                     S_max, refine_steps, n_candidates, with_residual)
+                self._predict_inverse_batched(Xq[i : i + self.inverse_chunk],
+                                              None if C is None else Cq[i : i + self.inverse_chunk],
+                                              S_max, refine_steps, n_candidates, with_residual)
                 for i in range(0, B, self.inverse_chunk)
             ]  # fmt: skip
             return InversePrediction(**{k: torch.cat([getattr(q, k) for q in parts]) for k in
@@ -856,6 +893,29 @@ class IMLE(nn.Module):
             ThetaT=Theta.T.contiguous().numpy(), iu0=iu[0].numpy(), iu1=iu[1].numpy(), table=table.numpy(),
             cut=((q + f) * q, (q + f) * (q + 1), (q + f) * (q + 1) + 1),
         )  # fmt: skip
+        # the lean plan of _predict_inverse_one, in the augmented query y1 = [y; 1] (q + 1):
+        # phi(y) = the upper triangle of y1 y1^T (its last column holds y and 1), so phi = (y1 y1^T).take(iuf);
+        # y1 = x @ A_x (+ c @ A_c) + b_1 (the standardisation); per expert ONE (q + f, q + 1) block
+        # [sqrt(1/2) [W, -b]; [z_std H, z_std z0 + z_mean]] gives 0.5 |W y - b|^2 and the estimate in ORIGINAL
+        # units at once, and the grouping metric L_sf^-1 diag(1 / z_std) acts on original units
+        y_std = torch.cat([self.x_std, self.z_std[f:]])
+        y_mean = torch.cat([self.x_mean, self.z_mean[f:]])
+        A1 = torch.zeros(q, q + 1, dtype=f64)
+        A1[range(q), range(q)] = 1.0 / y_std
+        b1 = torch.cat([-y_mean / y_std, torch.ones(1, dtype=f64)])
+        zs, zm = self.z_std[:f], self.z_mean[:f]
+        # rows of one expert's block, all affine in y1: [sqrt(1/2) [W, -b] (q); z' (f); L' z' (f); a (1)]
+        Lz = st["L_sf_inv"] / zs[None, None, :]  # (K, f, f) grouping metric on original units
+        Zr = torch.cat([zs[None, :, None] * H, (zs[None] * z0 + zm[None])[:, :, None]], 2)  # (K, f, q + 1): z'
+        blk = torch.cat([math.sqrt(0.5) * torch.cat([W, -b[:, :, None]], 2), Zr, Lz @ Zr,
+                         torch.cat([torch.zeros(K, 1, q, dtype=f64), a[:, None, None]], 2)], 1)  # fmt: skip
+        iuf = torch.cat([iu[0] * (q + 1) + iu[1], torch.arange(q) * (q + 1) + q, torch.tensor([q * (q + 1) + q])])
+        out["plan"] = _SinglePlan(
+            K=K, q=q, f=f, n_c=n_c, ThetaT=out["ThetaT"], iuf=iuf.numpy(), A_x=A1[: self.D].contiguous().numpy(),
+            A_c=A1[self.D :].contiguous().numpy(), b1=b1.numpy(), n_blk=blk.shape[1] * (q + 1),
+            table=torch.cat([blk.reshape(K, -1), Lz.reshape(K, f * f)], 1).contiguous().numpy(),
+            z_std=zs.numpy(), z_mean=zm.numpy(), half_q=0.5 * q,
+        )  # fmt: skip
         f_ = self._factors()
         L_sig_inv = torch.linalg.solve_triangular(
             f_["L_sigma"], torch.eye(self.d, dtype=f64).expand(K, self.d, self.d), upper=False
@@ -873,12 +933,11 @@ class IMLE(nn.Module):
             y_mean=torch.cat([self.x_mean, self.z_mean[f:]]).numpy(), y_std=torch.cat([self.x_std, self.z_std[f:]]).numpy(),
         )  # fmt: skip
         self._cache[key] = out
+        self._cache[f"plan{n_c}"] = out["plan"]
         return out
 
     def _np_forward(self, Zn, s: dict, jacobian: bool):
         """Forward mixture at a few normalised inputs Zn (S, d) in numpy: mean (S, D), Jacobian (S, D, d) or None."""
-        import numpy as np
-
         K, d, D = self.K, self.d, self.D
         S = Zn.shape[0]
         wz = (s["Ls"] @ Zn.T).reshape(K, d, S) - s["ls0"][:, :, None]  # (K, d, S)
@@ -899,97 +958,128 @@ class IMLE(nn.Module):
         J += np.matmul(dev.transpose(2, 1, 0), dw.transpose(2, 0, 1))  # (S, D, K) @ (S, K, d)
         return mean, J
 
-    def _predict_inverse_one(self, X, context, S_max: int, refine_steps: int, n_candidates: int, with_residual: bool):
+    def _predict_inverse_one(self, X, context, S_max: int, refine_steps: int, n_candidates: int, with_residual: bool,
+                             as_numpy: bool = False):
         """``predict_inverse`` for ONE query in numpy: the same rules and results as the batched torch path
-        (``tests/test_imle.py`` checks both on a synthetic map and on the shipped maps); returns None when the input
-        is not a single plain query (the torch path then answers or raises its detailed error).
+        (``tests/test_imle.py``, ``tests/test_imle_fast_path.py`` check both on a synthetic map and on the shipped
+        maps); returns None when the input is not a single plain finite query (the torch path then answers or raises
+        its detailed error).
 
-        Cost: the experts are ranked by ONE product ``Theta @ phi(y)`` (:meth:`_np_static`); only the
-        ``n_candidates`` best get their weight, support and estimate recomputed from the factored form (so the
-        expansion's rounding, ~1e-12 in ``log w`` on the shipped maps, can at most swap two candidates whose weights
-        agree to that precision), then the greedy grouping on those few."""
-        import numpy as np
-
-        x = X.detach().numpy() if isinstance(X, Tensor) else np.asarray(X)
-        if x.ndim == 2 and x.shape[0] == 1:
-            x = x[0]
-        if x.shape != (self.D,) or x.dtype.kind != "f":
-            return None
-        n_c = 0
-        if context is not None:
-            c = context.detach().numpy() if isinstance(context, Tensor) else np.asarray(context)
-            if c.ndim == 2 and c.shape[0] == 1:
-                c = c[0]
-            if c.ndim != 1 or not 0 < c.shape[0] < self.d or c.dtype.kind != "f":
+        Cost (:class:`_SinglePlan`, built by :meth:`_np_static`): the experts are ranked by ONE product
+        ``phi(y) @ Theta``; the ``n_candidates`` best get their weight, support and estimate (original units)
+        recomputed from the factored form by ONE gathered block product (so the expansion's rounding, ~1e-12 in
+        ``log w`` on the shipped maps, can at most swap two candidates whose weights agree to that precision), the
+        pairwise grouping metric by one more, then the greedy grouping on those few in plain Python."""
+        try:  # a CPU tensor of a numpy dtype, or anything numpy takes; else the torch path
+            x = (X.numpy() if not X.requires_grad else X.detach().numpy()) if isinstance(X, Tensor) else np.asarray(X)
+            if x.ndim == 2 and x.shape[0] == 1:
+                x = x[0]
+            if x.shape != (self.D,) or x.dtype.kind != "f":
                 return None
-            n_c = c.shape[0]
-            x = np.concatenate([x, c])
-        if not np.isfinite(x).all():
-            return None  # the torch path raises the detailed error
-        f = self.d - n_c
-        q = self.D + n_c
-        s = self._np_static(n_c)
-        K = s["ThetaT"].shape[1]
-        y = (x - s["y_mean"]) / s["y_std"]  # (q,) normalised [x; c]
-        phi = np.concatenate([y[s["iu0"]] * y[s["iu1"]], y, (1.0,)])  # (F,) quadratic features
-        logw = phi @ s["ThetaT"]  # (K,) log weights of every expert (Theta_j . phi(y))
-        M = min(int(n_candidates), K)
+            c = None
+            n_c = 0
+            if context is not None:
+                if isinstance(context, Tensor):
+                    c = context.numpy() if not context.requires_grad else context.detach().numpy()
+                else:
+                    c = np.asarray(context)
+                if c.ndim == 2 and c.shape[0] == 1:
+                    c = c[0]
+                if c.ndim != 1 or not 0 < c.shape[0] < self.d or c.dtype.kind != "f":
+                    return None
+                n_c = c.shape[0]
+            if not math.isfinite(sum(x.tolist()) if c is None else sum(x.tolist()) + sum(c.tolist())):
+                return None  # NaN/inf: the torch path raises the detailed error
+        except (RuntimeError, TypeError):
+            return None
+        p = self._cache.get(_PLAN_KEYS[n_c] if n_c < len(_PLAN_KEYS) else f"plan{n_c}")
+        if p is None:
+            if self.K == 0:
+                return None  # the torch path raises
+            p = self._np_static(n_c)["plan"]
+        K, q, f = p.K, p.q, p.f
+        y1 = x @ p.A_x + p.b1 if c is None else x @ p.A_x + c @ p.A_c + p.b1  # (q + 1,) [y; 1], y normalised
+        logw = np.multiply.outer(y1, y1).take(p.iuf) @ p.ThetaT  # (K,) log weights of every expert (Theta_j . phi)
+        M = n_candidates if n_candidates < K else K
         idx = np.argpartition(logw, K - M)[K - M :] if M < K else np.arange(K)
-        # the candidates from the factored form: exact weights, supports and estimates
-        R = s["table"][idx]  # (M, row)
-        c0, c1, c2 = s["cut"]
-        u = R[:, :c0].reshape(M, q + f, q) @ y - R[:, c0:c1]  # (M, q + f): [W y - b; H y + z0]
-        wy, z_top = u[:, :q], u[:, q:]
-        m2 = (wy * wy).sum(1)  # (M,) squared Mahalanobis distance of (x*, c) under each candidate
-        lw = R[:, c1] - 0.5 * m2
-        order = np.argsort(-lw, kind="stable").tolist()  # best weight first
-        w_top = np.exp(lw - lw[order[0]])  # relative to the best candidate
-        # greedy grouping on the pairwise seed metric |L_a (z_b - z_a)|^2 (a = seed): one (M f, f) @ (f, M) product
-        wz = (R[:, c2:].reshape(M * f, f) @ z_top.T).reshape(M, f, M)  # (a, f, b): L_a z_b
-        ar = np.arange(M)
-        wz -= wz[ar, :, ar][:, :, None]  # minus L_a z_a
-        D2 = (wz * wz).sum(1).tolist()
+        # the candidates from the factored form (one gathered row each): 0.5 |W y - b|^2, the estimate z' (original
+        # units), L' z' (its grouping metric) and log of the weight's constant, exact
+        R = p.table.take(idx, 0)  # (M, row)
+        u = R[:, : p.n_blk].reshape(M, q + 2 * f + 1, q + 1) @ y1  # (M, q + 2 f + 1)
+        h = np.einsum("mi,mi->m", u[:, :q], u[:, :q])  # (M,) half the squared Mahalanobis distance of (x*, c)
+        lw = u[:, -1] - h
+        lwl = lw.tolist()
+        if not math.isfinite(sum(lwl)):
+            return None  # overflow of a huge query: the torch path answers
+        order = sorted(range(M), key=lwl.__getitem__, reverse=True)  # best weight first (stable, as argsort)
+        w = np.exp(lw - lwl[order[0]])  # relative to the best candidate
+        wl, hl = w.tolist(), h.tolist()
+        z = u[:, q : q + f]  # (M, f) estimates, original units
+        # pairwise seed metric |L_a (z_b - z_a)|^2 (a = seed) of every pair: one (M, f, f) @ (f, M) product
+        Lz = R[:, p.n_blk :].reshape(M, f, f) @ z.T  # (a, f, b): L_a z_b
+        Lz -= u[:, q + f : q + 2 * f, None]  # minus L_a z_a
+        D2 = np.einsum("afb,afb->ba", Lz, Lz)  # D2[b, a]: candidate b under candidate a's metric
         thr = _chi2_ppf(self.significance, f)
-        seeds: list[int] = []  # candidate index of each solution's seed
-        label = [-1] * M  # solution of each candidate (-1: none)
-        wl = w_top.tolist()
-        # a new solution needs w_m > 1e-12 of the total weight Z = sum_j exp(log w_j - log w_best) in [1, K]
+        # near[b]: the candidates a with D2[b, a] < thr as the bits of an int (a set intersected in one operation)
+        near = ((D2 < thr) @ _POW2[:M]).tolist() if M <= 62 else [sum(1 << a for a in np.flatnonzero(r).tolist()) for r in D2 < thr]
+        # greedy grouping, best weight first (the torch path's rule): a candidate joins the nearest earlier seed
+        # within thr, else opens a new solution (up to S_max) if it carries > 1e-12 of the total weight
+        # Z = sum_j exp(log w_j - log w_best) in [1, K]
+        m0 = order[0]
+        seeds, sw, hmin = [m0], [wl[m0]], [hl[m0]]  # per solution: seed, weight sum, best member's h
+        sol_of = {m0: 0}  # candidate -> its solution, for the seeds
+        seed_bits = 1 << m0
+        mem_m, mem_k = [m0], [0]  # members and their solutions
         z_all = None
-        for m in order:
-            best, dmin = -1, math.inf
-            for k, a in enumerate(seeds):
-                dist = D2[a][m]
-                if dist < dmin:
-                    best, dmin = k, dist
-            if dmin < thr:
-                label[m] = best
+        for m in order[1:]:
+            nb = near[m] & seed_bits  # the seeds within thr
+            if nb:
+                if nb & (nb - 1) == 0:  # one: the nearest seed
+                    k = sol_of[nb.bit_length() - 1]
+                else:  # several: the nearest, the first one on ties
+                    dm = D2[m].tolist()
+                    ds = [dm[a] for a in seeds]
+                    k = ds.index(min(ds))
             elif len(seeds) < S_max and wl[m] > 1e-12:
                 if wl[m] <= 1e-12 * K:
                     if z_all is None:
                         z_all = float(np.exp(np.maximum(logw - logw.max(), -60.0)).sum())
                     if wl[m] <= 1e-12 * z_all:
                         continue
-                label[m] = len(seeds)
+                k = len(seeds)
+                sol_of[m] = k
+                seed_bits |= 1 << m
                 seeds.append(m)
+                sw.append(0.0)
+                hmin.append(math.inf)
+            else:
+                continue
+            mem_m.append(m)
+            mem_k.append(k)
+            sw[k] += wl[m]
+            if hl[m] < hmin[k]:
+                hmin[k] = hl[m]
         n = len(seeds)
-        mask = np.asarray(label)[None, :] == np.arange(n)[:, None]  # (n, M) members of each solution
-        onehot = mask * w_top
-        sol_w = onehot.sum(1)  # (n,)
-        sols = (onehot @ z_top) / sol_w[:, None]  # (n, f) weight-averaged members
-        m2min = np.where(mask, m2, np.inf).min(1)  # the support is monotone in m2: the best member's p-value
-        o = np.argsort(-sol_w, kind="stable")
-        sols, sol_w = sols[o], sol_w[o] / sol_w.sum()
-        sol_p = _gammaincc_np(0.5 * q, 0.5 * m2min[o])
-        valid = np.arange(S_max) < n
-        sw, sp = np.zeros(S_max), np.zeros(S_max)
-        sw[:n], sp[:n] = sol_w, sol_p
-        sol_w, sol_p = sw, sp
-        out = np.full((S_max, f), np.nan)
-        res = np.full((S_max, self.D), np.nan)
-        Zs = sols[:n]
+        o = sorted(range(n), key=sw.__getitem__, reverse=True)  # solutions by weight (stable)
+        rank = [0] * n
+        for i, k in enumerate(o):
+            rank[k] = i
+        pad = S_max - n
+        # the solutions: weighted means of their members, (S_max, M) weights @ (M, f); padding rows NaN
+        Wm = np.zeros((S_max, M))
+        Wm[[rank[k] for k in mem_k], mem_m] = [wl[m] / sw[k] for m, k in zip(mem_m, mem_k)]
+        sols = Wm @ z
+        sols[n:] = np.nan
+        sws = [sw[k] for k in o]
+        total = sum(sws)
+        sol_w = np.array([[v / total for v in sws] + [0.0] * pad])
+        sol_p = _gammaincc_np(p.half_q, np.array([[hmin[k] for k in o] + [math.inf] * pad]))  # 0 for padding
+        res = np.full((1, S_max, self.D), np.nan)
         if refine_steps or with_residual:  # Gauss-Newton on the forward mixture (normalised units), residual
-            zn_c = y[self.D :]
-            xn = y[: self.D]
+            s = self._np_static(n_c)
+            y = y1[:q]
+            zn_c, xn = y[self.D :], y[: self.D]
+            Zs = (sols[:n] - p.z_mean) / p.z_std
             for _ in range(int(refine_steps)):
                 Zfull = np.concatenate([Zs, np.broadcast_to(zn_c, (n, n_c))], 1)
                 mean, J = self._np_forward(Zfull, s, jacobian=True)
@@ -1000,19 +1090,17 @@ class IMLE(nn.Module):
             if with_residual:
                 Zfull = np.concatenate([Zs, np.broadcast_to(zn_c, (n, n_c))], 1)
                 mean, _ = self._np_forward(Zfull, s, jacobian=False)
-                res[:n] = (mean - xn[None]) * s["x_std"]
-        out[:n] = Zs * s["z_std"][:f] + s["z_mean"][:f]
-        t = torch.from_numpy  # numpy -> tensor views, no torch op
-        return InversePrediction(
-            solutions=t(out[None]), weights=t(sol_w[None]), valid=t(valid[None]), n_solutions=t(np.array([n])),
-            support=t(sol_p[None]), in_domain=t(np.array([sol_p[0] >= self.support_min])), residual=t(res[None]),
+                res[0, :n] = (mean - xn[None]) * s["x_std"]
+            sols[:n] = Zs * p.z_std + p.z_mean
+        one = InversePrediction(
+            solutions=sols[None], weights=sol_w, valid=np.array([[True] * n + [False] * pad]), n_solutions=np.array([n]),
+            support=sol_p, in_domain=np.array([sol_p[0, 0] >= self.support_min]), residual=res,
         )  # fmt: skip
+        return one if as_numpy else one.tensors()
 
     @staticmethod
     def _group_one(z: Tensor, w: Tensor, p: Tensor, Linv: Tensor, S_max: int, thr: float):
         """Greedy grouping of one query's candidates (M, f) in numpy; same rule as the batched loop."""
-        import numpy as np
-
         z, w, p, Linv = z.numpy(), w.numpy(), p.numpy(), Linv.numpy()
         f = z.shape[1]
         s_sum, s_w, s_p = np.zeros((S_max, f)), np.zeros(S_max), np.zeros(S_max)
