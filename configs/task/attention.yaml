@@ -1,7 +1,8 @@
 # Learn the peripersonal attention network g_i (thesis 5.2.2, Eq. 5.3) from an attention babbling folder:
 #   python scripts/babble.py dataset=attention_reach n_samples=3000 seed=0 out_dir=data/babbling/attention_reach   (shipped; or dataset=attention)
 #   python scripts/train.py task=attention data=data/babbling/attention_reach threads=1
-# q_head (6, rad) -> [mu_u, mu_v, L11, L21, L22] per camera; checkpoint <ckpt_dir>/attention.pt (kind "attention").
+# [q_torso, q_head] (9, rad) -> [mu_u, mu_v, L11, L21, L22] per camera; checkpoint <ckpt_dir>/attention.pt (kind "attention",
+# format version 2: version-1 head-only files are refused).
 run:
   _target_: vmtorch.models.attention_training.train_attention
   _partial_: true
