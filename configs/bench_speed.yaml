@@ -35,6 +35,7 @@ imle:              # sections=[imle]: needs a gaze_arm babbling folder not used 
   n_single: 200                          # targets of the single-query timing AND of every accuracy figure
   n_batched: 1000
   n_candidates: 16
+  n_candidates_sweep: [4, 8, 12, 16, 24, 32]   # IMLE's own accuracy/time curve (numpy API, as_numpy=True)
   refine_steps: 0                        # as configs/suite/gaze_arm.yaml
   gaze_ckpt: checkpoints/imle_gaze.pt    # gaze map latency (one inverse with the posture as context), same run
   pybullet: {max_iter: 100, residual: 1.0e-4}   # its default accuracy (a few mm): key imle_vs_pybullet_ik_100it_speedup

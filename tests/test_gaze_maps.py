@@ -166,7 +166,7 @@ def test_speed_bench_imle_section_runs(tmp_path):
                                    "imle.n_single=4", "imle.n_batched=4", "imle.pk.num_retries=1",
                                    "imle.pybullet_sweep.max_iter=[1,100]", "imle.pybullet_sweep.residual_m=[0.01]",
                                    "imle.pk_sweep.max_iterations=[1]", "imle.pk_sweep.num_retries=[1]",
-                                   f"imle.out_dir={tmp_path / 'out'}"])  # fmt: skip
+                                   "imle.n_candidates_sweep=[4]", f"imle.out_dir={tmp_path / 'out'}"])  # fmt: skip
     metrics, rows = bench_imle(cfg, cfg.imle)
     for key in ("imle_vs_pybullet_ik_speedup", "imle_vs_pk_ik_speedup", "imle_vs_pybullet_ik_100it_speedup",
                 "imle_vs_pk_ik_default_speedup", "imle_gaze_single_ms", "imle_reach_error_m_median"):  # fmt: skip
@@ -179,7 +179,11 @@ def test_speed_bench_imle_section_runs(tmp_path):
         assert metrics["imle_pybullet_ik_matched_reach_error_m_median"] <= e_imle
     assert metrics["imle_vs_pybullet_ik_speedup"] == pytest.approx(
         metrics["imle_pybullet_ik_matched_single_ms"] / metrics["imle_single_ms"])
-    assert len(rows) == 1 + 3 + 1 + 2 + 4 + 2
+    assert metrics["imle_vs_pybullet_ik_speedup_numpy_api"] == pytest.approx(
+        metrics["imle_pybullet_ik_matched_single_ms"] / metrics["imle_numpy_single_ms"])
+    assert metrics["imle_numpy_nc16_reach_error_m_median"] == pytest.approx(e_imle)  # the same answers, both APIs
+    assert np.isfinite(metrics["imle_numpy_nc4_reach_error_m_median"])
+    assert len(rows) == 1 + 2 + 1 + 3 + 1 + 2 + 4 + 2
     curve = json.loads((tmp_path / "out" / "imle_ik_curve.json").read_text())
     assert len(curve["pybullet"]) == 3 and (tmp_path / "out" / "imle_ik_curve.png").is_file()
     # the definition of the matched point, on a made-up curve

@@ -25,7 +25,11 @@ default accuracy) and ``imle_vs_pk_ik_default_speedup`` (``pk``).
 Times are medians over ``repeats`` interleaved repetitions (:func:`_interleaved`: every solver setting runs once per
 repetition, so load changes hit all alike) of the ``n_single`` single queries (per-query latency) and of one batch
 of ``n_batched`` queries. Palm errors are measured in pybullet. The IMLE query is the gaze-arm suite's
-(``refine_steps``, ``n_candidates``); IMLE's torch path on single queries (``fast_single`` off) is timed alongside.
+(``refine_steps``, ``n_candidates``). Two entry points of the same single-query path are timed: the tensor API
+(``predict_inverse(row)`` on a tensor, what the controllers call; ``imle_single_ms`` and the headline keys) and the
+numpy API (``predict_inverse(row, as_numpy=True)`` on a numpy row, numpy fields out, as pybullet takes a list and gives a
+tuple; ``imle_numpy_single_ms``, ``imle_vs_*_speedup_numpy_api``), the latter also over ``n_candidates_sweep`` (IMLE's
+own accuracy/time curve, ``imle_numpy_nc<n>_*``); IMLE's torch path on single queries (``fast_single`` off) too.
 The gaze map's latency (``gaze_ckpt``: one inverse with the posture as context, Eq. 4.5) is timed in the same run;
 it has no numerical reference here. With ``plot`` the curve goes to ``imle_ik_curve.png`` (and
 ``imle_ik_curve.json``) in ``out_dir`` (default: the Hydra run directory).
@@ -53,6 +57,7 @@ DEFAULTS: dict[str, Any] = {
     "n_single": 200,          # targets of the single-query timing AND of every accuracy figure
     "n_batched": 1000,
     "n_candidates": 16,       # experts considered per IMLE inverse query
+    "n_candidates_sweep": [4, 8, 12, 16, 24, 32],  # IMLE's own accuracy/time curve (numpy API), same targets
     "refine_steps": 0,        # as the gaze_arm suite
     "gaze_ckpt": "checkpoints/imle_gaze.pt",
     "pybullet": {"max_iter": 100, "residual": 1.0e-4},
@@ -130,11 +135,21 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
     # --- IMLE ---------------------------------------------------------------------------------------------
     Qf = torch.as_tensor(q_head)[:, [0, 2, 3, 4, 5]].contiguous()  # the map's inputs (neck roll is not learned)
     Qf_rows = [Qf[b] for b in range(len(Qf))]
+    Qf_np = [Qf[b].numpy().copy() for b in range(len(Qf))]  # the numpy API's inputs (pybullet gets lists)
     nc, rs = int(s["n_candidates"]), int(s["refine_steps"])
 
-    def imle_one(b: int) -> np.ndarray:
+    def imle_one(b: int) -> np.ndarray:  # the tensor API (the default call, as the controllers make it)
         inv = model.predict_inverse(Qf_rows[b], n_candidates=nc, refine_steps=rs, with_residual=False)
         return inv.best[0].numpy()
+
+    def imle_np(n_cand: int) -> Callable[[int], np.ndarray]:  # numpy in, numpy out (as_numpy=True)
+        def one(b: int) -> np.ndarray:
+            return model.predict_inverse(Qf_np[b], n_candidates=n_cand, refine_steps=rs, with_residual=False,
+                                         as_numpy=True).best[0]  # fmt: skip
+
+        return one
+
+    imle_np_fns = {int(n): imle_np(int(n)) for n in sorted({nc, *[int(v) for v in s["n_candidates_sweep"]]})}
 
     def imle_torch_loop() -> None:  # the torch path on single queries (what fast_single replaces)
         model.fast_single = False
@@ -237,6 +252,8 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
     # --- timing: every solver setting once per repetition (interleaved), single queries ---------------------------
     ids = list(range(n1))
     single: dict[str, Callable[[], Any]] = {"imle": lambda: [imle_one(b) for b in ids], "imle_torch": imle_torch_loop}
+    for n, fn in imle_np_fns.items():
+        single[f"imle_np{n}"] = lambda fn=fn: [fn(b) for b in ids]
     for k, fn in pb_fns.items():
         single[f"pb_{k}"] = lambda fn=fn: [fn(b) for b in ids]
     for k, fn in pk_fns.items():
@@ -251,6 +268,9 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
     # --- accuracy of every setting on the same n_single targets ----------------------------------------------------
     e_imle = palm_error(np.stack([imle_one(b) for b in ids]), palm[:n1])
     err_imle = float(np.median(e_imle))
+    err_np = {n: float(np.median(palm_error(np.stack([fn(b) for b in ids]), palm[:n1]))) for n, fn in imle_np_fns.items()}
+    if abs(err_np[nc] - err_imle) > 1e-9:
+        raise RuntimeError(f"the numpy and tensor APIs disagree: {err_np[nc]} vs {err_imle} m")
     errs: dict[str, np.ndarray] = {}
     for k, fn in pb_fns.items():
         pb_reset()
@@ -287,6 +307,9 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         "imle_single_ms": ms1["imle"],
         "imle_single_best_ms": best1["imle"],
         "imle_torch_single_ms": ms1["imle_torch"],
+        "imle_numpy_single_ms": ms1[f"imle_np{nc}"],
+        "imle_numpy_single_best_ms": best1[f"imle_np{nc}"],
+        "imle_n_candidates": nc,
         "imle_batched_ms": 1e3 * tb_med["imle"],
         "imle_reach_error_m_median": err_imle,
         "imle_reach_error_m_p90": float(np.quantile(e_imle, 0.9)),
@@ -296,6 +319,8 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         "imle_vs_pybullet_ik_speedup": sp(f"pb_{pb_m['key']}"),
         "imle_vs_pybullet_ik_speedup_best": best1[f"pb_{pb_m['key']}"] / best1["imle"],
         "imle_vs_pybullet_ik_speedup_cpu": cpu1[f"pb_{pb_m['key']}"] / cpu1["imle"],
+        "imle_vs_pybullet_ik_speedup_numpy_api": ms1[f"pb_{pb_m['key']}"] / ms1[f"imle_np{nc}"],
+        "imle_vs_pybullet_ik_speedup_numpy_api_cpu": cpu1[f"pb_{pb_m['key']}"] / cpu1[f"imle_np{nc}"],
         "imle_pybullet_ik_matched_found": int(pb_found),
         "imle_pybullet_ik_matched_max_iter": pb_m["max_iter"],
         "imle_pybullet_ik_matched_residual_m": pb_m["residual"],
@@ -307,6 +332,7 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         # pytorch-kinematics likewise
         "imle_vs_pk_ik_speedup": sp(f"pk_{pk_m['key']}"),
         "imle_vs_pk_ik_speedup_cpu": cpu1[f"pk_{pk_m['key']}"] / cpu1["imle"],
+        "imle_vs_pk_ik_speedup_numpy_api": ms1[f"pk_{pk_m['key']}"] / ms1[f"imle_np{nc}"],
         "imle_pk_ik_matched_found": int(pk_found),
         "imle_pk_ik_matched_max_iterations": pk_m["max_iterations"],
         "imle_pk_ik_matched_num_retries": pk_m["num_retries"],
@@ -326,6 +352,9 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
         "imle_gaze_batched_ms": 1e3 * tb_med["gaze"],
         "imle_gaze_n_experts": gmodel.K,
     }
+    for n in imle_np_fns:  # IMLE's own curve: candidates per query (numpy API)
+        metrics[f"imle_numpy_nc{n}_single_ms"] = ms1[f"imle_np{n}"]
+        metrics[f"imle_numpy_nc{n}_reach_error_m_median"] = err_np[n]
     for c in pb_curve:  # the curves, flat
         metrics[f"imle_pybullet_ik_{c['key'].replace('.', 'p')}_single_ms"] = c["ms"]
         metrics[f"imle_pybullet_ik_{c['key'].replace('.', 'p')}_reach_error_m_median"] = c["err_m"]
@@ -341,6 +370,13 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
 
     rows = [[f"imle gaze-arm single ({100 * err_imle:.2f} cm) vs its torch path", ms1["imle"], ms1["imle_torch"],
              sp("imle_torch"), best1["imle_torch"] / best1["imle"], "ms/query"]]  # fmt: skip
+    for n in imle_np_fns:
+        rows.append([f"imle numpy API, {n} candidates ({100 * err_np[n]:.2f} cm) vs the tensor API ({nc})",
+                     ms1[f"imle_np{n}"], ms1["imle"], ms1["imle"] / ms1[f"imle_np{n}"],
+                     best1["imle"] / best1[f"imle_np{n}"], "ms/query"])  # fmt: skip
+    rows.append([f"imle numpy API vs {label('pb', pb_m)}  <- matched", ms1[f"imle_np{nc}"], pb_m["ms"],
+                 metrics["imle_vs_pybullet_ik_speedup_numpy_api"], best1[f"pb_{pb_m['key']}"] / best1[f"imle_np{nc}"],
+                 "ms/query"])  # fmt: skip
     for prefix, cv, m_ in (("pb", pb_curve, pb_m), ("pk", pk_curve, pk_m)):
         for c in cv:
             tag = "  <- matched" if c is m_ else ""
@@ -358,13 +394,16 @@ def bench_imle(cfg, sc) -> tuple[dict, list[list]]:
                  float("nan"), "ms"])  # fmt: skip
     print(f"[imle] IMLE {ms1['imle']:.3f} ms/query, {100 * err_imle:.2f} cm median; matched pybullet: {label('pb', pb_m)}"
           f" {pb_m['ms']:.3f} ms -> {metrics['imle_vs_pybullet_ik_speedup']:.1f}x; matched pk: {label('pk', pk_m)}"
-          f" {pk_m['ms']:.3f} ms -> {metrics['imle_vs_pk_ik_speedup']:.1f}x")  # fmt: skip
+          f" {pk_m['ms']:.3f} ms -> {metrics['imle_vs_pk_ik_speedup']:.1f}x; numpy API {ms1[f'imle_np{nc}']:.3f} ms ->"
+          f" {metrics['imle_vs_pybullet_ik_speedup_numpy_api']:.1f}x pybullet")  # fmt: skip
     if s.get("plot", True):
         out = _out_dir(s.get("out_dir"))
         if out is not None:
-            _plot_curves(out, pb_curve, pk_curve, pb_m, pk_m, ms1["imle"], err_imle)
+            np_curve = [{"n_candidates": n, "ms": ms1[f"imle_np{n}"], "err_m": err_np[n]} for n in imle_np_fns]
+            _plot_curves(out, pb_curve, pk_curve, pb_m, pk_m, ms1["imle"], err_imle, np_curve)
             (out / "imle_ik_curve.json").write_text(json.dumps(
-                {"imle": {"ms": ms1["imle"], "err_m": err_imle}, "pybullet": pb_curve, "pk": pk_curve,
+                {"imle": {"ms": ms1["imle"], "err_m": err_imle, "n_candidates": nc}, "imle_numpy_api": np_curve,
+                 "pybullet": pb_curve, "pk": pk_curve,
                  "pybullet_matched": pb_m["key"], "pk_matched": pk_m["key"], "n_targets": n1, "repeats": R}, indent=1))  # fmt: skip
     return metrics, rows
 
@@ -380,8 +419,10 @@ def _out_dir(out_dir) -> Path | None:
         return None
 
 
-def _plot_curves(out: Path, pb_curve, pk_curve, pb_m, pk_m, imle_ms: float, imle_err: float) -> None:
-    """Median palm error vs median time per query of every solver setting, IMLE as a point, matched points ringed."""
+def _plot_curves(out: Path, pb_curve, pk_curve, pb_m, pk_m, imle_ms: float, imle_err: float,
+                 np_curve: list[dict] | None = None) -> None:  # fmt: skip
+    """Median palm error vs median time per query of every solver setting, IMLE as a point (tensor API) and a curve
+    (numpy API over its candidates per query), matched points ringed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -404,7 +445,14 @@ def _plot_curves(out: Path, pb_curve, pk_curve, pb_m, pk_m, imle_ms: float, imle
             ax.annotate(txt(c), (c["ms"], max(100 * c["err_m"], 1e-4)), fontsize=6, xytext=(3, 3), textcoords="offset points")
     for m_ in (pb_m, pk_m):
         ax.plot([m_["ms"]], [max(100 * m_["err_m"], 1e-4)], "o", mfc="none", mec="k", ms=11)
-    ax.plot([imle_ms], [100 * imle_err], "*", color="r", ms=14, label=f"IMLE ({imle_ms:.3f} ms, {100 * imle_err:.2f} cm)")
+    if np_curve:
+        ax.plot([c["ms"] for c in np_curve], [100 * c["err_m"] for c in np_curve], "*-", color="darkred", ms=6, lw=0.8,
+                label="IMLE numpy API (as_numpy), candidates per query")  # fmt: skip
+        for c in np_curve:
+            ax.annotate(str(c["n_candidates"]), (c["ms"], 100 * c["err_m"]), fontsize=6, xytext=(3, -8),
+                        textcoords="offset points", color="darkred")  # fmt: skip
+    ax.plot([imle_ms], [100 * imle_err], "*", color="r", ms=14,
+            label=f"IMLE tensor API ({imle_ms:.3f} ms, {100 * imle_err:.2f} cm)")  # fmt: skip
     ax.axhline(100 * imle_err, color="r", ls=":", lw=0.8)
     ax.set_xscale("log")
     ax.set_yscale("log")

@@ -146,8 +146,11 @@ class InversePrediction:
 
     def tensors(self) -> "InversePrediction":
         """The same prediction with tensors as fields (numpy fields become tensor views, no copy)."""
+        if not isinstance(self.solutions, np.ndarray):
+            return self
         t = torch.from_numpy
-        return InversePrediction(*(t(v) if isinstance(v, np.ndarray) else v for v in self._fields()))
+        return InversePrediction(t(self.solutions), t(self.weights), t(self.valid), t(self.n_solutions),
+                                 t(self.support), t(self.in_domain), t(self.residual))  # fmt: skip
 
     def _fields(self) -> tuple:
         return (self.solutions, self.weights, self.valid, self.n_solutions, self.support, self.in_domain, self.residual)
@@ -177,7 +180,7 @@ class _SinglePlan:
     """Per-expert numpy arrays of the single-query inverse (:meth:`IMLE._np_static`, key ``plan``): plain attributes,
     so the per-query code reads them without dictionary or ``nn.Module`` look-ups."""
 
-    __slots__ = ("K", "q", "f", "n_c", "ThetaT", "iuf", "A_x", "A_c", "b1", "n_blk", "table", "z_std", "z_mean", "half_q")
+    __slots__ = ("K", "q", "f", "n_c", "ThetaT", "iuf", "A_x", "A_c", "b1", "n_blk", "table", "Lz", "z_std", "z_mean", "half_q")
 
     def __init__(self, **kw: Any) -> None:
         for k, v in kw.items():
@@ -913,7 +916,7 @@ class IMLE(nn.Module):
         out["plan"] = _SinglePlan(
             K=K, q=q, f=f, n_c=n_c, ThetaT=out["ThetaT"], iuf=iuf.numpy(), A_x=A1[: self.D].contiguous().numpy(),
             A_c=A1[self.D :].contiguous().numpy(), b1=b1.numpy(), n_blk=blk.shape[1] * (q + 1),
-            table=torch.cat([blk.reshape(K, -1), Lz.reshape(K, f * f)], 1).contiguous().numpy(),
+            table=blk.reshape(K, -1).contiguous().numpy(), Lz=Lz.contiguous().numpy(),
             z_std=zs.numpy(), z_mean=zm.numpy(), half_q=0.5 * q,
         )  # fmt: skip
         f_ = self._factors()
@@ -1005,7 +1008,7 @@ class IMLE(nn.Module):
         # the candidates from the factored form (one gathered row each): 0.5 |W y - b|^2, the estimate z' (original
         # units), L' z' (its grouping metric) and log of the weight's constant, exact
         R = p.table.take(idx, 0)  # (M, row)
-        u = R[:, : p.n_blk].reshape(M, q + 2 * f + 1, q + 1) @ y1  # (M, q + 2 f + 1)
+        u = (R.reshape(M * (q + 2 * f + 1), q + 1) @ y1).reshape(M, q + 2 * f + 1)  # (M, q + 2 f + 1)
         h = np.einsum("mi,mi->m", u[:, :q], u[:, :q])  # (M,) half the squared Mahalanobis distance of (x*, c)
         lw = u[:, -1] - h
         lwl = lw.tolist()
@@ -1016,7 +1019,7 @@ class IMLE(nn.Module):
         wl, hl = w.tolist(), h.tolist()
         z = u[:, q : q + f]  # (M, f) estimates, original units
         # pairwise seed metric |L_a (z_b - z_a)|^2 (a = seed) of every pair: one (M, f, f) @ (f, M) product
-        Lz = R[:, p.n_blk :].reshape(M, f, f) @ z.T  # (a, f, b): L_a z_b
+        Lz = (p.Lz.take(idx, 0).reshape(M * f, f) @ z.T).reshape(M, f, M)  # (a, f, b): L_a z_b
         Lz -= u[:, q + f : q + 2 * f, None]  # minus L_a z_a
         D2 = np.einsum("afb,afb->ba", Lz, Lz)  # D2[b, a]: candidate b under candidate a's metric
         thr = _chi2_ppf(self.significance, f)
@@ -1066,14 +1069,15 @@ class IMLE(nn.Module):
             rank[k] = i
         pad = S_max - n
         # the solutions: weighted means of their members, (S_max, M) weights @ (M, f); padding rows NaN
-        Wm = np.zeros((S_max, M))
-        Wm[[rank[k] for k in mem_k], mem_m] = [wl[m] / sw[k] for m, k in zip(mem_m, mem_k)]
-        sols = Wm @ z
+        Wm = np.zeros(S_max * M)
+        Wm[[rank[k] * M + m for m, k in zip(mem_m, mem_k)]] = [wl[m] / sw[k] for m, k in zip(mem_m, mem_k)]
+        sols = Wm.reshape(S_max, M) @ z
         sols[n:] = np.nan
-        sws = [sw[k] for k in o]
-        total = sum(sws)
-        sol_w = np.array([[v / total for v in sws] + [0.0] * pad])
-        sol_p = _gammaincc_np(p.half_q, np.array([[hmin[k] for k in o] + [math.inf] * pad]))  # 0 for padding
+        total = sum(sw)
+        # weights and the best members' h in one array (rows), padding 0 and inf (support 0)
+        wh = np.array([[sw[k] / total for k in o] + [0.0] * pad, [hmin[k] for k in o] + [math.inf] * pad])
+        sol_w = wh[:1]
+        sol_p = _gammaincc_np(p.half_q, wh[1:])
         res = np.full((1, S_max, self.D), np.nan)
         if refine_steps or with_residual:  # Gauss-Newton on the forward mixture (normalised units), residual
             s = self._np_static(n_c)
