@@ -98,6 +98,8 @@ CHECKPOINT_KIND = "imle"
 CHECKPOINT_VERSION = 1
 _LOG_2PI = math.log(2.0 * math.pi)
 _POW2 = 1 << np.arange(62, dtype=np.int64)  # bit masks of candidate sets
+# row-wise dot product (a ufunc in numpy >= 2, cheaper to call than einsum)
+_rowdot = getattr(np, "vecdot", None) or (lambda a, b: np.einsum("...i,...i->...", a, b))
 _PLAN_KEYS = tuple(f"plan{i}" for i in range(16))  # cache keys of the single-query plans by context size
 _STATS = ("S_h", "S_z", "S_zz", "S_x", "S_xz", "S_xx", "Lambda0")
 _PARAMS = ("nu", "Sigma", "mu", "Lambda", "Psi", "V")
@@ -1009,7 +1011,7 @@ class IMLE(nn.Module):
         # units), L' z' (its grouping metric) and log of the weight's constant, exact
         R = p.table.take(idx, 0)  # (M, row)
         u = (R.reshape(M * (q + 2 * f + 1), q + 1) @ y1).reshape(M, q + 2 * f + 1)  # (M, q + 2 f + 1)
-        h = np.einsum("mi,mi->m", u[:, :q], u[:, :q])  # (M,) half the squared Mahalanobis distance of (x*, c)
+        h = _rowdot(u[:, :q], u[:, :q])  # (M,) half the squared Mahalanobis distance of (x*, c)
         lw = u[:, -1] - h
         lwl = lw.tolist()
         if not math.isfinite(sum(lwl)):
