@@ -148,14 +148,30 @@ class JointCDSController(CDSController):
         qt = self.robot.joints("torso") if q_torso is None else q_torso
         r = self.arm.solve(g, R, qt, x_t, max_iter=60, q_torso_rest=self.q_torso)
         if self.cfg.refine_seed == "map_or_current":
-            # the IK also from the current arm posture; the solution nearer the current posture is taken (the map's
-            # branch may lower the elbow: in perturb_target_joint trial 2 its forearm came down on the table and
-            # the joint-space arm stalled 5 cm from the glass)
+            # the IK also from the current arm posture; of the two solutions the one whose joint-space path from the
+            # current posture keeps the arm (elbow, forearm, wrist) highest above the table is taken: the arm DS
+            # moves along a nearly straight line in joint space, and the collision-free branch the IK finds from the
+            # map's solution can lower the forearm onto the table on the way (perturb_target_joint seed 0: trials 2
+            # and 3 stalled 5-6 cm from the glass, one with each seed)
             x_c = self.robot.joints("arm")
             r2 = self.arm.solve(g, R, qt, x_c, max_iter=60, q_torso_rest=self.q_torso)
-            if r2.success and (not r.success or np.linalg.norm(r2.q_arm - x_c) < np.linalg.norm(r.q_arm - x_c)):
+            if r2.success and (not r.success or self.path_height(x_c, self.robot.joints("torso"), r2.q_arm, r2.q_torso)
+                               > self.path_height(x_c, self.robot.joints("torso"), r.q_arm, r.q_torso)):
                 r = r2
         return r.q_arm, np.asarray(r.q_torso, float)
+
+    def path_height(self, q_arm0, q_torso0, q_arm1, q_torso1, n: int = 6) -> float:
+        """Lowest height [m, root z] of the elbow, forearm and wrist frames along the straight joint-space path
+        (arm and torso) from ``(q_arm0, q_torso0)`` to ``(q_arm1, q_torso1)`` (``n`` points, forward kinematics)."""
+        w = np.linspace(0.0, 1.0, n)[:, None]
+        qa = (1 - w) * np.asarray(q_arm0, float) + w * np.asarray(q_arm1, float)
+        qt = (1 - w) * np.asarray(q_torso0, float) + w * np.asarray(q_torso1, float)
+        chain = self.kin._chains["palm"]
+        q = torch.as_tensor(np.concatenate([qt, qa], axis=1), dtype=self.kin.dtype)
+        with torch.no_grad():
+            frames = chain.forward_kinematics_tensor(q[:, self.kin._perm_palm])
+        z = [frames[chain.frame_to_idx[f]][:, 2, 3] for f in ("r_elbow_1", "r_forearm", "r_wrist_1")]
+        return float(torch.stack(z).min())
 
     def _fixation_error(self, q_t: np.ndarray, est: np.ndarray, q_torso: np.ndarray | None = None) -> float:
         """Distance of the fixation point of the gaze target joints from the target estimate [m] (NaN: no fixation)."""
