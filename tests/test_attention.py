@@ -309,8 +309,29 @@ def test_the_cloud_torso_range_is_the_reachable_space_with_the_torso(reach_gener
     assert (t[:, 0] >= 0).all() and (t[:, 0] <= 40).all() and t[:, 0].std() > 5 and (t[:, 1:] == 0).all()
     with pytest.raises(BabblingError, match="torso_lo_deg"):
         make_generator("attention", {"cloud_size": 10, "torso_lo_deg": [0, 0, 0]})
+    with pytest.raises(BabblingError, match="cloud_frame"):
+        make_generator("attention", {"cloud_size": 10, "cloud_frame": "world"})
     with pytest.raises(BabblingError, match="within the torso limits"):
         make_generator("attention", {"cloud_size": 10, "cloud_torso_lo_deg": [0, 0, 0], "cloud_torso_hi_deg": [90, 0, 0]})
+
+
+def test_a_cloud_moving_with_the_chest_makes_the_torso_irrelevant_and_a_root_fixed_one_does_not():
+    """The physics behind the torso input: arm and cameras both ride on the chest, so a chest-fixed cloud projects the
+    same for any lean (the thesis' head-only Eq. 5.3 is exact there); a root-fixed reachable space does not."""
+    from vmtorch.data.babbling import make_generator
+
+    cfg = {"cloud_size": 200, "stats": "front", "min_in_front": 0.0, "min_in_image": 0.0, "torso_deg": [15.0, 0, 0]}
+    q_head = np.radians([-25.0, 0.0, -5.0, -10.0, 10.0, 12.0])
+    out = {}
+    for frame in ("chest", "root"):
+        g = make_generator("attention", {**cfg, "cloud_frame": frame})
+        try:
+            out[frame] = [np.r_[(sm := g.summarise(np.radians([p, 0, 0]), q_head))["lambda_left"], sm["lambda_right"]]
+                          for p in (8.0, 28.0)]  # fmt: skip
+        finally:
+            g.close()
+    np.testing.assert_allclose(out["chest"][0], out["chest"][1], atol=1e-3)  # px (pybullet float32 poses)
+    assert np.abs(out["root"][0][[0, 1, 5, 6]] - out["root"][1][[0, 1, 5, 6]]).max() > 20.0  # the means move
 
 
 def _draw(gen, rng):

@@ -27,7 +27,8 @@ Five data sets, each a :class:`BabblingGenerator` registered under its name (``c
     less than ``min_in_image`` of it inside the image, are redrawn (and counted).
     Optional torso ranges (default off = the fixed torso): ``torso_lo_deg``/``torso_hi_deg`` draw each posture's
     torso uniformly (the torso moves the cameras), ``cloud_torso_lo_deg``/``cloud_torso_hi_deg`` give each cloud
-    point its own torso (the hand's reachable space with the torso lean, fixed in the root frame).
+    point its own torso (the hand's reachable space with the torso lean, fixed in the root frame);
+    ``cloud_frame: chest`` moves the cloud with the chest instead (its projection then ignores the torso).
 
 A generator draws in two phases so that the expensive part can be batched: ``propose(rng)`` (one draw, cheap,
 may raise :class:`Rejected`) and ``complete(proposals)`` (a batch, e.g. the fixation solver; each item becomes a
@@ -629,6 +630,9 @@ class AttentionGenerator(BabblingGenerator):
         # [cloud_torso_lo_deg, cloud_torso_hi_deg] (after its arm joints, same stream); None: the fixed torso above
         "cloud_torso_lo_deg": None,
         "cloud_torso_hi_deg": None,
+        # root: the cloud stays fixed in the root frame (a posture's torso moves only the cameras); chest: the cloud
+        # moves with the chest like the arm, so the torso leaves its projection unchanged (the thesis' head-only case)
+        "cloud_frame": "root",
         "head_lo_deg": None,  # narrower head range [deg] (6 values, within the joint limits); None: the limits
         "head_hi_deg": None,
         "stats": "front",  # summary over the cloud points in front of the camera (front) or inside the image (image)
@@ -655,16 +659,22 @@ class AttentionGenerator(BabblingGenerator):
         lo, hi = limits("arm")
         seed = int(self.cfg["cloud_seed"])
         t_cloud = np.zeros(3) if self.q_torso_fixed is None else self.q_torso_fixed
-        cloud = []
+        if self.cfg["cloud_frame"] not in ("root", "chest"):
+            raise BabblingError(f"attention: cloud_frame must be 'root' or 'chest', got {self.cfg['cloud_frame']!r}")
+        cloud, chest = [], []
         for i in range(n):
             r = sample_rng(seed, i)
             q_arm = r.uniform(lo, hi)  # the draw of PeripersonalGenerator.propose
             q_t = t_cloud if self.cloud_torso_range is None else r.uniform(*self.cloud_torso_range)
             cloud.append(_palm_samples(self.world, q_t, q_arm))
+            T = np.linalg.inv(self.world.robot.link_pose("chest"))  # root -> chest at this point's torso
+            chest.append(T[:3, :3] @ cloud[-1] + T[:3, 3])
         cloud = np.stack(cloud)  # (N, 3)
         # Peripersonal space = the reachable points in front of the body (the uniform arm babbling also reaches
         # beside and behind the torso, x > 0, where nothing is looked at).
-        self.cloud = cloud[cloud[:, 0] <= float(self.cfg["cloud_x_max_m"])]
+        keep = cloud[:, 0] <= float(self.cfg["cloud_x_max_m"])
+        self.cloud = cloud[keep]
+        self.cloud_chest = np.stack(chest)[keep]  # (N, 3) the same points in the chest frame
         if len(self.cloud) < 3:
             raise BabblingError(f"attention: only {len(self.cloud)} cloud points with x <= cloud_x_max_m")
 
@@ -694,9 +704,13 @@ class AttentionGenerator(BabblingGenerator):
         camera (raises :class:`Rejected` like a draw would)."""
         self.world.set("torso", q_torso)
         self.world.set("head", q_head)
+        cloud = self.cloud
+        if self.cfg["cloud_frame"] == "chest":
+            T = self.world.robot.link_pose("chest")
+            cloud = self.cloud_chest @ T[:3, :3].T + T[:3, 3]
         lam, front, inside = [], [], []
         for side, intr in zip(("left", "right"), self.intr):
-            uv, z, vis = project_np(self.cloud, self.world.camera(side), intr)  # (N, 2), (N,), (N,)
+            uv, z, vis = project_np(cloud, self.world.camera(side), intr)  # (N, 2), (N,), (N,)
             ok = z >= float(self.cfg["min_depth_m"])  # (N,) points clearly in front of the camera
             front.append(ok.mean())
             inside.append(vis.mean())
