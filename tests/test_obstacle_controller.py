@@ -311,3 +311,173 @@ def test_speed_profile_local_minimum():
     assert not has_local_minimum(speed_profile(bell))
     assert has_local_minimum(speed_profile(two))
     assert np.isnan(speed_profile(np.ones(3))).all()
+
+
+def test_obstacle_axis_estimate_removes_the_centroid_bias(world):
+    """The triangulated blob centroids of the tall obstacle are different points of it in the two images: a
+    horizontal bias of several mm along the viewing direction (the reason for estimate: axis). The vertical axis
+    fitted to the two blobs' symmetry axes is within 1.5 mm of the true axis at several placements."""
+    robot, scene = world
+    errs = {"centroid": [], "axis": []}
+    for est in errs:
+        oc = _controller(robot, scene, estimate=est)
+        try:
+            for t, o in (([-0.30, 0.05], [-0.30, 0.14]), ([-0.36, 0.10], [-0.33, 0.18]), ([-0.28, 0.0], [-0.25, 0.10])):
+                _start(oc.ctl, robot, scene, t, o)
+                oc.ctl._ref_area, oc.ctl._n_occluded, oc._obs_area = None, 0, {}
+                oc.ctl.perceive()  # renders both cameras (kept for the obstacle perception)
+                e = oc.perceive_obstacles()["obstacle"]
+                errs[est].append(np.hypot(*(e[:2] - scene.object_position("obstacle")[:2])))
+        finally:
+            oc.close()
+    assert max(errs["axis"]) < 0.0015
+    assert np.mean(errs["centroid"]) > 2 * np.mean(errs["axis"])
+
+
+def test_vertical_axis_fit_on_synthetic_silhouettes():
+    """Independent of the renderer: masks of a vertical cylinder's surface points projected by two pinhole
+    cameras looking down at it give back its axis; a blob without a major axis gives None."""
+    from types import SimpleNamespace
+
+    from vmtorch.control.obstacle_controller import blob_axis, vertical_axis_xy
+
+    K = SimpleNamespace(fx=300.0, fy=300.0, cx=160.0, cy=120.0)
+    axis = np.array([-0.31, 0.12])
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 200), np.linspace(-0.05, 0.07, 120))
+    P = np.stack([axis[0] + 0.015 * np.cos(a), axis[1] + 0.015 * np.sin(a), z], -1).reshape(-1, 3)
+    masks, poses = [], []
+    for cy in (0.034, -0.034):
+        c = np.array([0.05, cy, 0.35])
+        f = np.r_[axis, 0.01] - c
+        f /= np.linalg.norm(f)
+        x = np.cross(f, [0, 0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(f, x)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = np.stack([x, y, f], 1), c
+        pc = (P - c) @ T[:3, :3]
+        uv = np.round(np.stack([K.fx * pc[:, 0] / pc[:, 2] + K.cx, K.fy * pc[:, 1] / pc[:, 2] + K.cy], 1)).astype(int)
+        m = np.zeros((240, 320), bool)
+        m[uv[:, 1], uv[:, 0]] = True
+        masks.append(m)
+        poses.append(T)
+    xy = vertical_axis_xy(masks, poses, [K, K], np.linspace(-0.04, 0.06, 5))
+    np.testing.assert_allclose(xy, axis, atol=1e-3)
+    disc = np.zeros((50, 50), bool)
+    yy, xx = np.mgrid[:50, :50]
+    disc[(yy - 25) ** 2 + (xx - 25) ** 2 < 100] = True
+    assert blob_axis(disc) is None
+    assert vertical_axis_xy([disc, masks[1]], poses, [K, K], [0.0]) is None
+
+
+def test_yaw_choice_skips_blocked_yaws_and_takes_the_clearest(world):
+    """choose_yaw_for_clearance: every candidate is scored (None: the controller rejects it, "blocked": the
+    enlarged obstacle holds a hand point at that grasp, else the predicted clearance of the grasp posture and the
+    descent); the chosen yaw is not blocked and within yaw_gain_m of the best score."""
+    robot, scene = world
+    oc = _controller(robot, scene, clearance_yaw_candidates_deg=[0, -15, 15, -30, 30, -45], yaw_score="descent",
+                     descent="straight")
+    try:
+        _start(oc.ctl, robot, scene, [-0.30, 0.06], [-0.30, 0.13], offset=(0.02, 0.15, 0.06))
+        st = oc.ctl.begin_trial()
+        cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
+        yaw = oc.choose_yaw_for_clearance(st, cyls)
+        sc = oc.yaw_scores
+        assert set(sc) == {0.0, -15.0, 15.0, -30.0, 30.0, -45.0}
+        for y, v in sc.items():
+            assert (v == "blocked") == (v is not None and oc.target_blocked(st.est, np.radians(y), cyls) is not None)
+        num = {y: v for y, v in sc.items() if isinstance(v, float)}
+        assert num, "some yaw is feasible and free"
+        assert sc[round(float(np.degrees(yaw)))] != "blocked"
+        assert num[round(float(np.degrees(yaw)))] >= max(num.values()) - oc.ocfg.yaw_gain_m * len(num)
+        # the straight descent is the vertical line from the pre-grasp point to the grasp
+        from vmtorch.data.demos import grasp_frame
+
+        P = oc.descent_path(st.est, yaw)
+        g = grasp_frame(st.est, yaw)[0]
+        np.testing.assert_allclose(P[-1], g)
+        np.testing.assert_allclose(P[:, :2], np.broadcast_to(g[:2], P[:, :2].shape), atol=1e-12)
+    finally:
+        oc.close()
+
+
+def test_straight_descent_keeps_the_palm_on_the_vertical_line(world):
+    """descent: straight: the arm DS drives the descent, its palm commands projected onto the vertical line
+    through the grasp: after 25 cycles from 10 cm above (1.5 cm off the line) the palm has come down and stays
+    within 4 mm of the line; the plain CDS descent (the thesis' scheme) drifts farther to the approach side."""
+    from vmtorch.control.obstacle_controller import ViaSegment
+    from vmtorch.data.demos import grasp_frame
+    from vmtorch.sim.hand import hand_posture
+
+    robot, scene = world
+    off = {}
+    for straight in (True, False):
+        oc = _controller(robot, scene)
+        try:
+            target = np.array([-0.30, 0.05])
+            _start(oc.ctl, robot, scene, target, [-0.45, -0.15])
+            g0, R = grasp_frame(scene.object_position("target"), 0.0)
+            r = oc.ctl.arm.solve(g0 + [0.0, 0.015, 0.10], R, oc.ctl.q_torso, oc.ctl.arm.q_rest, max_iter=200)
+            assert r.success
+            robot.reset_joints("arm", r.q_arm)
+            robot.reset_joints("torso", r.q_torso)
+            st = oc.ctl.begin_trial()
+            g = grasp_frame(st.est, st.yaw)[0]
+            oc.ctl.freeze_target = True
+            seg = ViaSegment(gaze_point=lambda c, s: s.est, grasp=True, free_rotation=False, fixed_rotation=True,
+                             hold_hand=hand_posture("open"), straight=straight)
+            z0, dev = robot.palm_pose()[0][2], []
+            for k in range(25):
+                oc.ctl.cycle(st, seg)
+                p = robot.palm_pose()[0]
+                if k >= 10:
+                    dev.append(np.hypot(*(p[:2] - g[:2])))
+            off[straight] = max(dev)
+            if straight:
+                assert robot.palm_pose()[0][2] < z0 - 0.04
+        finally:
+            oc.ctl.freeze_target = False
+            oc.close()
+    assert off[True] < 0.004
+    assert off[True] < off[False]
+
+
+def test_horizontal_trigger_fires_for_a_hand_passing_over_the_obstacle(world):
+    """perturb_obstacle's trigger (horizontal_fraction): the horizontal palm - axis distance. A palm well above
+    the obstacle's centre is farther than 5 cm from it in 3D (the scene's rule with a 5 cm trigger would not
+    fire) but 0 cm horizontally: it fires."""
+    from vmtorch.control.arm_ik import ArmIK
+    from vmtorch.data.demos import grasp_frame
+    from vmtorch.experiments.obstacle_eval import _horizontal_trigger
+
+    robot, scene = world
+    robot.reset_home()
+    robot.reset_joints("torso", np.radians([15.0, 0.0, 0.0]))
+    scene.move_object("target", [-0.40, -0.05])
+    g, R = grasp_frame(np.array([-0.30, 0.10, 0.0]), 0.0)
+    ik = ArmIK()
+    q = ik.solve(g + [0.0, 0.0, 0.16], R, np.radians([15.0, 0, 0]), ik.q_rest, max_iter=200).q_arm
+    robot.reset_joints("arm", q)
+    palm = robot.palm_pose()[0]
+    try:
+        scene.perturbations.clear()
+        scene.move_object("obstacle", palm[:2] + [0.0, 0.06])  # 6 cm beside the palm: neither fires
+        for horizontal in (False, True):
+            scene.perturbations.clear()
+            pert = scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15])
+            if horizontal:
+                _horizontal_trigger(scene, pert)
+            assert scene.check_perturbations() == [] and not pert.fired
+            scene.__dict__.pop("check_perturbations", None)
+        scene.perturbations.clear()
+        scene.move_object("obstacle", palm[:2])  # right below the palm
+        o = scene.object_position("obstacle")
+        assert np.linalg.norm(palm - o) > 0.05
+        pert = scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15])
+        assert scene.check_perturbations() == []  # the 3D rule does not fire
+        _horizontal_trigger(scene, pert)
+        assert scene.check_perturbations() == ["obstacle"] and pert.fired
+        np.testing.assert_allclose(scene.object_position("obstacle")[:2], [-0.45, -0.15], atol=1e-9)
+    finally:
+        scene.perturbations.clear()
+        scene.__dict__.pop("check_perturbations", None)

@@ -57,6 +57,10 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   pregrasp_height_m: 0.10      # pre-grasp point 10 cm above the grasp, then the descent
   pregrasp_tol_m: 0.01
   descent_hand: open
+  descent: straight            # an addition outside the thesis' scheme: the arm DS drives the descent from the
+                               # pre-grasp point, its palm commands projected onto the vertical line through the
+                               # grasp (the CDS transient alone moves the palm 1-1.7 cm towards the approach side,
+                               # where the obstacle stands); cds: the plain CDS descent
   freeze_target_above: true
   eye_arm_above: false
   jump_passed_m: 0.06          # a passed obstacle is re-tagged only for a jump above this (occlusion shifts 2-9 cm)
@@ -64,6 +68,10 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   check_iters: 15
   clearance_yaw: true
   yaw_gain_m: 0.003
+  clearance_yaw_candidates_deg: [0, -15, 15, -30, 30, -45, 45, -60]   # each checked by the controller (grasp, lift,
+                               # fixation; beyond -45..30 none passes in the obstacle scenes) and by target_blocked
+  yaw_score: descent           # score = min(grasp posture, predicted descent) clearance
+  estimate: axis               # obstacle (x, y): vertical axis fitted to the two blobs (centroids: 3-7 mm bias)
   side_switch_gain_m: 0.01
   stall_s: 1.0
   stall_progress_m: 0.002
@@ -80,7 +88,7 @@ controller:            # vmtorch.control.ControllerConfig (as suite reach, a lon
   hold_s: 1.0
   success_lift_m: 0.05
   timeout_s: 12.0
-  yaw_candidates_deg: [0.0, -20.0, 20.0, -40.0]   # the clearance check picks among the reachable ones
+  yaw_candidates_deg: [0.0, -20.0, 20.0, -40.0]   # the start yaw (begin_trial); the clearance choice tries its own list
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015

@@ -14,5 +14,8 @@ perturbation:
   min_target_distance_m: 0.075     # keeps it clear of the glass (radius 0.02 + 0.015 + margin 0.025 + 1.5 cm)
   n_alternatives: 10               # fall-back jump targets (same distribution, drawn after the scene) for a first
                                    # one that lies inside the arm when the jump fires (Scene refuses it: an `error` row)
-  trigger_distance_m: [0.05, 0.08] # palm - obstacle distance that fires it. The thesis' 0.09-0.15 m is for a palm
-                                   # starting ~0.2 m from the obstacle; here it starts 0.07-0.10 m from it
+  trigger: horizontal_fraction     # the jump fires when the HORIZONTAL distance palm centre - obstacle axis falls
+  trigger_fraction: [0.45, 0.75]   # below this fraction of its value at the start (thesis: at 0.09-0.15 m of a
+                                   # ~0.2 m start; here the palm starts 0.05-0.11 m from the axis). A hand passing
+                                   # over the obstacle reaches it too (the 3D distance to its centre stays larger)
+  trigger_distance_m: [0.05, 0.08] # trigger: distance (the previous rule): 3D palm - obstacle centre distance

@@ -80,6 +80,9 @@ class ObstacleConfig:
     via_reach_tol_m: float = 0.005  # a via-point the arm IK reaches within this is reachable
     on_table: bool = True  # obstacles stand on the table: their height from the table top, not from stereo
     vision: bool = True  # False: obstacle positions from the simulator (ground truth), for tests of the scheme
+    estimate: str = "centroid"  # obstacle (x, y) from stereo: "centroid" (triangulated blob centroids) or "axis"
+    # (the vertical cylinder axis fitted to the two blobs' symmetry axes, :func:`vertical_axis_xy`; the centroids
+    # of a tall cylinder seen from above are different points of it in the two images: 3-7 mm horizontal bias)
     # --- whole-arm clearance (engineering addition for the iCub's hand and forearm, see docs/obstacle.md) ---
     clearance_check: bool = False  # choose the via-point (side, distance, height) and the approach yaw by the
     # predicted clearance of the whole robot (ClearanceChecker: arm IK along the CDS-predicted segments, pybullet
@@ -99,6 +102,10 @@ class ObstacleConfig:
     # point the eyes fixate (False: no eye-arm coupling there; the torso lean of the arm IK moves the cameras, the
     # retinal error of the glass grew to 3-8 px and the coupling pushed the palm 3-5 cm sideways into the obstacle)
     descent_hand: str = "open"  # hand held during the descent from the pre-grasp point (hand_posture preset)
+    descent: str = "cds"  # descent from the pre-grasp point: "cds" (the arm DS' attractor at the grasp; its
+    # transient moves the palm ~1.7 cm towards the approach side) or "straight" (an addition outside the thesis'
+    # scheme: the arm DS still drives the descent towards the grasp, but every palm command is projected onto the
+    # vertical line through the grasp position, so the palm goes straight down; ViaSegment.straight)
     check_stride: int = 3  # clearance check: every n-th point of the predicted segments
     check_iters: int = 15  # arm IK iterations per checked point (warm started along the path)
     min_clearance_m: float | None = None  # best predicted clearance below this: outcome "blocked" (None: go)
@@ -111,6 +118,11 @@ class ObstacleConfig:
     # grasp posture keeps the robot farthest from the obstacles
     side_switch_gain_m: float = 0.01  # a re-tag switches the side only for this much more predicted clearance
     yaw_gain_m: float = 0.003  # a later yaw candidate must improve the grasp posture's clearance by this
+    clearance_yaw_candidates_deg: Sequence[float] | None = None  # approach yaws the clearance choice tries
+    # (each still checked by the controller: grasp and lift reachable, glass fixatable); None: the controller's
+    # yaw_candidates_deg
+    yaw_score: str = "grasp"  # what the yaw choice scores: "grasp" (the grasp posture) or "descent" (the grasp
+    # posture and the predicted descent from the pre-grasp point, the smaller clearance)
     via_hands: Sequence[str] = ("passing",)  # candidate hand postures held in the via segment: "passing" (the
     # model's passing configuration), "start" (the hand as it is at the start), or a hand_posture preset
 
@@ -134,6 +146,9 @@ class ObstacleTrial:
     clearance_check_ms: list = field(default_factory=list)  # cost of each via choice with the clearance check
     contact_cycles: dict = field(default_factory=dict)  # cycle -> (segment: obstacle name / pre / descent /
     # target, robot links touching an obstacle) for every cycle with a contact
+    yaw_deg: float = float("nan")  # approach yaw of the trial
+    yaw_scores: dict = field(default_factory=dict)  # clearance choice: yaw [deg] -> predicted clearance [m] (None:
+    # rejected by the controller)
 
 
 @dataclass
@@ -145,6 +160,8 @@ class ViaSegment(Segment):
     free_rotation: bool = True
     hold_hand: Any = None  # (9,) hand posture commanded throughout the segment instead of the hand DS output
     fixed_rotation: bool = False  # the attractor's orientation throughout (no orientation coupling to |xi_a|)
+    straight: bool = False  # palm commands projected onto the vertical line through the attractor (the arm DS
+    # output keeps its height; its horizontal transient is removed): the straight descent (ObstacleConfig.descent)
 
 
 class _CachingController(CDSController):
@@ -155,6 +172,25 @@ class _CachingController(CDSController):
     freeze_target: bool = False  # perceive() keeps the last target estimate (pre-grasp and descent segments)
 
     def cycle(self, state, segment=None):
+        if getattr(segment, "straight", False):
+            real_solve = self.arm.solve
+            line = grasp_frame(state.est, state.yaw)[0] if segment.palm_position is None else None
+
+            def solve(position, *a, **k):  # the arm command of this cycle, onto the vertical line
+                p = np.array(position, float)
+                xy = line if line is not None else np.asarray(
+                    segment.palm_position(self, state) if callable(segment.palm_position) else segment.palm_position)
+                p[:2] = xy[:2]
+                return real_solve(p, *a, **k)
+
+            self.arm.solve = solve
+            try:
+                return self._cycle_hold(state, segment)
+            finally:
+                del self.arm.solve  # back to the class method
+        return self._cycle_hold(state, segment)
+
+    def _cycle_hold(self, state, segment):
         hold = getattr(segment, "hold_hand", None)
         if hold is None:
             return super().cycle(state, segment)
@@ -317,6 +353,12 @@ class ObstacleController:
             raise ValueError("give obstacle.passing_hand_deg or a rest-posture model with a passing hand")
         if self.ocfg.pregrasp_height_m is not None and not self.ocfg.pregrasp_height_m > 0:
             raise ValueError(f"pregrasp_height_m must be > 0 or None, got {self.ocfg.pregrasp_height_m}")
+        if self.ocfg.descent not in ("cds", "straight"):
+            raise ValueError(f"descent must be 'cds' or 'straight', got {self.ocfg.descent!r}")
+        if self.ocfg.estimate not in ("centroid", "axis"):
+            raise ValueError(f"estimate must be 'centroid' or 'axis', got {self.ocfg.estimate!r}")
+        if self.ocfg.yaw_score not in ("grasp", "descent"):
+            raise ValueError(f"yaw_score must be 'grasp' or 'descent', got {self.ocfg.yaw_score!r}")
         if self.ocfg.via_base not in ("top", "path"):
             raise ValueError(f"via_base must be 'top' or 'path', got {self.ocfg.via_base!r}")
         if self.ocfg.check_stride < 1 or not len(self.ocfg.via_distance_scale) or not len(self.ocfg.via_dz_m):
@@ -364,6 +406,14 @@ class ObstacleController:
             except DegenerateStereoError:
                 continue
             out[name] = np.asarray(est.point_root, float)
+            if self.ocfg.estimate == "axis" and b["left"].mask is not None and b["right"].mask is not None:
+                r, h = (float(v) for v in self.scene._get(name).size[:2])
+                z0 = self.scene.table_top_z
+                xy = vertical_axis_xy([b["left"].mask, b["right"].mask], [imgs["left"][1], imgs["right"][1]],
+                                      [self.robot.intrinsics["left"], self.robot.intrinsics["right"]],
+                                      np.linspace(z0 + 0.1 * h, z0 + 0.9 * h, 5))
+                if xy is not None:
+                    out[name][:2] = xy
         return out
 
     def cylinder(self, name: str, center: np.ndarray) -> Cylinder:
@@ -413,20 +463,33 @@ class ObstacleController:
         return None
 
     def choose_yaw_for_clearance(self, st, cyls: dict) -> float:
-        """Among the approach yaws the controller accepts (``ControllerConfig.yaw_candidates_deg``: grasp and lift
-        reachable, the glass fixatable), the one whose grasp posture (the arm IK from the current posture, the rest
-        posture of the model, the descent hand) keeps the robot farthest from the obstacles; a later candidate
-        must be ``yaw_gain_m`` better than the earlier ones to be taken."""
+        """Among the approach yaws the controller accepts (``clearance_yaw_candidates_deg``, default the
+        controller's ``yaw_candidates_deg``; each must pass :meth:`CDSController.choose_yaw`: grasp and lift
+        reachable, the glass fixatable), the one whose grasp posture (the arm IK from the current posture, the
+        rest posture of the model, the descent hand) keeps the robot farthest from the obstacles; with
+        ``yaw_score: descent`` the score is the smaller of that and the predicted descent's clearance (pre-grasp
+        point -> grasp, :meth:`descent_path`). A later candidate must be ``yaw_gain_m`` better than the earlier
+        ones to be taken. A yaw at which :meth:`target_blocked` holds (the enlarged obstacle contains a hand point
+        at the grasp) is skipped; with every accepted yaw blocked the trial's yaw stays and the trial ends as
+        ``target_blocked``. The scores are kept in ``self.yaw_scores`` (yaw [deg] -> clearance [m], None: rejected
+        by the controller, "blocked")."""
         ctl = self.ctl
         cands = list(ctl.cfg.yaw_candidates_deg)
+        tries = cands if self.ocfg.clearance_yaw_candidates_deg is None else \
+            [float(y) for y in self.ocfg.clearance_yaw_candidates_deg]
         self.checker.set_obstacles(cyls)
         q0 = self.robot.joints("arm")
         best_yaw, best_d = st.yaw, -np.inf
+        self.yaw_scores = {}
         try:
-            for y in cands:
+            for y in tries:
                 ctl.cfg.yaw_candidates_deg = [y]
                 yaw = ctl.choose_yaw(st.est, st.q_torso_cmd)
                 if yaw is None:
+                    self.yaw_scores[float(y)] = None
+                    continue
+                if self.target_blocked(st.est, yaw, cyls) is not None:  # the enlarged obstacle holds the hand there
+                    self.yaw_scores[float(y)] = "blocked"
                     continue
                 g, R = grasp_frame(st.est, yaw)
                 r = ctl.arm.solve(g, R, st.q_torso_cmd, q0, max_iter=200, q_rest=self._rest(g),
@@ -435,11 +498,28 @@ class ObstacleController:
                 self.checker.copy.reset_joints("torso", r.q_torso)
                 self.checker.copy.reset_joints("hand", self.descent_hand)
                 d = self.checker.distance()[0]
+                if self.ocfg.yaw_score == "descent" and self.ocfg.pregrasp_height_m is not None:
+                    P = self.descent_path(st.est, yaw)[::-1]  # grasp -> pre-grasp, warm started at the grasp
+                    rd = self.checker.path(list(P), [R] * len(P), [self.descent_hand] * len(P), r.q_arm, r.q_torso,
+                                           ctl.q_torso, self.ocfg.check_iters)
+                    d = min(d, rd["clearance_m"])
+                self.yaw_scores[float(y)] = float(d)
                 if d > best_d + self.ocfg.yaw_gain_m:
                     best_yaw, best_d = yaw, d
         finally:
             ctl.cfg.yaw_candidates_deg = cands
         return float(best_yaw)
+
+    def descent_path(self, est: np.ndarray, yaw: float) -> np.ndarray:
+        """Predicted palm points (N, 3) of the descent from the pre-grasp point to the grasp of ``est`` (every
+        ``check_stride``-th point of the CDS rollout, or with ``descent: straight`` the vertical line in 1 cm
+        steps), the grasp last."""
+        g = grasp_frame(est, yaw)[0]
+        pre = g + np.array([0.0, 0.0, float(self.ocfg.pregrasp_height_m)])
+        if self.ocfg.descent == "straight":
+            n = max(2, int(np.ceil(self.ocfg.pregrasp_height_m / 0.01)) + 1)
+            return np.linspace(pre, g, n)[1:]
+        return self._segment_path(pre, g, yaw)
 
     def _fixation_point(self, ctl, st) -> np.ndarray:
         """Gaze attractor of the pre-grasp and descent segments without the eye-arm coupling: the point the eyes
@@ -479,7 +559,8 @@ class ObstacleController:
         else:
             segs += [(via, g, R, self.descent_hand)]
         for a, b, rot, hand in segs:
-            P = self._segment_path(a, b, st.yaw)
+            descent = pre is not None and a is pre
+            P = self.descent_path(st.est, st.yaw) if descent else self._segment_path(a, b, st.yaw)
             pts += list(P)
             rots += [rot] * len(P)
             hands += [hand] * len(P)
@@ -588,6 +669,7 @@ class ObstacleController:
         st = ctl.begin_trial(record_images=record_images)
         self._last_side = {}  # obstacle name -> side of its last via-point (kept on re-tags, see choose_via)
         self._obs_area = {}  # obstacle name -> (blob areas (2,) of the last accepted detection, rejections in a row)
+        self.yaw_scores = {}
         if isinstance(st, TrialResult):
             return self._finish(st, st.outcome, [], [], [], {}, {}, start_pos, perturbed)
         est_obs: dict[str, np.ndarray] = {}
@@ -610,7 +692,8 @@ class ObstacleController:
         seg_index, prev_mode, outcome = 0, None, "timeout"
         n_max = int(np.ceil(ocfg.timeout_s / cfg.dt))
         grasp_cycle, grasp_seg = None, None
-        extra = {k: [] for k in ("palm_obstacle_m", "robot_obstacle_m", "obstacle_est", "via", "active", "speed")}
+        extra = {k: [] for k in ("palm_obstacle_m", "robot_obstacle_m", "obstacle_est", "via", "active", "speed",
+                                 "q_robot")}
         prev_palm = robot.palm_pose()[0]
         while st.k < n_max:
             # 1. obstacle perception (images of the last target perception)
@@ -685,6 +768,7 @@ class ObstacleController:
                                  hold_hand=pass_hand if ocfg.hold_passing_hand else None)
             elif approach == "descent" and active is None:  # pre-grasp point -> grasp, the hand held open
                 seg = ViaSegment(gaze_point=gz_above, q_rest=q_rest, grasp=True, free_rotation=False,
+                                 straight=ocfg.descent == "straight",
                                  fixed_rotation=True, hold_hand=self.descent_hand)
             elif active is None:
                 seg = Segment(q_rest=q_rest)
@@ -712,6 +796,7 @@ class ObstacleController:
             extra["via"].append(active["via"] if active is not None else np.full(3, np.nan))
             extra["active"].append(active["name"] if active is not None else "")
             extra["speed"].append(float(np.linalg.norm(palm - prev_palm) / cfg.dt))
+            extra["q_robot"].append(np.r_[robot.joints("arm"), robot.joints("torso"), robot.joints("hand")])
             prev_palm = palm
             if active is not None and not release and np.linalg.norm(info["xi_e"]) < ocfg.fixation_px:
                 fixated[active["name"]] = True
@@ -754,6 +839,8 @@ class ObstacleController:
                              contact_links)
         trial.clearance_check_ms = check_ms
         trial.contact_cycles = first_contact
+        trial.yaw_deg = float(np.degrees(st.yaw))
+        trial.yaw_scores = dict(getattr(self, "yaw_scores", {}))
         return trial
 
     def _finish(self, res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,
@@ -773,6 +860,50 @@ class ObstacleController:
                              min_robot_obstacle_m=float(np.min(rod)) if len(rod) else float("nan"),
                              tags=tags_log, plans=plans, planning_ms=planning_ms, fixated=fixated,
                              first_tag=first_tag, log=L)
+
+
+def blob_axis(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centroid (u, v) and unit direction (2,) of the major axis (second moments) of a binary mask; None for a
+    blob without a clear major axis (eigenvalues within 20 %)."""
+    v, u = np.nonzero(mask)
+    if len(u) < 5:
+        return None
+    m = np.array([u.mean(), v.mean()])
+    C = np.cov(np.stack([u - m[0], v - m[1]]))
+    w, V = np.linalg.eigh(C)
+    if w[1] < 1.2 * w[0]:
+        return None
+    return m, V[:, 1]
+
+
+def vertical_axis_xy(masks, poses, intrinsics, z_samples) -> np.ndarray | None:
+    """(x, y) [m] of a vertical cylinder's axis from its blobs in two (or more) cameras.
+
+    The silhouette of a cylinder is symmetric about the image of its axis: each blob's major axis, back-projected,
+    is a plane through the camera centre that contains the 3D axis. The vertical line x = const, y = const
+    closest to all planes (least squares of the signed plane distances at the heights ``z_samples``) is the axis.
+    ``poses``: (4, 4) camera poses in the root frame (z forward, as ``ICub.camera_pose``); ``intrinsics``: with
+    fx, fy, cx, cy. None where a blob has no clear major axis."""
+    A, b = [], []
+    for mask, T, K in zip(masks, poses, intrinsics):
+        ax = blob_axis(np.asarray(mask))
+        if ax is None:
+            return None
+        m, d = ax
+        rays = []
+        for uv in (m, m + 20.0 * d):
+            ray_c = np.array([(uv[0] - K.cx) / K.fx, (uv[1] - K.cy) / K.fy, 1.0])
+            rays.append(T[:3, :3] @ ray_c)
+        n = np.cross(rays[0], rays[1])
+        n /= np.linalg.norm(n)
+        c = T[:3, 3]
+        for z in z_samples:  # n . ((x, y, z) - c) = 0
+            A.append(n[:2])
+            b.append(n @ c - n[2] * z)
+    A, b = np.asarray(A), np.asarray(b)
+    if np.linalg.matrix_rank(A) < 2:
+        return None
+    return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
 def min_distance_to_path(path: np.ndarray, point_xy: np.ndarray) -> float:

@@ -91,7 +91,12 @@ def sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], kind: str, i
             if np.linalg.norm(new - out["target"]) >= p["min_target_distance_m"]:
                 break
         out["new_obstacle"] = new
-        out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
+        # one draw either way (the scene stream is the same for both triggers): the trigger distance [m], or with
+        # trigger: horizontal_fraction the fraction of the palm's horizontal start distance from the obstacle axis
+        if p.get("trigger", "distance") == "horizontal_fraction":
+            out["trigger_fraction"] = rng.uniform(*p["trigger_fraction"])
+        else:
+            out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
         # fall-back jump targets (same distribution), in order, for a first one that lies inside the robot when the
         # jump fires (an obstacle cannot be put into the arm); drawn after the scene, so the scene is unchanged
         alt = []
@@ -134,6 +139,23 @@ def _retry_jump_targets(scene, pert, alternatives) -> None:
     scene.move_object = move_object
 
 
+def _horizontal_trigger(scene, pert) -> None:
+    """Make ``pert`` fire on the *horizontal* distance palm centre - obstacle axis (``pert.trigger_distance_m``)
+    instead of the scene's 3D distance to the object's centre: a hand passing over the obstacle reaches it too."""
+    real = scene.check_perturbations
+
+    def check_perturbations():
+        if not pert.fired:
+            palm = scene.robot.palm_pose()[0]
+            if np.hypot(*(palm[:2] - scene.object_position(pert.obj)[:2])) <= pert.trigger_distance_m:
+                scene.move_object(pert.obj, pert.new_position)
+                pert.fired, pert.fired_at_step = True, scene.n_steps
+                return [pert.obj] + real()
+        return real()
+
+    scene.check_perturbations = check_perturbations
+
+
 def _worker(args) -> list[dict]:
     """Run trials ``indices`` in one process (own robot, scene, controller)."""
     suite, ckpts, indices, seed, kind, keep_logs = args
@@ -165,6 +187,7 @@ def _worker(args) -> list[dict]:
                 sc = sample_scenario(rng, suite, kind, index=int(i))
                 scene.perturbations.clear()
                 scene.__dict__.pop("move_object", None)  # a previous trial's jump fall-back (_retry_jump_targets)
+                scene.__dict__.pop("check_perturbations", None)  # and its horizontal trigger
                 robot.reset_home()
                 robot.reset_joints("torso", ctl.q_torso)
                 try:
@@ -192,9 +215,16 @@ def _worker(args) -> list[dict]:
             robot.reset_joints("head", gz.q_head)
             perturbed = ()
             if kind == "perturb":
-                pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
+                if "trigger_fraction" in sc:  # a fraction of the palm's horizontal start distance from the axis
+                    d0 = float(np.hypot(*(robot.palm_pose()[0][:2] - scene.object_position("obstacle")[:2])))
+                    sc["trigger_m"] = sc["trigger_fraction"] * d0
+                    pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
+                    _horizontal_trigger(scene, pert)
+                else:
+                    pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
                 _retry_jump_targets(scene, pert, sc.get("new_obstacle_alternatives", []))
                 perturbed = ("obstacle",)
+            n_steps0 = scene.n_steps
             try:
                 r = oc.run_trial(record_images=keep_logs and i == indices[0], perturbed=perturbed)
             except ValueError as err:  # e.g. a perturbation that would put the obstacle inside the robot
@@ -212,6 +242,9 @@ def _worker(args) -> list[dict]:
                 row["perturbation_fired"] = bool(pert.fired)
                 row["new_obstacle"] = np.asarray(pert.new_position[:2]).tolist()
                 row["jump_alternative_used"] = int(getattr(pert, "alternative_used", 0))
+                row["trigger_m"] = float(sc["trigger_m"])
+                row["fired_at_cycle"] = (None if pert.fired_at_step is None else
+                                         int((pert.fired_at_step - n_steps0) // max(1, ctl.n_sub)))
             if keep_logs:
                 row["log"] = {k: v for k, v in r.log.items()}
                 row["plans"] = r.plans
@@ -255,6 +288,7 @@ def trial_summary(r, sc: dict, obstacle_end: np.ndarray) -> dict:
          "vias": [(p.get("obstacle"), p.get("kind"), p.get("side")) for p in r.plans if p.get("via") is not None],
          "via_clearance_m": [p.get("clearance_m") for p in r.plans if p.get("via") is not None],
          "clearance_check_ms": [float(x) for x in r.clearance_check_ms],
+         "yaw_deg": r.yaw_deg, "yaw_scores": {f"{k:g}": v for k, v in r.yaw_scores.items()},
          "first_contact": (lambda k: None if k is None else [int(k), r.contact_cycles[k][0], r.contact_cycles[k][1]])(
              min(r.contact_cycles) if r.contact_cycles else None)}
     L = r.log
