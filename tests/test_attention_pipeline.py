@@ -500,3 +500,19 @@ def test_attended_controller_bootstraps_on_the_reachable_glass_despite_same_colo
     finally:
         full.close()
         att.close()
+
+
+def test_seed_sweep_suite_rejects_bad_settings_before_any_work():
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.attention_seeds import evaluate_attention_seeds
+
+    def cfg(**suite):
+        return OmegaConf.create({"seed": 0, "suite": {"n_seeds": 2, "checkpoints": {"shipped": "x.pt"}, **suite}})
+
+    with pytest.raises(ValueError, match="suite.checkpoints"):
+        evaluate_attention_seeds(cfg(checkpoints={}))
+    with pytest.raises(ValueError, match="snake_case"):
+        evaluate_attention_seeds(cfg(checkpoints={"Head-Only": "x.pt"}))
+    with pytest.raises(ValueError, match="n_seeds"):
+        evaluate_attention_seeds(cfg(n_seeds=0))
