@@ -312,7 +312,8 @@ def test_the_cloud_torso_range_is_the_reachable_space_with_the_torso(reach_gener
     with pytest.raises(BabblingError, match="cloud_frame"):
         make_generator("attention", {"cloud_size": 10, "cloud_frame": "world"})
     with pytest.raises(BabblingError, match="within the torso limits"):
-        make_generator("attention", {"cloud_size": 10, "cloud_torso_lo_deg": [0, 0, 0], "cloud_torso_hi_deg": [90, 0, 0]})
+        make_generator("attention", {"cloud_size": 10, "cloud_torso_lo_deg": [0, 0, 0],
+                                     "cloud_torso_hi_deg": [90, 0, 0]})  # fmt: skip
 
 
 def test_a_cloud_moving_with_the_chest_makes_the_torso_irrelevant_and_a_root_fixed_one_does_not():

@@ -686,9 +686,12 @@ class AttentionGenerator(BabblingGenerator):
             raise BabblingError(f"attention: set both {lo_key} and {hi_key} (or neither)")
         lo, hi = (np.radians(np.asarray(v, float).reshape(-1)) for v in (lo_d, hi_d))
         tlo, thi = limits("torso")
-        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo > hi) or np.any(lo < tlo - 1e-9) or np.any(hi > thi + 1e-9):
-            raise BabblingError(f"attention: {lo_key}/{hi_key} must be 3 values each with lo <= hi within the torso "
-                                f"limits {np.degrees(tlo).tolist()} .. {np.degrees(thi).tolist()} deg, got {lo_d}, {hi_d}")
+        ok = lo.shape == hi.shape == (3,) and np.all(lo <= hi) and np.all(lo >= tlo - 1e-9) and np.all(hi <= thi + 1e-9)
+        if not ok:
+            raise BabblingError(
+                f"attention: {lo_key}/{hi_key} must be 3 values each with lo <= hi within the torso limits "
+                f"{np.degrees(tlo).tolist()} .. {np.degrees(thi).tolist()} deg, got {lo_d}, {hi_d}"
+            )
         return lo, hi
 
     def propose(self, rng):

@@ -36,7 +36,8 @@ def evaluate_attention_seeds(cfg: DictConfig) -> tuple[dict, dict]:
     cv2.setNumThreads(1)
     ckpts: dict[str, Any] = dict(s.get("checkpoints") or {})
     if not ckpts:
-        raise ValueError("suite.checkpoints must map labels to attention checkpoints, e.g. {shipped: checkpoints/attention.pt}")
+        raise ValueError("suite.checkpoints must map labels to attention checkpoints, e.g. "
+                         "{shipped: checkpoints/attention.pt}")
     bad = [k for k in ckpts if not str(k).replace("_", "").isalnum() or str(k) != str(k).lower()]
     if bad:
         raise ValueError(f"checkpoint labels become metric keys: use snake_case, got {bad}")

@@ -5,9 +5,10 @@ Peripersonal space-primed attention (Eqs. 5.2-5.5, 5.10)
     cameras (Eq. 5.3): the mean ``mu_i`` (2, px) and the lower Cholesky factor ``L_i`` of the covariance of the
     projected peripersonal cloud, ``Sigma_i = L_i L_i^T``. The thesis' Eq. 5.3 takes the neck-head-eye joints; ours
     takes the torso too (the 9 joints of the projection network, torso 3 + head 6): the reach controller leans the
-    torso, which moves the cameras against the reachable space (``configs/dataset/attention_reach.yaml``). The diagonal of ``L`` goes through a softplus plus a
-    floor (``min_diag_px``), so ``Sigma`` is symmetric positive definite *by construction* for every input -- no
-    projection onto the PD cone at run time (the thesis' reason for the Cholesky form).
+    torso, which moves the cameras against the reachable space (``configs/dataset/attention_reach.yaml``). The
+    diagonal of ``L`` goes through a softplus plus a floor (``min_diag_px``), so ``Sigma`` is symmetric positive
+    definite *by construction* for every input -- no projection onto the PD cone at run time (the thesis' reason for
+    the Cholesky form).
     :func:`gaussian_landscape` evaluates Eq. 5.4 only on the pixels inside the ``sigma``-ellipse of Eq. 5.5 (zero
     elsewhere), optionally as the balanced mixture with a uniform of Eq. 5.10.
 
@@ -62,8 +63,9 @@ class PeripersonalAttentionNet(nn.Module):
         min_diag_px: floor added to the diagonal of ``L`` [px] (keeps ``Sigma`` well conditioned).
     Buffers (set by :meth:`fit_normalization` from the training split):
         q_mean, q_std, q_min, q_max (9,) (a joint held constant in the training data, e.g. the torso roll, gets
-        std 1: its tiny deviations must not be amplified; the range check flags larger ones); mu_mean, mu_std (2, 2) [camera, (u, v)]; diag_scale (2, 2) [camera,
-        (L11, L22)]: the median training diagonal (a zero network output gives it); l21_mean, l21_std (2,).
+        std 1: its tiny deviations must not be amplified; the range check flags larger ones); mu_mean, mu_std (2, 2)
+        [camera, (u, v)]; diag_scale (2, 2) [camera, (L11, L22)]: the median training diagonal (a zero network output
+        gives it); l21_mean, l21_std (2,).
     """
 
     n_in = len(INPUT_JOINTS)
@@ -176,8 +178,8 @@ class PeripersonalAttentionNet(nn.Module):
     @torch.no_grad()
     def landscapes(self, q: torch.Tensor, shape: tuple[int, int] = (240, 320), sigma: float = 3.0,
                    mix: float | None = None, strict: bool = True) -> torch.Tensor:  # fmt: skip
-        """Landscapes of both cameras for one configuration ``q`` (9,) (torso + head): (2, H, W), Eqs. 5.4-5.5 (5.10 with
-        ``mix``). ``strict``: raise for a configuration outside the training range."""
+        """Landscapes of both cameras for one configuration ``q`` (9,) (torso + head): (2, H, W), Eqs. 5.4-5.5
+        (5.10 with ``mix``). ``strict``: raise for a configuration outside the training range."""
         q = q.reshape(1, -1)
         if strict:
             self.check_range(q)
@@ -325,7 +327,8 @@ def load_attention(path: str | Path, map_location: str = "cpu") -> PeripersonalA
     n_in = tuple(payload["state_dict"].get("q_mean", torch.zeros(0)).shape)
     if payload["version"] != ATTENTION_VERSION or n_in != (PeripersonalAttentionNet.n_in,):
         raise CheckpointError(
-            f"{path}: attention checkpoint version {payload['version']} takes {n_in[0] if n_in else '?'} input joints; "
+            f"{path}: attention checkpoint version {payload['version']} takes {n_in[0] if n_in else '?'} input "
+            "joints; "
             f"this code needs version {ATTENTION_VERSION} with {PeripersonalAttentionNet.n_in} inputs {INPUT_JOINTS} "
             "(input dimension mismatch: the network takes the torso too). Retrain: python scripts/train.py "
             "task=attention data=data/babbling/attention_reach (checkpoints/README.md)"
