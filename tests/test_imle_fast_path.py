@@ -131,3 +131,31 @@ def test_numpy_in_and_out_gives_the_same_prediction_and_bad_single_queries_still
         model.predict_inverse(X[0], n_candidates=0)
     with pytest.raises(ValueError, match="max_solutions"):
         model.predict_inverse(X[0], max_solutions=-1)
+
+
+def test_single_query_result_wraps_its_fields_lazily_and_behaves_like_the_dataclass():
+    import copy
+    import dataclasses
+    import pickle
+
+    from vmtorch.models.imle import InversePrediction
+
+    model, _ = load_map(ROOT / "checkpoints" / "imle_gaze_arm.pt", GAZE_ARM_KIND)
+    X, _ = _in_domain_queries(model, 2, seed=9)
+    one = model.predict_inverse(X[0], n_candidates=16)
+    model.fast_single = False
+    ref = model.predict_inverse(X[:1], n_candidates=16)
+    model.fast_single = True
+    assert isinstance(one, InversePrediction)
+    assert torch.allclose(one.best, ref.best, atol=1e-9) and one.best.shape == (1, model.d)  # before any field is read ...
+    for f in dataclasses.fields(InversePrediction):  # ... and every field, as tensors
+        a, b = getattr(one, f.name), getattr(ref, f.name)
+        assert isinstance(a, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape, f.name
+    _assert_same(one, ref, 0, "lazy fields")
+    assert torch.equal(one.best, one.solutions[:, 0])
+    for other in (copy.copy(one), pickle.loads(pickle.dumps(one)), dataclasses.replace(one, weights=one.weights * 2)):
+        assert torch.equal(other.solutions.nan_to_num(), one.solutions.nan_to_num()) and torch.equal(other.best, one.best)
+    one.solutions = torch.zeros_like(one.solutions)  # an assigned field wins over the arrays
+    assert float(one.best.abs().max()) == 0.0
+    with pytest.raises(AttributeError):
+        one.no_such_field

@@ -64,11 +64,15 @@ Gaussian in the query ``y = [x*; c]`` (output and context), so its log is a quad
 linear in the query's quadratic features ``phi(y) = [y_i y_k (i <= k); y; 1]``, and ranking ALL experts is one
 (F,) @ (F, K) product with a per-expert table ``Theta`` cached until the next M-step (21 features for the gaze-arm
 map, 55 for the gaze map with its 5 context joints). Only the ``n_candidates`` best experts are then evaluated from
-their factors (one gather of a per-expert row: whitening ``W_j``, the affine estimate ``zhat_j = z0_j + H_j y``, the
-grouping metric), so their weights, supports and estimates are exact; the expansion's rounding (below 1e-10 in
+their factors: ONE gathered block per candidate, affine in ``[y; 1]``, gives the whitened residual, the estimate
+``zhat_j = z0_j + H_j y`` in original units, its grouping-metric image and the weight's constant in one product, so
+their weights, supports and estimates are exact; the expansion's rounding (below 1e-10 in
 ``log w`` on the shipped maps) can only reorder experts whose weights agree to that precision at the edge of the
-candidate set. The rules and results are the batched torch path's (``tests/test_imle.py``, on a synthetic map and on
-the shipped maps); ``fast_single=False`` turns the numpy path off. (A spatial index over the experts' centres was
+candidate set. The greedy grouping runs in plain Python on the candidates' pairwise metric (one product), with the
+candidates within the threshold of each other as int bit masks (one ``&`` tests a candidate against every seed).
+The rules and results are the batched torch path's (``tests/test_imle.py``, ``tests/test_imle_fast_path.py``, on a
+synthetic map and on the shipped maps); ``fast_single=False`` turns the numpy path off; ``as_numpy=True`` returns the
+numpy arrays themselves (no tensor wrapping: the cheapest call, docs/results/imle.md). (A spatial index over the experts' centres was
 measured and not adopted: the gaze-arm experts' output marginals are thin, condition number ~1e3, because the
 fixating head joints live near a 3-D manifold, so the 64 Euclidean nearest centres hold the best expert for only
 92 % of queries, 256 for 99.4 % (the previous gaze-arm map, 2314 experts); and a k-d tree query alone costs more
@@ -83,6 +87,7 @@ and the expert count; :meth:`IMLE.load_state_dict` resizes the expert buffers to
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -126,7 +131,8 @@ class InversePrediction:
     solutions (B, S, d_free); weights (B, S) summing to 1 over the valid ones, 0 for padding;
     valid (B, S) bool; n_solutions (B,); support (B, S) p-value of ``x*`` under the solution's experts;
     in_domain (B,) bool (best solution's support >= support_min); residual (B, S, D) = f(solution) - x*
-    from the forward model (original units).
+    from the forward model (original units). Fields are tensors, or numpy arrays from
+    ``predict_inverse(..., as_numpy=True)`` (:meth:`numpy` / :meth:`tensors` convert, sharing memory).
     """
 
     solutions: Tensor
@@ -156,6 +162,34 @@ class InversePrediction:
 
     def _fields(self) -> tuple:
         return (self.solutions, self.weights, self.valid, self.n_solutions, self.support, self.in_domain, self.residual)
+
+
+_INVERSE_FIELDS = frozenset(f.name for f in dataclasses.fields(InversePrediction))
+
+
+class _LazyInversePrediction(InversePrediction):
+    """An :class:`InversePrediction` of the single-query numpy path with tensor fields: each field becomes a tensor
+    view of its numpy array when it is first read (a controller reading ``best`` pays one wrap, not seven)."""
+
+    def __init__(self, arrays: InversePrediction | None = None, **fields: Any) -> None:
+        if arrays is None:  # the dataclass signature (dataclasses.replace, copies)
+            InversePrediction.__init__(self, **fields)
+        self.__dict__["_arrays"] = arrays
+
+    def __getattr__(self, name: str):  # only for attributes not set yet
+        arrays = self.__dict__.get("_arrays")
+        if arrays is None or name not in _INVERSE_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        v = torch.from_numpy(getattr(arrays, name))
+        self.__dict__[name] = v
+        return v
+
+    @property
+    def best(self) -> Tensor:
+        d = self.__dict__
+        if "solutions" in d or d.get("_arrays") is None:
+            return self.solutions[:, 0]
+        return torch.from_numpy(d["_arrays"].solutions[:, 0])  # a view, without wrapping every field
 
 
 def _gammaincc_np(a: float, x):
@@ -1102,7 +1136,7 @@ class IMLE(nn.Module):
             solutions=sols[None], weights=sol_w, valid=np.array([[True] * n + [False] * pad]), n_solutions=np.array([n]),
             support=sol_p, in_domain=np.array([sol_p[0, 0] >= self.support_min]), residual=res,
         )  # fmt: skip
-        return one if as_numpy else one.tensors()
+        return one if as_numpy else _LazyInversePrediction(one)
 
     @staticmethod
     def _group_one(z: Tensor, w: Tensor, p: Tensor, Linv: Tensor, S_max: int, thr: float):
