@@ -72,6 +72,9 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
                                # fixation; beyond -45..30 none passes in the obstacle scenes) and by target_blocked
   yaw_score: descent           # score = min(grasp posture, predicted descent) clearance
   estimate: axis               # obstacle (x, y): vertical axis fitted to the two blobs (centroids: 3-7 mm bias)
+  axis_max_shift_m: 0.015      # an axis fit farther than this from the centroid estimate is not taken (occlusion)
+  via_score_descent: false     # via candidates scored without the descent (the same for all; the yaw choice has it)
+  retag_in_descent: false      # no via-point once the descent has begun (the occluded obstacle's estimate jumps)
   side_switch_gain_m: 0.01
   stall_s: 1.0
   stall_progress_m: 0.002

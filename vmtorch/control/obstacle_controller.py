@@ -83,6 +83,12 @@ class ObstacleConfig:
     estimate: str = "centroid"  # obstacle (x, y) from stereo: "centroid" (triangulated blob centroids) or "axis"
     # (the vertical cylinder axis fitted to the two blobs' symmetry axes, :func:`vertical_axis_xy`; the centroids
     # of a tall cylinder seen from above are different points of it in the two images: 3-7 mm horizontal bias)
+    axis_max_shift_m: float = 0.015  # "axis": a fit farther than this from the centroid estimate is not taken
+    via_score_descent: bool = True  # the via-point candidates are scored with the descent from the pre-grasp
+    # point too (False: without it; it is the same for every candidate, and where it is the closest part all
+    # candidates tied at its clearance, the first won; the yaw choice scores it, yaw_score: descent)
+    retag_in_descent: bool = True  # False: no via-point once the descent from the pre-grasp point has begun (the
+    # hand beside the glass occludes the obstacle; a re-tag there sent it back up through the obstacle)
     # --- whole-arm clearance (engineering addition for the iCub's hand and forearm, see docs/obstacle.md) ---
     clearance_check: bool = False  # choose the via-point (side, distance, height) and the approach yaw by the
     # predicted clearance of the whole robot (ClearanceChecker: arm IK along the CDS-predicted segments, pybullet
@@ -412,7 +418,9 @@ class ObstacleController:
                 xy = vertical_axis_xy([b["left"].mask, b["right"].mask], [imgs["left"][1], imgs["right"][1]],
                                       [self.robot.intrinsics["left"], self.robot.intrinsics["right"]],
                                       np.linspace(z0 + 0.1 * h, z0 + 0.9 * h, 5))
-                if xy is not None:
+                # a partly occluded blob (the hand in front of it) tilts its major axis: far from the centroid
+                # estimate, the fit is not taken
+                if xy is not None and np.hypot(*(xy - out[name][:2])) <= self.ocfg.axis_max_shift_m:
                     out[name][:2] = xy
         return out
 
@@ -512,12 +520,12 @@ class ObstacleController:
 
     def descent_path(self, est: np.ndarray, yaw: float) -> np.ndarray:
         """Predicted palm points (N, 3) of the descent from the pre-grasp point to the grasp of ``est`` (every
-        ``check_stride``-th point of the CDS rollout, or with ``descent: straight`` the vertical line in 1 cm
+        ``check_stride``-th point of the CDS rollout, or with ``descent: straight`` the vertical line in 2 cm
         steps), the grasp last."""
         g = grasp_frame(est, yaw)[0]
         pre = g + np.array([0.0, 0.0, float(self.ocfg.pregrasp_height_m)])
-        if self.ocfg.descent == "straight":
-            n = max(2, int(np.ceil(self.ocfg.pregrasp_height_m / 0.01)) + 1)
+        if self.ocfg.descent == "straight":  # clearance along a vertical line changes slowly: 2 cm steps
+            n = max(2, int(np.ceil(self.ocfg.pregrasp_height_m / 0.02)) + 1)
             return np.linspace(pre, g, n)[1:]
         return self._segment_path(pre, g, yaw)
 
@@ -544,10 +552,12 @@ class ObstacleController:
         idx = np.unique(np.r_[np.arange(1, len(P), self.ocfg.check_stride), len(P) - 1])
         return P[idx]
 
-    def predicted_segments(self, st, palm: np.ndarray, via: np.ndarray, via_hand=None) -> tuple[list, list, list]:
+    def predicted_segments(self, st, palm: np.ndarray, via: np.ndarray, via_hand=None,
+                           descent: bool = True) -> tuple[list, list, list]:
         """The palm points, palm rotations (None: free) and hand postures the controller is predicted to go
         through: start -> via-point (free orientation, passing hand), [via -> pre-grasp (grasp orientation,
-        passing hand), pre-grasp -> grasp (grasp orientation, descent hand) | via -> grasp]."""
+        passing hand), pre-grasp -> grasp (grasp orientation, descent hand) | via -> grasp]. ``descent=False``
+        leaves out the descent from the pre-grasp point (the same for every via-point)."""
         g, R = grasp_frame(st.est, st.yaw)
         pre = self.pregrasp_point(st)
         R_via = None if self.ocfg.free_rotation else R
@@ -555,12 +565,12 @@ class ObstacleController:
         pts, rots, hands = [], [], []
         segs = [(palm, via, R_via, hv)]
         if pre is not None:
-            segs += [(via, pre, R, hv), (pre, g, R, self.descent_hand)]
+            segs += [(via, pre, R, hv)] + ([(pre, g, R, self.descent_hand)] if descent else [])
         else:
             segs += [(via, g, R, self.descent_hand)]
         for a, b, rot, hand in segs:
-            descent = pre is not None and a is pre
-            P = self.descent_path(st.est, st.yaw) if descent else self._segment_path(a, b, st.yaw)
+            down = pre is not None and a is pre
+            P = self.descent_path(st.est, st.yaw) if down else self._segment_path(a, b, st.yaw)
             pts += list(P)
             rots += [rot] * len(P)
             hands += [hand] * len(P)
@@ -604,7 +614,7 @@ class ObstacleController:
                 v = via_point(cyl, side, self.pcfg.d_safety_m * float(ds), z0 + float(dz))
             if not self._outside_others(v, tag.name, cyls):
                 continue
-            pts, rots, hands = self.predicted_segments(st, palm, v, hands_c[hn])
+            pts, rots, hands = self.predicted_segments(st, palm, v, hands_c[hn], descent=self.ocfg.via_score_descent)
             r = self.checker.path(pts, rots, hands, q0, qt0, self.ctl.q_torso, self.ocfg.check_iters)
             self.candidates.append((side, round(float(ds), 2), float(dz), hn, r))
             if r["max_position_error_m"] > 2 * self.ocfg.via_reach_tol_m:
@@ -725,7 +735,7 @@ class ObstacleController:
                     t = next((t for t in tags if t.name == n), None)
                     first_tag[n] = (t.kind, t.side) if t is not None and t.tagged else None
             # 3. segment choice
-            if active is None:
+            if active is None and (ocfg.retag_in_descent or approach != "descent"):
                 tagged = [t for t in tags if t.tagged]
                 if tagged:
                     t = tagged[0]
@@ -876,14 +886,15 @@ def blob_axis(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return m, V[:, 1]
 
 
-def vertical_axis_xy(masks, poses, intrinsics, z_samples) -> np.ndarray | None:
+def vertical_axis_xy(masks, poses, intrinsics, z_samples, max_residual_m: float | None = 0.003) -> np.ndarray | None:
     """(x, y) [m] of a vertical cylinder's axis from its blobs in two (or more) cameras.
 
     The silhouette of a cylinder is symmetric about the image of its axis: each blob's major axis, back-projected,
     is a plane through the camera centre that contains the 3D axis. The vertical line x = const, y = const
     closest to all planes (least squares of the signed plane distances at the heights ``z_samples``) is the axis.
     ``poses``: (4, 4) camera poses in the root frame (z forward, as ``ICub.camera_pose``); ``intrinsics``: with
-    fx, fy, cx, cy. None where a blob has no clear major axis."""
+    fx, fy, cx, cy. None where a blob has no clear major axis or a plane misses the fitted vertical line by more
+    than ``max_residual_m`` at some height (a blob axis tilted by occlusion)."""
     A, b = [], []
     for mask, T, K in zip(masks, poses, intrinsics):
         ax = blob_axis(np.asarray(mask))
@@ -903,7 +914,10 @@ def vertical_axis_xy(masks, poses, intrinsics, z_samples) -> np.ndarray | None:
     A, b = np.asarray(A), np.asarray(b)
     if np.linalg.matrix_rank(A) < 2:
         return None
-    return np.linalg.lstsq(A, b, rcond=None)[0]
+    xy = np.linalg.lstsq(A, b, rcond=None)[0]
+    if max_residual_m is not None and np.max(np.abs(A @ xy - b)) > max_residual_m:
+        return None  # the planes do not meet in a vertical line (a tilted blob axis: occlusion)
+    return xy
 
 
 def min_distance_to_path(path: np.ndarray, point_xy: np.ndarray) -> float:
