@@ -25,7 +25,8 @@ default accuracy) and ``imle_vs_pk_ik_default_speedup`` (``pk``).
 Times are medians over ``repeats`` interleaved repetitions (:func:`_interleaved`: every solver setting runs once per
 repetition, so load changes hit all alike) of the ``n_single`` single queries (per-query latency) and of one batch
 of ``n_batched`` queries. Palm errors are measured in pybullet. The IMLE query is the gaze-arm suite's
-(``refine_steps``, ``n_candidates``). Two entry points of the same single-query path are timed: the tensor API
+(``refine_steps``) with ``n_candidates`` experts per query (16 by default; the suite uses ``predict_inverse``'s 32,
+the same median accuracy on the bench's targets, docs/results/imle.md). Two entry points of the same single-query path are timed: the tensor API
 (``predict_inverse(row)`` on a tensor, what the controllers call; ``imle_single_ms`` and the headline keys) and the
 numpy API (``predict_inverse(row, as_numpy=True)`` on a numpy row, numpy fields out, as pybullet takes a list and gives a
 tuple; ``imle_numpy_single_ms``, ``imle_vs_*_speedup_numpy_api``), the latter also over ``n_candidates_sweep`` (IMLE's
