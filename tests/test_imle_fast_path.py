@@ -57,20 +57,23 @@ def test_fast_single_path_equals_torch_path_on_the_shipped_maps(kind):
             _assert_same(one, batch, i, f"{kind} query {i}, n_candidates {n_cand}")
     assert bool(batch.in_domain[:-1].float().mean() > 0.9)  # the learned queries are in the domain ...
     assert not bool(one.in_domain[0]) and float(one.support[0, 0]) < model.support_min  # ... the far one is flagged
-    # the expansion's rounding in log w (every expert, every query) is far below anything that matters
+    # the expansion's rounding in log w (every expert, every query) is far below anything that matters: the
+    # ranking product phi(y) . Theta_j against the factored form a_j - 1/2 |W_j y - b_j|^2 of the candidates' blocks
     s = model._np_static(n_c)
+    p = s["plan"]
     Y = torch.cat([X, C], 1).numpy() if C is not None else X.numpy()
     Y = (Y - s["y_mean"]) / s["y_std"]
     q, f = Y.shape[1], model.d - n_c
-    c0, c1, _ = s["cut"]
-    W = s["table"][:, :c0].reshape(model.K, q + f, q)[:, :q]  # (K, q, q)
-    b = s["table"][:, c0 : c0 + q]
-    a = s["table"][:, c1]
+    blk = p.table.reshape(model.K, q + 2 * f + 1, q + 1)
+    Wb, a = blk[:, :q], blk[:, -1, q]  # sqrt(1/2) [W, -b], a
+    iu = np.triu_indices(q)
     for y in Y:
-        exact = a - 0.5 * ((W @ y - b) ** 2).sum(1)
-        phi = np.concatenate([y[s["iu0"]] * y[s["iu1"]], y, (1.0,)])
+        y1 = np.append(y, 1.0)
+        exact = a - ((Wb @ y1) ** 2).sum(1)
+        phi = np.concatenate([y[iu[0]] * y[iu[1]], y, (1.0,)])
         near = exact > exact.max() - 50.0  # the experts that can carry weight
-        assert np.abs(phi @ s["ThetaT"] - exact)[near].max() < 1e-8
+        assert np.abs(phi @ p.ThetaT - exact)[near].max() < 1e-8
+        assert np.allclose(np.multiply.outer(y1, y1).take(p.iuf), phi, rtol=1e-15, atol=0)  # the path's features
 
 
 def test_fast_single_is_a_constructor_key_and_off_means_the_torch_path():

@@ -924,19 +924,13 @@ class IMLE(nn.Module):
         off = (iu[0] != iu[1]).to(f64) + 1.0  # off-diagonal products appear twice in y^T Aq y
         Theta = torch.cat([-0.5 * Aq[:, iu[0], iu[1]] * off, torch.einsum("kij,ki->kj", W, b),
                            (a - 0.5 * (b**2).sum(1))[:, None]], 1)  # fmt: skip
-        # one row per expert with everything a candidate needs, so the candidates cost ONE gather:
-        # [W; H] (q + f, q) flattened, [b; -z0] (q + f), a (1), L_sf^-1 (f, f) flattened
-        WH = torch.cat([W, H], 1).reshape(K, (q + f) * q)
-        table = torch.cat([WH, b, -z0, a[:, None], st["L_sf_inv"].reshape(K, f * f)], 1)
-        out: dict[str, Any] = dict(
-            ThetaT=Theta.T.contiguous().numpy(), iu0=iu[0].numpy(), iu1=iu[1].numpy(), table=table.numpy(),
-            cut=((q + f) * q, (q + f) * (q + 1), (q + f) * (q + 1) + 1),
-        )  # fmt: skip
+        out: dict[str, Any] = dict(ThetaT=Theta.T.contiguous().numpy())
         # the lean plan of _predict_inverse_one, in the augmented query y1 = [y; 1] (q + 1):
         # phi(y) = the upper triangle of y1 y1^T (its last column holds y and 1), so phi = (y1 y1^T).take(iuf);
-        # y1 = x @ A_x (+ c @ A_c) + b_1 (the standardisation); per expert ONE (q + f, q + 1) block
-        # [sqrt(1/2) [W, -b]; [z_std H, z_std z0 + z_mean]] gives 0.5 |W y - b|^2 and the estimate in ORIGINAL
-        # units at once, and the grouping metric L_sf^-1 diag(1 / z_std) acts on original units
+        # y1 = x @ A_x (+ c @ A_c) + b_1 (the standardisation); per expert ONE (q + 2 f + 1, q + 1) block
+        # [sqrt(1/2) [W, -b]; [z_std H, z_std z0 + z_mean]; L' (that); [0, a]] gives 0.5 |W y - b|^2, the estimate
+        # z' in ORIGINAL units, its image under the grouping metric L' = L_sf^-1 diag(1 / z_std) (which acts on
+        # original units) and the weight's constant at once
         y_std = torch.cat([self.x_std, self.z_std[f:]])
         y_mean = torch.cat([self.x_mean, self.z_mean[f:]])
         A1 = torch.zeros(q, q + 1, dtype=f64)
