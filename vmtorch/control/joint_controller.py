@@ -26,6 +26,21 @@ again when the estimate changes by more than ``refine_m``. The gaze-arm map reac
 error and an arbitrary palm orientation (it was learned from uniformly drawn arm postures), which a side grasp of
 the glass does not tolerate; the thesis' Algorithm 2 ends with feedback as well.
 
+Additions for the scenarios of ``suite=reach`` (15 x 15 x 7.5 cm box, raised glasses on a column, palm starts
+0.16-0.24 m away in a free orientation; ``docs/chapter4.md``), all shared with or taken from the chapter-3 controller:
+
+* ``torso_dofs`` (feedback mode): the refinement IK may lean the torso pitch (as the chapter-3 arm IK does; without
+  it the near and far thirds of the box are unreachable with the lift), and the torso is commanded along a scripted
+  coupling to the joint-space arm state, ``torso = torso_t + w (torso_0 - torso_t)``, ``w = |xi_a'| / |xi_a|`` at the
+  time the target was set (the maps and the CDS know no torso; ``open_loop`` keeps the start torso). Vision,
+  the biretinal error and the logs use the measured torso;
+* ``refine_seed: map_or_current``: the refinement IK runs from the map's arm target and from the current arm
+  posture and takes the solution whose straight joint-space path keeps elbow, forearm and wrist highest above the
+  table (:meth:`JointCDSController.path_height`; the arm DS moves nearly straight in joint space, and a low
+  branch put the forearm on the table on the way, stalling the arm 5-6 cm from the glass);
+* ``touch_trigger_m``: a touch of the glass by the hand (:meth:`CDSController.hand_touches`) within
+  ``|palm - grasp| <= touch_trigger_m`` starts the grasp reflex at once, as in chapter 3.
+
 The grasp is declared when ``|xi_a| <= arm_tol_rad`` and the arm-hand coupling asks for a closing hand; then the
 chapter-3 controller's scripted grasp reflex, lift and hold run (:meth:`CDSController.grasp_and_lift`, reused
 unchanged: it finishes the last millimetres to the visual grasp position). Perception, the approach yaw and the

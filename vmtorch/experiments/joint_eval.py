@@ -1,10 +1,14 @@
 """Evaluation suites of the joint-space controller (Algorithm 2): ``suite=reach_joint``, ``suite=perturb_target_joint``.
 
-The scenarios are those of the chapter-3 suites (``vmtorch.experiments.reach_eval``: the same sampler, the same
-glass, palm and hand start, trial i seeded with ``seed + i``; the gaze starts fixating the same point, but with the
-babbling's eye/neck split (``vmtorch.sim.fixation``) instead of the gaze IK, the posture family of the gaze map), run with :class:`vmtorch.control.joint_controller.
-JointCDSController` and, in the same run and on the same scenarios, with the chapter-3
-:class:`~vmtorch.control.CDSController` (``compare_cartesian: true``; its keys carry the prefix ``cartesian_``).
+The scenarios ARE those of the chapter-3 suites: ``configs/suite/reach_joint.yaml`` pulls ``suite=reach`` in as
+``suite.chapter3`` (Hydra defaults entry ``reach@chapter3``; ``perturb_target_joint``: ``perturb_target@chapter3``),
+and the trials are drawn and set up by ``reach_eval``'s own ``_sample_scenario`` and ``set_up_trial`` from it (trial i
+seeded with ``seed + i``: the same glass, support column, palm start and gaze point; only the start head posture
+differs: the babbling's eye/neck split (``vmtorch.sim.fixation``) instead of the gaze IK, the posture family of the
+gaze map). They run with :class:`vmtorch.control.joint_controller.JointCDSController` and, in the same run and on
+the same scenarios, with the chapter-3 :class:`~vmtorch.control.CDSController` configured exactly as ``suite.chapter3``
+(``compare_cartesian: true``; its keys carry the prefix ``cartesian_``). :func:`load_suite` reads such a suite
+outside Hydra's compose (inside a running Hydra app, e.g. ``scripts/lesion.py``).
 The issue-4 keys (``success_rate``, ``time_to_grasp_s_median``, ``gaze_lead_ms_median``,
 ``gaze_arm_correlation_median``, ``mga_time_norm_median``, ``hand_reopen_rad_median`` for the perturbation) are
 computed by the same :func:`~vmtorch.experiments.reach_eval.trial_summary`; the coordination profiles of both
@@ -13,7 +17,8 @@ controllers are plotted side by side (``coordination.png``).
 Time per control cycle (``control_ms_median``): the controller's computation in one cycle without vision and
 physics -- chapter 3: the five CDS blocks + gaze IK + arm IK every cycle; chapter 4: the five blocks every cycle,
 the IMLE maps (and, in ``feedback`` mode, one arm IK refinement) only at the first pass and on perturbations.
-``control_ms_mean`` includes those rare cycles. Also ``map_reach_error_m_median``: the palm distance of the gaze-
+``control_ms_mean`` includes those rare cycles. ``gaze_leads_rate`` is computed as in ``reach_eval`` over the trials
+where the lead is defined (NaN, i.e. left out of ``metrics.json``, when none); ``gaze_lead_measured_n`` counts them. Also ``map_reach_error_m_median``: the palm distance of the gaze-
 arm map's arm target from the grasp position (forward kinematics), the accuracy the open-loop mode relies on.
 """
 
