@@ -892,7 +892,8 @@ class IMLE(nn.Module):
 
         so ranking all K experts is ONE (K, F) @ (F,) product (``Theta``), instead of K whitening products.
         The candidates' estimates are affine in ``y`` too: ``zhat_j = nu_f(c) + G_j (x - mu_f(c)) = z0_j + H_j y``.
-        Also the forward mixture's factors (refine, residual)."""
+        Key ``plan``: the :class:`_SinglePlan` the per-query code reads (also cached as ``plan<n_c>``). Also the
+        forward mixture's factors (refine, residual)."""
         key = f"np{n_c}"
         if key in self._cache:
             return self._cache[key]
