@@ -75,6 +75,53 @@ def test_wrong_model_and_mode_fail_clearly(rig):
     with pytest.raises(ValueError, match="refine_seed"):
         JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
                            config={"refine_seed": "best"})
+    with pytest.raises(ValueError, match="jump_approach"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
+                           config={"jump_approach": "around"})
+    with pytest.raises(ValueError, match="needs mode='feedback'"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
+                           config={"jump_approach": "pregrasp", "mode": "open_loop"})
+
+
+def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(rig):
+    """jump_approach=pregrasp: the arm target after a jump is a posture whose palm (forward kinematics, independent of
+    the IK) is pregrasp_m back along the approach axis (+y of the target frame Rz(yaw)) and pregrasp_up_m above the
+    grasp position, in the grasp orientation; the grasp posture behind it puts the palm on the grasp pose; the two
+    postures are near in joint space (one IK branch), and without pregrasp the target is the grasp posture."""
+    import torch
+    from types import SimpleNamespace
+
+    from vmtorch.data.demos import _rz, grasp_frame
+
+    suite, robot, scene, ctl = rig
+    cfg = ctl.cfg
+    saved = (cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed)
+    cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed = 0.07, 0.02, "map"
+    try:
+        for est, yaw in ((np.array([-0.36, 0.10, 0.0]), 0.0), (np.array([-0.30, 0.16, 0.03]), np.radians(-20.0))):
+            st = SimpleNamespace(est=est, yaw=yaw, q_torso_cmd=np.radians([15.0, 0.0, 0.0]))
+            x_c = robot.joints("arm")
+            ctl._set_arm_targets(ctl.arm_target(ctl.gaze_target(est, robot.joints("head"))), st, x_c, pregrasp=True)
+            assert ctl._stage == "pregrasp"
+
+            def palm(q_arm, q_torso):
+                with torch.no_grad():
+                    T = ctl.kin.palm(torch.as_tensor(np.asarray(q_torso, float)[None]),
+                                     torch.as_tensor(np.asarray(q_arm, float)[None]))[0].numpy()
+                return T[:3, 3], T[:3, :3]
+
+            g, R = grasp_frame(est, yaw)
+            p_pre, R_pre = palm(ctl._x_t, ctl._torso_t)
+            p_g, R_g = palm(ctl._x_grasp, ctl._torso_grasp)
+            np.testing.assert_allclose(p_g, g, atol=0.005)
+            np.testing.assert_allclose((p_pre - g) @ _rz(yaw), [0.0, 0.07, 0.02], atol=0.005)
+            assert np.degrees(np.arccos(np.clip((np.trace(R_pre.T @ R) - 1) / 2, -1, 1))) < 5.0
+            assert np.degrees(np.arccos(np.clip((np.trace(R_g.T @ R) - 1) / 2, -1, 1))) < 5.0
+            assert np.linalg.norm(ctl._x_t - ctl._x_grasp) < 0.6  # one branch: a short joint-space step
+            ctl._set_arm_targets(ctl._x_grasp, st, x_c, pregrasp=False)
+            assert ctl._stage == "grasp" and np.array_equal(ctl._x_t, ctl._x_grasp)
+    finally:
+        cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed = saved
 
 
 def _compose(name):

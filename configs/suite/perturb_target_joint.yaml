@@ -29,6 +29,10 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   refine_m: 0.004
   refine_seed: map_or_current  # the refinement IK from the map's arm target and from the current arm, the nearer
                                # solution taken (map only: its branch put the forearm on the table, docs/chapter4.md)
+  jump_approach: pregrasp      # after a target jump: first a pre-grasp posture pregrasp_m back along the approach
+  pregrasp_m: 0.08             # axis, then the grasp (direct: straight to the grasp posture, whose joint-space path
+  pregrasp_up_m: 0.0           # swept the open fingertips into the jumped glass, docs/chapter4.md)
+  pregrasp_tol_rad: 0.12       # |x_c - x_pre| at which the arm target becomes the grasp posture
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015

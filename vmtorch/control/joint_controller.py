@@ -81,6 +81,12 @@ class JointControllerConfig(ControllerConfig):
     map_refine_steps: int = 0  # Gauss-Newton polish of the IMLE inverse predictions
     refine_seed: str = "map"  # feedback-mode IK refinement started from the map's arm target ("map") or from it and
     # the current arm posture, the solution nearer the current posture taken ("map_or_current")
+    jump_approach: str = "direct"  # feedback mode, after a target jump: "direct" (the arm target is the grasp posture)
+    # or "pregrasp" (first a pre-grasp posture pregrasp_m back from the glass along the approach axis, then the grasp;
+    # module docstring)
+    pregrasp_m: float = 0.08  # pre-grasp palm position: this far back along the approach axis from the grasp
+    pregrasp_up_m: float = 0.0  # ... and this far above it
+    pregrasp_tol_rad: float = 0.12  # |x_c - x_pre| (joint error) at which the arm target switches to the grasp
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
 
@@ -108,6 +114,11 @@ class JointCDSController(CDSController):
             raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
         if cfg.refine_seed not in ("map", "map_or_current"):
             raise ValueError(f"refine_seed must be 'map' or 'map_or_current', got {cfg.refine_seed!r}")
+        if cfg.jump_approach not in ("direct", "pregrasp"):
+            raise ValueError(f"jump_approach must be 'direct' or 'pregrasp', got {cfg.jump_approach!r}")
+        if cfg.jump_approach == "pregrasp" and cfg.mode != "feedback":
+            raise ValueError("jump_approach='pregrasp' needs mode='feedback' (the pre-grasp posture is an arm IK "
+                             "solution; open_loop takes the arm target from the gaze-arm map only)")
         if cfg.efference_pulse is not None and np.asarray(cfg.efference_pulse).shape != (6,):
             raise ValueError(f"efference_pulse must give 6 head-joint offsets [rad], got {cfg.efference_pulse}")
         super().__init__(robot, scene, model, vision, config=cfg, kinematics=kinematics)
@@ -154,12 +165,16 @@ class JointCDSController(CDSController):
         return np.clip(x_t[0].numpy(), self.lo_arm, self.hi_arm)
 
     def refine_arm_target(self, x_t: np.ndarray, est: np.ndarray, yaw: float,
-                          q_torso: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Feedback mode: the arm IK from the map's solution to the side-grasp pose of the visual estimate.
-        Returns ``(arm joints, torso joints)``; the torso moves only in ``torso_dofs`` (rest: ``q_torso_deg``)."""
+                          q_torso: np.ndarray | None = None,
+                          offset: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Feedback mode: the arm IK from the map's solution to the side-grasp pose of the visual estimate (palm
+        moved by ``offset``, target frame ``Rz(yaw)``: the pre-grasp pose). Returns ``(arm joints, torso joints)``;
+        the torso moves only in ``torso_dofs`` (rest: ``q_torso_deg``)."""
         from vmtorch.data.demos import grasp_frame
 
         g, R = grasp_frame(est, yaw)
+        if offset is not None:
+            g = g + _rz(yaw) @ np.asarray(offset, float)
         qt = self.robot.joints("torso") if q_torso is None else q_torso
         r = self.arm.solve(g, R, qt, x_t, max_iter=60, q_torso_rest=self.q_torso)
         if self.cfg.refine_seed == "map_or_current":
@@ -174,6 +189,24 @@ class JointCDSController(CDSController):
                                > self.path_height(x_c, self.robot.joints("torso"), r.q_arm, r.q_torso)):
                 r = r2
         return r.q_arm, np.asarray(r.q_torso, float)
+
+    def _set_arm_targets(self, x_seed: np.ndarray, state: TrialState, x_c: np.ndarray, pregrasp: bool) -> None:
+        """Feedback mode: the grasp posture (:meth:`refine_arm_target` from ``x_seed``) and, with ``pregrasp``, the
+        pre-grasp posture before it (the palm ``pregrasp_m`` back along the approach axis, ``pregrasp_up_m`` up,
+        grasp orientation; IK from the grasp posture, so both lie on one IK branch) as the arm target. Without a
+        pre-grasp IK solution the arm target is the grasp posture."""
+        cfg = self.cfg
+        self._x_grasp, self._torso_grasp = self.refine_arm_target(x_seed, state.est, state.yaw, state.q_torso_cmd)
+        self._x_t, self._torso_t, self._stage = self._x_grasp, self._torso_grasp, "grasp"
+        if pregrasp:
+            from vmtorch.data.demos import grasp_frame
+
+            g, R = grasp_frame(state.est, state.yaw)
+            g = g + _rz(state.yaw) @ np.array([0.0, cfg.pregrasp_m, cfg.pregrasp_up_m])
+            r = self.arm.solve(g, R, self._torso_grasp, self._x_grasp, max_iter=60, q_torso_rest=self.q_torso)
+            if r.success:
+                self._x_t, self._torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
+        self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
 
     def path_height(self, q_arm0, q_torso0, q_arm1, q_torso1, n: int = 6) -> float:
         """Lowest height [m, root z] of the elbow, forearm and wrist frames along the straight joint-space path
@@ -212,6 +245,8 @@ class JointCDSController(CDSController):
         self._pending = "first_pass"
         self._pending_gaze, self._n_corrective = False, 0
         self._q_t = self._x_t = self._torso_t = None
+        self._x_grasp = self._torso_grasp = None
+        self._stage = "grasp"  # "pregrasp" while the arm target is the pre-grasp posture (jump_approach)
         self._torso_from, self._xa_ref = st.q_torso_cmd.copy(), 1.0
         self._est_at_target = st.est.copy()
         return st
@@ -271,18 +306,23 @@ class JointCDSController(CDSController):
             self._x_t = x_map
             if cfg.mode == "feedback":
                 t0 = time.perf_counter()
-                self._x_t, self._torso_t = self.refine_arm_target(x_map, state.est, state.yaw, state.q_torso_cmd)
+                pre = self._pending == "perturbation" and cfg.jump_approach == "pregrasp"
+                self._set_arm_targets(x_map, state, x_c, pregrasp=pre)
                 t_ik = 1000 * (time.perf_counter() - t0)
-                self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
             self._est_at_target = state.est.copy()
             state.log["events"].append((k, self._pending))
             self._pending = None
         elif cfg.mode == "feedback" and float(np.linalg.norm(state.est - self._est_at_target)) > cfg.refine_m:
             t0 = time.perf_counter()
-            self._x_t, self._torso_t = self.refine_arm_target(self._x_t, state.est, state.yaw, state.q_torso_cmd)
+            self._set_arm_targets(self._x_grasp, state, x_c, pregrasp=self._stage == "pregrasp")
             t_ik = 1000 * (time.perf_counter() - t0)
-            self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
             self._est_at_target = state.est.copy()
+        if self._stage == "pregrasp" and float(np.linalg.norm(x_c - self._x_t)) <= cfg.pregrasp_tol_rad:
+            # the pre-grasp posture is reached: the arm target becomes the grasp posture (no new IK)
+            self._x_t, self._torso_t = self._x_grasp, self._torso_grasp
+            self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
+            self._stage = "grasp"
+            state.log["events"].append((k, "pregrasp_reached"))
         tm["gaze_map"].append(t_gm)
         tm["arm_map"].append(t_am)
         tm["arm_ik"].append(t_ik)
@@ -349,7 +389,8 @@ class JointCDSController(CDSController):
         if "target_moved" in state.log:
             state.log["target_moved"].append(cfg.target in (moved or ()))
         state.k += 1
-        reached = bool(np.linalg.norm(xi_a) <= cfg.arm_tol_rad and np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad)
+        reached = bool(self._stage != "pregrasp" and np.linalg.norm(xi_a) <= cfg.arm_tol_rad
+                       and np.linalg.norm(xi_h_des) <= cfg.hand_tol_rad)
         # the chapter-3 touch trigger: a touch of the glass by the hand near the grasp pose starts the grasp reflex
         touch = bool(cfg.touch_trigger_m is not None and not reached
                      and np.linalg.norm(xi_a_m) <= cfg.touch_trigger_m and self.hand_touches())
