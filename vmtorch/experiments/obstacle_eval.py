@@ -583,11 +583,12 @@ def suite_config(name: str) -> dict:
     return OmegaConf.to_container(cfg, resolve=True)
 
 
-def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 8) -> dict:
-    """One obstacle trial for ``make demo`` (24 s CPU, 37 s wall on the loaded machine): the protocol scene with
-    the obstacle at ``position`` (default obs8, tagged by the fingertips and passed posteriorly; it grasps without contact in the
-    measured run, like 6 of the 7 other positions, see docs/obstacle.md);
-    writes ``obstacle_paths.png`` (predicted vs executed path) and ``obstacle_trial.gif``; returns its summary."""
+def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", position: int = 5) -> dict:
+    """One obstacle trial for ``make demo`` (~21 s CPU on the loaded machine): the protocol scene with the obstacle
+    at ``position`` (default obs5, 2 cm in front of the hand-target line: tagged, passed over through a via-point,
+    grasped without contact in the measured run, like 6 of the 7 other positions; obs8 ended as target_blocked
+    there, see docs/obstacle.md); writes ``obstacle_paths.png`` (predicted vs executed path) and
+    ``obstacle_trial.gif``; returns its summary."""
     s = suite_config(suite)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
