@@ -64,11 +64,11 @@ extras:                       # later chapters: fn(out_dir=<demo dir>/<name>, **
     enabled: true
     fn: vmtorch.experiments.attention_eval.attention_overlay_demo
     seed: ${seed}
-  obstacle:                   # one obstacle trial (issue 5, ~20 s): protocol position 8, the ONE protocol position
-    enabled: true             # that grasped without contact in the measured run; suite=obstacle: 0% contact-free
-    fn: vmtorch.experiments.obstacle_eval.demo_obstacle_trial   # successes over 30 trials (docs/obstacle.md)
+  obstacle:                   # one obstacle trial (issue 5, ~20 s): protocol position 5 (tagged, passed over a
+    enabled: true             # via-point, grasped without contact in the measured run); suite=obstacle: 88 %
+    fn: vmtorch.experiments.obstacle_eval.demo_obstacle_trial   # contact-free successes over 50 trials (docs/obstacle.md)
     seed: ${seed}
-    position: 8
+    position: 5
 
 hydra:
   run:
