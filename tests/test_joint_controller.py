@@ -86,8 +86,9 @@ def test_wrong_model_and_mode_fail_clearly(rig):
 def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(rig):
     """jump_approach=pregrasp: the arm target after a jump is a posture whose palm (forward kinematics, independent of
     the IK) is pregrasp_m back along the approach axis (+y of the target frame Rz(yaw)) and pregrasp_up_m above the
-    grasp position, in the grasp orientation; the grasp posture behind it puts the palm on the grasp pose; the two
-    postures are near in joint space (one IK branch), and without pregrasp the target is the grasp posture."""
+    grasp position (raised by grasp_up_m), in the grasp orientation; the grasp posture behind it puts the palm on the
+    grasp pose; the two postures are near in joint space (one IK branch), and without pregrasp the target is the grasp
+    posture."""
     import torch
     from types import SimpleNamespace
 
@@ -95,10 +96,12 @@ def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(r
 
     suite, robot, scene, ctl = rig
     cfg = ctl.cfg
-    saved = (cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed)
+    saved = (cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed, cfg.grasp_up_m)
     cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed = 0.07, 0.02, "map"
     try:
-        for est, yaw in ((np.array([-0.36, 0.10, 0.0]), 0.0), (np.array([-0.30, 0.16, 0.03]), np.radians(-20.0))):
+        for est, yaw, up in ((np.array([-0.36, 0.10, 0.0]), 0.0, 0.0),
+                             (np.array([-0.30, 0.16, 0.03]), np.radians(-20.0), 0.015)):
+            cfg.grasp_up_m = up
             st = SimpleNamespace(est=est, yaw=yaw, q_torso_cmd=np.radians([15.0, 0.0, 0.0]))
             x_c = robot.joints("arm")
             ctl._set_arm_targets(ctl.arm_target(ctl.gaze_target(est, robot.joints("head"))), st, x_c, pregrasp=True)
@@ -113,15 +116,15 @@ def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(r
             g, R = grasp_frame(est, yaw)
             p_pre, R_pre = palm(ctl._x_t, ctl._torso_t)
             p_g, R_g = palm(ctl._x_grasp, ctl._torso_grasp)
-            np.testing.assert_allclose(p_g, g, atol=0.005)
-            np.testing.assert_allclose((p_pre - g) @ _rz(yaw), [0.0, 0.07, 0.02], atol=0.005)
+            np.testing.assert_allclose(p_g, g + [0.0, 0.0, up], atol=0.005)
+            np.testing.assert_allclose((p_pre - g) @ _rz(yaw), [0.0, 0.07, 0.02 + up], atol=0.005)
             assert np.degrees(np.arccos(np.clip((np.trace(R_pre.T @ R) - 1) / 2, -1, 1))) < 5.0
             assert np.degrees(np.arccos(np.clip((np.trace(R_g.T @ R) - 1) / 2, -1, 1))) < 5.0
             assert np.linalg.norm(ctl._x_t - ctl._x_grasp) < 0.6  # one branch: a short joint-space step
             ctl._set_arm_targets(ctl._x_grasp, st, x_c, pregrasp=False)
             assert ctl._stage == "grasp" and np.array_equal(ctl._x_t, ctl._x_grasp)
     finally:
-        cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed = saved
+        cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed, cfg.grasp_up_m = saved
 
 
 def _compose(name):

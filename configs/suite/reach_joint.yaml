@@ -29,6 +29,11 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   refine_m: 0.004
   refine_seed: map_or_current  # the refinement IK from the map's arm target and from the current arm, the nearer
                                # solution taken (map only: its branch put the forearm on the table, docs/chapter4.md)
+  jump_approach: pregrasp      # as perturb_target_joint (a jump of the estimate: pre-grasp posture, then the grasp)
+  pregrasp_m: 0.08
+  pregrasp_up_m: 0.0
+  pregrasp_tol_rad: 0.12
+  grasp_up_m: 0.0
   vision_every: 1
   smoothing: 0.3
   jump_m: 0.015

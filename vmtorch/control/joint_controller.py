@@ -38,6 +38,19 @@ Additions for the scenarios of ``suite=reach`` (15 x 15 x 7.5 cm box, raised gla
   posture and takes the solution whose straight joint-space path keeps elbow, forearm and wrist highest above the
   table (:meth:`JointCDSController.path_height`; the arm DS moves nearly straight in joint space, and a low
   branch put the forearm on the table on the way, stalling the arm 5-6 cm from the glass);
+* ``jump_approach: pregrasp`` (feedback mode; ``suite=perturb_target_joint``): after a target jump the arm target is
+  first a pre-grasp posture -- the palm ``pregrasp_m`` back from the new grasp pose along the approach axis (+y of
+  the target frame), in the grasp orientation, an IK solution started from the grasp posture so both lie on one
+  branch -- and, once ``|x_c - x_pre| <= pregrasp_tol_rad``, the grasp posture itself (no IK at the switch; the grasp
+  cannot be declared before it). Both are solved at the perturbation (and again when the estimate moves by
+  ``refine_m``), none in the cycles between. With ``direct`` the straight joint-space path from the posture at the
+  jump to the new grasp posture swept the OPEN fingertips (``r_middle_3``) through the jumped glass while the palm
+  was still 8-11 cm away (``docs/chapter4.md``); the pre-grasp posture makes the last segment a short approach
+  along the palm normal, as the chapter-3 controller's Cartesian path ends;
+* ``grasp_up_m`` (feedback mode): the refined grasp palm position, and the grasp reflex's, this far above the glass
+  centre: at near glasses on the table every grasp posture of the side grasp puts the forearm on the table
+  (pybullet clearance 0-8 mm for all approach yaws and IK seeds), and the joint-space arm stalled there 4 cm from
+  the glass (``perturb_target_joint`` trial 12);
 * ``touch_trigger_m``: a touch of the glass by the hand (:meth:`CDSController.hand_touches`) within
   ``|palm - grasp| <= touch_trigger_m`` starts the grasp reflex at once, as in chapter 3.
 
@@ -87,6 +100,8 @@ class JointControllerConfig(ControllerConfig):
     pregrasp_m: float = 0.08  # pre-grasp palm position: this far back along the approach axis from the grasp
     pregrasp_up_m: float = 0.0  # ... and this far above it
     pregrasp_tol_rad: float = 0.12  # |x_c - x_pre| (joint error) at which the arm target switches to the grasp
+    grasp_up_m: float = 0.0  # feedback mode: the grasp palm position this far above the glass centre (refinement IK
+    # and the grasp reflex): clearance for the forearm over the table at near glasses
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
 
@@ -196,13 +211,15 @@ class JointCDSController(CDSController):
         grasp orientation; IK from the grasp posture, so both lie on one IK branch) as the arm target. Without a
         pre-grasp IK solution the arm target is the grasp posture."""
         cfg = self.cfg
-        self._x_grasp, self._torso_grasp = self.refine_arm_target(x_seed, state.est, state.yaw, state.q_torso_cmd)
+        up = np.array([0.0, 0.0, cfg.grasp_up_m]) if cfg.grasp_up_m else None
+        self._x_grasp, self._torso_grasp = self.refine_arm_target(x_seed, state.est, state.yaw, state.q_torso_cmd,
+                                                                  offset=up)
         self._x_t, self._torso_t, self._stage = self._x_grasp, self._torso_grasp, "grasp"
         if pregrasp:
             from vmtorch.data.demos import grasp_frame
 
             g, R = grasp_frame(state.est, state.yaw)
-            g = g + _rz(state.yaw) @ np.array([0.0, cfg.pregrasp_m, cfg.pregrasp_up_m])
+            g = g + _rz(state.yaw) @ np.array([0.0, cfg.pregrasp_m, cfg.pregrasp_up_m + cfg.grasp_up_m])
             r = self.arm.solve(g, R, self._torso_grasp, self._x_grasp, max_iter=60, q_torso_rest=self.q_torso)
             if r.success:
                 self._x_t, self._torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
