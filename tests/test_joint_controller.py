@@ -78,9 +78,6 @@ def test_wrong_model_and_mode_fail_clearly(rig):
     with pytest.raises(ValueError, match="jump_approach"):
         JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
                            config={"jump_approach": "around"})
-    with pytest.raises(ValueError, match="needs mode='feedback'"):
-        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
-                           config={"jump_approach": "pregrasp", "mode": "open_loop"})
 
 
 def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(rig):

@@ -96,7 +96,7 @@ class JointControllerConfig(ControllerConfig):
     # the current arm posture, the solution nearer the current posture taken ("map_or_current")
     jump_approach: str = "direct"  # feedback mode, after a target jump: "direct" (the arm target is the grasp posture)
     # or "pregrasp" (first a pre-grasp posture pregrasp_m back from the glass along the approach axis, then the grasp;
-    # module docstring)
+    # module docstring). open_loop ignores it (its arm target is the gaze-arm map's only)
     pregrasp_m: float = 0.08  # pre-grasp palm position: this far back along the approach axis from the grasp
     pregrasp_up_m: float = 0.0  # ... and this far above it
     pregrasp_tol_rad: float = 0.12  # |x_c - x_pre| (joint error) at which the arm target switches to the grasp
@@ -131,9 +131,6 @@ class JointCDSController(CDSController):
             raise ValueError(f"refine_seed must be 'map' or 'map_or_current', got {cfg.refine_seed!r}")
         if cfg.jump_approach not in ("direct", "pregrasp"):
             raise ValueError(f"jump_approach must be 'direct' or 'pregrasp', got {cfg.jump_approach!r}")
-        if cfg.jump_approach == "pregrasp" and cfg.mode != "feedback":
-            raise ValueError("jump_approach='pregrasp' needs mode='feedback' (the pre-grasp posture is an arm IK "
-                             "solution; open_loop takes the arm target from the gaze-arm map only)")
         if cfg.efference_pulse is not None and np.asarray(cfg.efference_pulse).shape != (6,):
             raise ValueError(f"efference_pulse must give 6 head-joint offsets [rad], got {cfg.efference_pulse}")
         super().__init__(robot, scene, model, vision, config=cfg, kinematics=kinematics)
