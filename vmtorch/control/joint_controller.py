@@ -47,10 +47,12 @@ Additions for the scenarios of ``suite=reach`` (15 x 15 x 7.5 cm box, raised gla
   jump to the new grasp posture swept the OPEN fingertips (``r_middle_3``) through the jumped glass while the palm
   was still 8-11 cm away (``docs/chapter4.md``); the pre-grasp posture makes the last segment a short approach
   along the palm normal, as the chapter-3 controller's Cartesian path ends;
-* ``grasp_up_m`` (feedback mode): the refined grasp palm position, and the grasp reflex's, this far above the glass
-  centre: at near glasses on the table every grasp posture of the side grasp puts the forearm on the table
-  (pybullet clearance 0-8 mm for all approach yaws and IK seeds), and the joint-space arm stalled there 4 cm from
-  the glass (``perturb_target_joint`` trial 12);
+* ``grasp_up_m`` (feedback mode, off in the suites): the refined grasp palm position this far above the glass
+  centre (the grasp reflex still ends at the centre): at near glasses on the table every grasp posture of the side
+  grasp puts the forearm on the table (pybullet clearance 0-8 mm for all approach yaws and IK seeds), and the
+  joint-space arm stalled there 4 cm from the glass (``perturb_target_joint`` trial 12);
+* ``table_touch_up_m`` (feedback mode, off in the suites): a touch of the table by the forearm on the way to the
+  grasp posture re-solves that posture this much higher, once per arm target (measured in ``docs/chapter4.md``);
 * ``touch_trigger_m``: a touch of the glass by the hand (:meth:`CDSController.hand_touches`) within
   ``|palm - grasp| <= touch_trigger_m`` starts the grasp reflex at once, as in chapter 3.
 
@@ -100,8 +102,10 @@ class JointControllerConfig(ControllerConfig):
     pregrasp_m: float = 0.08  # pre-grasp palm position: this far back along the approach axis from the grasp
     pregrasp_up_m: float = 0.0  # ... and this far above it
     pregrasp_tol_rad: float = 0.12  # |x_c - x_pre| (joint error) at which the arm target switches to the grasp
-    grasp_up_m: float = 0.0  # feedback mode: the grasp palm position this far above the glass centre (refinement IK
-    # and the grasp reflex): clearance for the forearm over the table at near glasses
+    table_touch_up_m: float = 0.0  # feedback mode: a touch of the table by the forearm (its skin) while the arm moves
+    # to the grasp posture re-solves the grasp posture this far higher, once per arm target (0: off)
+    grasp_up_m: float = 0.0  # feedback mode: the joint-space grasp target's palm this far above the glass centre (the
+    # reflex ends at the centre): clearance for the forearm over the table at near glasses
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
 
@@ -208,6 +212,7 @@ class JointCDSController(CDSController):
         grasp orientation; IK from the grasp posture, so both lie on one IK branch) as the arm target. Without a
         pre-grasp IK solution the arm target is the grasp posture."""
         cfg = self.cfg
+        self._raised = False
         up = np.array([0.0, 0.0, cfg.grasp_up_m]) if cfg.grasp_up_m else None
         self._x_grasp, self._torso_grasp = self.refine_arm_target(x_seed, state.est, state.yaw, state.q_torso_cmd,
                                                                   offset=up)
@@ -221,6 +226,12 @@ class JointCDSController(CDSController):
             if r.success:
                 self._x_t, self._torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
         self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
+
+    def _grasp_pose(self, state: TrialState) -> tuple[np.ndarray, np.ndarray]:
+        from vmtorch.data.demos import grasp_frame
+
+        g, R = grasp_frame(state.est, state.yaw)
+        return g + np.array([0.0, 0.0, self.cfg.grasp_up_m]), R
 
     def path_height(self, q_arm0, q_torso0, q_arm1, q_torso1, n: int = 6) -> float:
         """Lowest height [m, root z] of the elbow, forearm and wrist frames along the straight joint-space path
@@ -260,6 +271,7 @@ class JointCDSController(CDSController):
         self._pending_gaze, self._n_corrective = False, 0
         self._q_t = self._x_t = self._torso_t = None
         self._x_grasp = self._torso_grasp = None
+        self._raised = False
         self._stage = "grasp"  # "pregrasp" while the arm target is the pre-grasp posture (jump_approach)
         self._torso_from, self._xa_ref = st.q_torso_cmd.copy(), 1.0
         self._est_at_target = st.est.copy()
@@ -331,6 +343,20 @@ class JointCDSController(CDSController):
             self._set_arm_targets(self._x_grasp, state, x_c, pregrasp=self._stage == "pregrasp")
             t_ik = 1000 * (time.perf_counter() - t0)
             self._est_at_target = state.est.copy()
+        if (cfg.mode == "feedback" and cfg.table_touch_up_m > 0 and self._stage == "grasp" and not self._raised
+                and "r_forearm" in scene.robot_contacts("table", 0.0005)):
+            # the forearm skin touches the table on the way to the grasp posture: the grasp posture raised (one IK)
+            t0 = time.perf_counter()
+            g, R = self._grasp_pose(state)
+            g = g + np.array([0.0, 0.0, cfg.table_touch_up_m])
+            r = self.arm.solve(g, R, self._torso_t, self._x_t, max_iter=60, q_torso_rest=self.q_torso)
+            if r.success:
+                self._x_t, self._torso_t = r.q_arm, np.asarray(r.q_torso, float)
+                self._x_grasp, self._torso_grasp = self._x_t, self._torso_t
+                self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
+            self._raised = True
+            t_ik += 1000 * (time.perf_counter() - t0)
+            state.log["events"].append((k, "forearm_on_table"))
         if self._stage == "pregrasp" and float(np.linalg.norm(x_c - self._x_t)) <= cfg.pregrasp_tol_rad:
             # the pre-grasp posture is reached: the arm target becomes the grasp posture (no new IK)
             self._x_t, self._torso_t = self._x_grasp, self._torso_grasp
