@@ -285,3 +285,17 @@ def test_hand_reopen_uses_the_logged_jump_cycle_not_the_scene_step_counter():
     assert out["jump_cycle"] == 7
     np.testing.assert_allclose(out["hand_reopen_rad"], 1.5)
     np.testing.assert_allclose(out["trigger_palm_distance_m"], 0.1)
+
+
+def test_occlusion_gate_rejects_a_shrunken_blob_for_at_most_max_cycles():
+    from vmtorch.control.cds_controller import OcclusionGate
+
+    g = OcclusionGate(frac=0.8, max_cycles=2)
+    assert g.accept([100, 100])  # first detection: the reference
+    assert not g.accept([100, 70])  # one image's blob shrank below 80 %: occluded
+    assert not g.accept([60, 100])
+    assert g.accept([60, 60])  # after 2 rejections in a row it is taken and becomes the reference
+    assert g.accept([50, 50]) and not g.accept([30, 50])
+    assert g.accept([30, 50], gate=False) and g.ref.tolist() == [30, 50]
+    g.reset()
+    assert g.ref is None and g.accept([1, 1])

@@ -324,7 +324,8 @@ def test_obstacle_axis_estimate_removes_the_centroid_bias(world):
         try:
             for t, o in (([-0.30, 0.05], [-0.30, 0.14]), ([-0.36, 0.10], [-0.33, 0.18]), ([-0.28, 0.0], [-0.25, 0.10])):
                 _start(oc.ctl, robot, scene, t, o)
-                oc.ctl._ref_area, oc.ctl._n_occluded, oc._obs_area = None, 0, {}
+                oc.ctl.occlusion.reset()  # each placement is a new scene: no occlusion reference
+                oc._obs_gates = {}
                 oc.ctl.perceive()  # renders both cameras (kept for the obstacle perception)
                 e = oc.perceive_obstacles()["obstacle"]
                 errs[est].append(np.hypot(*(e[:2] - scene.object_position("obstacle")[:2])))
@@ -337,11 +338,10 @@ def test_obstacle_axis_estimate_removes_the_centroid_bias(world):
 def test_vertical_axis_fit_on_synthetic_silhouettes():
     """Independent of the renderer: masks of a vertical cylinder's surface points projected by two pinhole
     cameras looking down at it give back its axis; a blob without a major axis gives None."""
-    from types import SimpleNamespace
-
     from vmtorch.control.obstacle_controller import blob_axis, vertical_axis_xy
+    from vmtorch.sim.camera import CameraIntrinsics
 
-    K = SimpleNamespace(fx=300.0, fy=300.0, cx=160.0, cy=120.0)
+    K = CameraIntrinsics(fx=300.0, fy=300.0, cx=160.0, cy=120.0)
     axis = np.array([-0.31, 0.12])
     a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 200), np.linspace(-0.05, 0.07, 120))
     P = np.stack([axis[0] + 0.015 * np.cos(a), axis[1] + 0.015 * np.sin(a), z], -1).reshape(-1, 3)

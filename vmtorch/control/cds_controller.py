@@ -55,7 +55,8 @@ from vmtorch.models.cds import CDS, FrozenCDS
 from vmtorch.sim import joints as J
 from vmtorch.sim.hand import hand_posture
 
-__all__ = ["CDSController", "ControllerConfig", "TrialResult", "TrialState", "Segment", "ResolvedSegment", "LOG_KEYS"]
+__all__ = ["CDSController", "ControllerConfig", "TrialResult", "TrialState", "Segment", "ResolvedSegment", "LOG_KEYS",
+           "OcclusionGate"]
 
 LOG_KEYS = ("t", "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des", "target_est", "target_true", "palm", "vision_ok",
             "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment", "target_moved", "touch")
@@ -193,6 +194,31 @@ def _check_vec(name: str, v, n: int) -> np.ndarray:
     return a
 
 
+class OcclusionGate:
+    """Occlusion gate of a tracked blob pair: a detection whose blob area shrank below ``frac`` of the area at the
+    last accepted detection (in either image) is partly hidden -- by the hand, near the grasp -- and its centroid
+    is biased, so it is rejected; after ``max_cycles`` rejections in a row a detection is accepted again (the
+    object really changed). Used for the target (:meth:`CDSController.perceive`), the obstacles
+    (``ObstacleController``) and the attended target (``attention_loop``)."""
+
+    def __init__(self, frac: float, max_cycles: int):
+        self.frac, self.max_cycles = float(frac), int(max_cycles)
+        self.reset()
+
+    def reset(self) -> None:
+        self.ref, self.n_rejected = None, 0
+
+    def accept(self, areas, gate: bool = True) -> bool:
+        """True: the detection with blob ``areas`` is taken (and becomes the reference); False: rejected as
+        occluded. ``gate=False`` takes it without the test (the reference is still updated)."""
+        areas = np.asarray(areas)
+        if gate and self.ref is not None and np.any(areas < self.frac * self.ref) and self.n_rejected < self.max_cycles:
+            self.n_rejected += 1
+            return False
+        self.ref, self.n_rejected = areas, 0
+        return True
+
+
 class CDSController:
     """Algorithm 1 on pybullet (module docstring).
 
@@ -232,6 +258,7 @@ class CDSController:
         self.q_torso = np.radians(np.asarray(self.cfg.q_torso_deg, float))
         self.q_grasp = hand_posture("power_grasp")
         self.n_sub = max(1, int(round(self.cfg.dt / robot.timestep_s)))
+        self.occlusion = OcclusionGate(self.cfg.occlusion_frac, self.cfg.occlusion_max_cycles)  # the target's
         self.view = {"distance": 0.7}  # external camera of the recorded frames (vmtorch.sim.scene.external_view)
 
     # ------------------------------------------------------------------ perception
@@ -247,16 +274,9 @@ class CDSController:
         uv_r = blobs["right"].uv if blobs["right"].found else None
         if not (blobs["left"].found and blobs["right"].found):
             return None, uv_r
-        # occlusion gate: a blob that shrank below occlusion_frac of its area at the last accepted detection is
-        # partly hidden (by the hand, near the grasp) and its centroid is biased: keep the last estimate. After
-        # occlusion_max_cycles rejections in a row the detection is accepted again (the object really changed).
-        areas = np.array([blobs["left"].area_px, blobs["right"].area_px])
-        ref = self._ref_area
-        if ref is not None and np.any(areas < self.cfg.occlusion_frac * ref) and \
-                self._n_occluded < self.cfg.occlusion_max_cycles:
-            self._n_occluded += 1
+        # occlusion gate (OcclusionGate): a partly hidden glass keeps the last estimate
+        if not self.occlusion.accept([blobs["left"].area_px, blobs["right"].area_px]):
             return None, None
-        self._ref_area, self._n_occluded = areas, 0
         try:
             est = triangulate(blobs["left"].uv, blobs["right"].uv, poses["left"], poses["right"],
                               self.robot.intrinsics["left"], self.robot.intrinsics["right"],
@@ -330,7 +350,7 @@ class CDSController:
         ``"unreachable"``, the robot has not moved)."""
         cfg, robot, scene = self.cfg, self.robot, self.scene
         intr_r = robot.intrinsics["right"]
-        self._ref_area, self._n_occluded = None, 0
+        self.occlusion.reset()
         obj_z0 = float(scene.object_position(cfg.target)[2])
         est, uv_r = self.perceive()
         if est is None:

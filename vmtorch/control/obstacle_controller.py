@@ -44,7 +44,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from vmtorch.control.cds_controller import CDSController, Segment, TrialResult
+from vmtorch.control.cds_controller import CDSController, OcclusionGate, Segment, TrialResult
 from vmtorch.control.planning import (Cylinder, EyeArmPlanner, PlannerConfig, hand_paths, plan_obstacles,
                                       palm_path, segment_point_distance, via_point)
 from vmtorch.data.demos import arm_state, grasp_frame
@@ -291,6 +291,13 @@ class ClearanceChecker:
                     best, link = float(pt[8]), self.names.get(pt[3], str(pt[3]))
         return best, link
 
+    def posture_distance(self, q_arm, q_torso, q_hand) -> tuple[float, str]:
+        """:meth:`distance` with the copy set to the posture (arm, torso, hand)."""
+        self.copy.reset_joints("arm", q_arm)
+        self.copy.reset_joints("torso", q_torso)
+        self.copy.reset_joints("hand", q_hand)
+        return self.distance()
+
     def path(self, points, rotations, hands, q_arm0, q_torso0, q_torso_rest, iters: int = 15) -> dict:
         """Clearance along palm ``points`` (N, 3) with palm ``rotations`` (N entries, None: position only) and
         hand postures (N, 9): ``{"clearance_m", "link", "index", "max_position_error_m", "q_arm", "q_torso"}``."""
@@ -300,10 +307,7 @@ class ClearanceChecker:
             r = self.arm.solve(x, R, qt, q, max_iter=iters, q_rest=self.rest_fn(x), q_torso_rest=q_torso_rest)
             q, qt = r.q_arm, r.q_torso
             out["max_position_error_m"] = max(out["max_position_error_m"], r.position_error_m)
-            self.copy.reset_joints("arm", q)
-            self.copy.reset_joints("torso", qt)
-            self.copy.reset_joints("hand", h)
-            d, link = self.distance()
+            d, link = self.posture_distance(q, qt, h)
             out["distances"].append(d)
             if d < out["clearance_m"]:
                 out.update(clearance_m=d, link=link, index=i)
@@ -347,7 +351,7 @@ class ObstacleController:
             if self.ocfg.vision and name not in specs:
                 raise ValueError(f"no colour spec for the obstacle {name!r} (have {sorted(specs)})")
             self.specs[name] = specs.get(name)
-        self._obs_area: dict = {}
+        self._obs_gates: dict = {}  # obstacle name -> OcclusionGate
         self._last_side: dict = {}
         if self.ocfg.passing_hand_deg is not None:
             self.passing_hand = np.radians(np.asarray(self.ocfg.passing_hand_deg, float))
@@ -398,13 +402,10 @@ class ObstacleController:
             # occlusion gate (as the target's, CDSController.perceive): the arm passing in front of the obstacle
             # hides part of it and shifts its centroid by centimetres; a blob that shrank below occlusion_frac of
             # its area at the last accepted detection is skipped (for at most occlusion_max_cycles in a row)
-            areas = np.array([b["left"].area_px, b["right"].area_px], float)
-            ref, n_occ = self._obs_area.get(name, (None, 0))
-            if ref is not None and np.any(areas < self.ctl.cfg.occlusion_frac * ref) and \
-                    n_occ < self.ctl.cfg.occlusion_max_cycles:
-                self._obs_area[name] = (ref, n_occ + 1)
+            gate = self._obs_gates.setdefault(name, OcclusionGate(self.ctl.cfg.occlusion_frac,
+                                                                  self.ctl.cfg.occlusion_max_cycles))
+            if not gate.accept([b["left"].area_px, b["right"].area_px]):
                 continue
-            self._obs_area[name] = (areas, 0)
             try:
                 est = triangulate(b["left"].uv, b["right"].uv, imgs["left"][1], imgs["right"][1],
                                   self.robot.intrinsics["left"], self.robot.intrinsics["right"],
@@ -502,10 +503,7 @@ class ObstacleController:
                 g, R = grasp_frame(st.est, yaw)
                 r = ctl.arm.solve(g, R, st.q_torso_cmd, q0, max_iter=200, q_rest=self._rest(g),
                                   q_torso_rest=ctl.q_torso)
-                self.checker.copy.reset_joints("arm", r.q_arm)
-                self.checker.copy.reset_joints("torso", r.q_torso)
-                self.checker.copy.reset_joints("hand", self.descent_hand)
-                d = self.checker.distance()[0]
+                d = self.checker.posture_distance(r.q_arm, r.q_torso, self.descent_hand)[0]
                 if self.ocfg.yaw_score == "descent" and self.ocfg.pregrasp_height_m is not None:
                     P = self.descent_path(st.est, yaw)[::-1]  # grasp -> pre-grasp, warm started at the grasp
                     rd = self.checker.path(list(P), [R] * len(P), [self.descent_hand] * len(P), r.q_arm, r.q_torso,
@@ -678,7 +676,7 @@ class ObstacleController:
         ctl.freeze_target = False
         st = ctl.begin_trial(record_images=record_images)
         self._last_side = {}  # obstacle name -> side of its last via-point (kept on re-tags, see choose_via)
-        self._obs_area = {}  # obstacle name -> (blob areas (2,) of the last accepted detection, rejections in a row)
+        self._obs_gates = {}  # obstacle name -> OcclusionGate (fresh each trial)
         self.yaw_scores = {}
         if isinstance(st, TrialResult):
             return self._finish(st, st.outcome, [], [], [], {}, {}, start_pos, perturbed)
@@ -892,19 +890,19 @@ def vertical_axis_xy(masks, poses, intrinsics, z_samples, max_residual_m: float 
     The silhouette of a cylinder is symmetric about the image of its axis: each blob's major axis, back-projected,
     is a plane through the camera centre that contains the 3D axis. The vertical line x = const, y = const
     closest to all planes (least squares of the signed plane distances at the heights ``z_samples``) is the axis.
-    ``poses``: (4, 4) camera poses in the root frame (z forward, as ``ICub.camera_pose``); ``intrinsics``: with
-    fx, fy, cx, cy. None where a blob has no clear major axis or a plane misses the fitted vertical line by more
-    than ``max_residual_m`` at some height (a blob axis tilted by occlusion)."""
+    ``poses``: (4, 4) camera poses in the root frame (z forward, as ``ICub.camera_pose``); ``intrinsics``:
+    :class:`~vmtorch.sim.camera.CameraIntrinsics` (or (3, 3) K matrices). None where a blob has no clear major axis
+    or a plane misses the fitted vertical line by more than ``max_residual_m`` at some height (a blob axis tilted by
+    occlusion)."""
+    from vmtorch.vision.stereo import camera_matrix, pixel_rays
+
     A, b = [], []
     for mask, T, K in zip(masks, poses, intrinsics):
         ax = blob_axis(np.asarray(mask))
         if ax is None:
             return None
         m, d = ax
-        rays = []
-        for uv in (m, m + 20.0 * d):
-            ray_c = np.array([(uv[0] - K.cx) / K.fx, (uv[1] - K.cy) / K.fy, 1.0])
-            rays.append(T[:3, :3] @ ray_c)
+        rays = pixel_rays(np.stack([m, m + 20.0 * d]), np.asarray(T, float), camera_matrix(K))
         n = np.cross(rays[0], rays[1])
         n /= np.linalg.norm(n)
         c = T[:3, 3]

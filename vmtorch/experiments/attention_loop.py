@@ -151,12 +151,8 @@ def make_attended_controller_class():
             else:
                 pick = min(pts, key=lambda pu: float(np.linalg.norm(pu[0] - self._est)))
             # the controller's occlusion gate on the refined areas (the hand hides the glass near the grasp)
-            ref = self._ref_area
-            if self.refine_px is not None and ref is not None and np.any(pick[2] < self.cfg.occlusion_frac * ref) \
-                    and self._n_occluded < self.cfg.occlusion_max_cycles:
-                self._n_occluded += 1
+            if not self.occlusion.accept(pick[2], gate=self.refine_px is not None):
                 return None, None
-            self._ref_area, self._n_occluded = pick[2], 0
             self._est = pick[0]  # the plan of the next cycle starts from it
             return pick[0], pick[1]
 

@@ -33,6 +33,7 @@ __all__ = [
     "triangulate",
     "triangulate_torch",
     "ray_angle",
+    "pixel_rays",
 ]
 
 DEFAULT_MIN_RAY_ANGLE_RAD = 1e-3  # ~0.06 deg: with the 0.068 m iCub baseline, a point ~70 m away
@@ -103,8 +104,8 @@ def _pixels(uv: Any, name: str) -> np.ndarray:
     return uv
 
 
-def _rays(uv: np.ndarray, T: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Unit viewing rays in the root frame ``(N, 3)`` of pixels ``(N, 2)``."""
+def pixel_rays(uv: np.ndarray, T: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unit viewing rays in the root frame ``(N, 3)`` of pixels ``(N, 2)`` (camera pose ``T`` (4, 4), ``K`` (3, 3))."""
     d_cam = np.linalg.solve(K, np.vstack([uv.T, np.ones(len(uv))])).T  # (N, 3)
     d = d_cam @ T[:3, :3].T
     return d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -117,8 +118,8 @@ def ray_angle(
     K_l = camera_matrix(K_left)
     K_r = K_l if K_right is None else camera_matrix(K_right)
     ul, ur = np.atleast_2d(_pixels(uv_left, "uv_left")), np.atleast_2d(_pixels(uv_right, "uv_right"))
-    dl = _rays(ul, _pose(T_left, "T_left"), K_l)
-    dr = _rays(ur, _pose(T_right, "T_right"), K_r)
+    dl = pixel_rays(ul, _pose(T_left, "T_left"), K_l)
+    dr = pixel_rays(ur, _pose(T_right, "T_right"), K_r)
     return np.arccos(np.clip((dl * dr).sum(1), -1.0, 1.0))
 
 
@@ -155,7 +156,7 @@ def triangulate(
     baseline = np.linalg.norm(T_l[:3, 3] - T_r[:3, 3])
     if baseline < 1e-6:
         raise DegenerateStereoError(f"camera centres coincide (baseline {baseline:.2e} m): depth is undefined")
-    angle = np.arccos(np.clip((_rays(ul, T_l, K_l) * _rays(ur, T_r, K_r)).sum(1), -1.0, 1.0))  # (N,)
+    angle = np.arccos(np.clip((pixel_rays(ul, T_l, K_l) * pixel_rays(ur, T_r, K_r)).sum(1), -1.0, 1.0))  # (N,)
     if (angle < min_ray_angle_rad).any():
         bad = np.flatnonzero(angle < min_ray_angle_rad)
         raise DegenerateStereoError(
