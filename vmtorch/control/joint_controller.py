@@ -95,7 +95,8 @@ class JointControllerConfig(ControllerConfig):
     max_corrective: int = 2  # corrective saccades per gaze target
     map_refine_steps: int = 0  # Gauss-Newton polish of the IMLE inverse predictions
     refine_seed: str = "map"  # feedback-mode IK refinement started from the map's arm target ("map") or from it and
-    # the current arm posture, the solution nearer the current posture taken ("map_or_current")
+    # the current arm posture, the solution whose joint path keeps the forearm highest above the table taken
+    # ("map_or_current", JointCDSController.path_height)
     jump_approach: str = "direct"  # feedback mode, after a target jump: "direct" (the arm target is the grasp posture)
     # or "pregrasp" (first a pre-grasp posture pregrasp_m back from the glass along the approach axis, then the grasp;
     # module docstring). open_loop ignores it (its arm target is the gaze-arm map's only)
@@ -216,7 +217,7 @@ class JointCDSController(CDSController):
         up = np.array([0.0, 0.0, cfg.grasp_up_m]) if cfg.grasp_up_m else None
         self._x_grasp, self._torso_grasp = self.refine_arm_target(x_seed, state.est, state.yaw, state.q_torso_cmd,
                                                                   offset=up)
-        self._x_t, self._torso_t, self._stage = self._x_grasp, self._torso_grasp, "grasp"
+        x_t, torso_t, self._stage = self._x_grasp, self._torso_grasp, "grasp"
         if pregrasp:
             from vmtorch.data.demos import grasp_frame
 
@@ -224,8 +225,14 @@ class JointCDSController(CDSController):
             g = g + _rz(state.yaw) @ np.array([0.0, cfg.pregrasp_m, cfg.pregrasp_up_m + cfg.grasp_up_m])
             r = self.arm.solve(g, R, self._torso_grasp, self._x_grasp, max_iter=60, q_torso_rest=self.q_torso)
             if r.success:
-                self._x_t, self._torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
-        self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
+                x_t, torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
+        self._aim(x_t, torso_t, state, x_c)
+
+    def _aim(self, x_t: np.ndarray, torso_t: np.ndarray, state: TrialState, x_c: np.ndarray) -> None:
+        """Make ``(x_t, torso_t)`` the arm and torso target; the torso coupling (``torso_dofs``) restarts from the
+        torso command and the arm error of now."""
+        self._x_t, self._torso_t = x_t, torso_t
+        self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - x_t))
 
     def _grasp_pose(self, state: TrialState) -> tuple[np.ndarray, np.ndarray]:
         from vmtorch.data.demos import grasp_frame
@@ -351,16 +358,14 @@ class JointCDSController(CDSController):
             g = g + np.array([0.0, 0.0, cfg.table_touch_up_m])
             r = self.arm.solve(g, R, self._torso_t, self._x_t, max_iter=60, q_torso_rest=self.q_torso)
             if r.success:
-                self._x_t, self._torso_t = r.q_arm, np.asarray(r.q_torso, float)
-                self._x_grasp, self._torso_grasp = self._x_t, self._torso_t
-                self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
+                self._x_grasp, self._torso_grasp = r.q_arm, np.asarray(r.q_torso, float)
+                self._aim(self._x_grasp, self._torso_grasp, state, x_c)
             self._raised = True
             t_ik += 1000 * (time.perf_counter() - t0)
             state.log["events"].append((k, "forearm_on_table"))
         if self._stage == "pregrasp" and float(np.linalg.norm(x_c - self._x_t)) <= cfg.pregrasp_tol_rad:
             # the pre-grasp posture is reached: the arm target becomes the grasp posture (no new IK)
-            self._x_t, self._torso_t = self._x_grasp, self._torso_grasp
-            self._torso_from, self._xa_ref = state.q_torso_cmd.copy(), float(np.linalg.norm(x_c - self._x_t))
+            self._aim(self._x_grasp, self._torso_grasp, state, x_c)
             self._stage = "grasp"
             state.log["events"].append((k, "pregrasp_reached"))
         tm["gaze_map"].append(t_gm)

@@ -42,19 +42,14 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 def _build(suite: Mapping[str, Any], lesion: bool = False):
     """Robot, scene and JointCDSController of one worker."""
-    from hydra.utils import instantiate
-
     from vmtorch.control.joint_controller import JointCDSController
+    from vmtorch.experiments.reach_eval import _world
     from vmtorch.models.cds import JOINT_STATE_REPRESENTATION, load_cds
     from vmtorch.models.imle_training import GAZE_ARM_KIND, GAZE_KIND, load_map
-    from vmtorch.sim.robot import ICub
 
-    robot = ICub()
     ctl_cfg = dict(suite["controller"])
-    robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
-    ch3 = suite["chapter3"]  # the chapter-3 suite: scene and vision too
-    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{ch3['scene']}.yaml"), robot=robot)
-    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{ch3['vision']}.yaml"))
+    # the chapter-3 suite's robot, scene and vision (the joint controller's q_torso_deg is the chapter-3 one)
+    robot, scene, vision = _world(suite["chapter3"])
     model = load_cds(suite["ckpt"], expect_representation=JOINT_STATE_REPRESENTATION)
     if lesion:
         model = model.with_lesion("arm_hand")
