@@ -156,12 +156,11 @@ class InversePrediction:
         """The same prediction with tensors as fields (numpy fields become tensor views, no copy)."""
         if not isinstance(self.solutions, np.ndarray):
             return self
-        t = torch.from_numpy
-        return InversePrediction(t(self.solutions), t(self.weights), t(self.valid), t(self.n_solutions),
-                                 t(self.support), t(self.in_domain), t(self.residual))  # fmt: skip
+        return InversePrediction(*(torch.from_numpy(v) for v in self._fields()))
 
     def _fields(self) -> tuple:
-        return (self.solutions, self.weights, self.valid, self.n_solutions, self.support, self.in_domain, self.residual)
+        """The field values in the constructor's order."""
+        return tuple(getattr(self, f.name) for f in dataclasses.fields(InversePrediction))
 
 
 _INVERSE_FIELDS = frozenset(f.name for f in dataclasses.fields(InversePrediction))
