@@ -32,6 +32,7 @@ def scene(robot):
     for o in list(s.objects):
         s.remove_object(o)
     p.removeBody(s.table_id, physicsClientId=robot.client)
+    p.removeBody(s.floor_id, physicsClientId=robot.client)
 
 
 def _hsv(rgb):
@@ -113,6 +114,22 @@ def test_placement_is_validated(robot, scene):
 def test_table_overlapping_robot_raises(robot):
     with pytest.raises(ValueError, match="overlaps the robot"):
         Scene(robot, table={"center_xy": [-0.1, 0.0], "top_z": 0.0})
+
+
+def test_an_object_knocked_off_the_table_lands_on_the_floor(robot, scene):
+    import pybullet as p
+
+    c = robot.client
+    body = scene.objects["target"].body_id
+    p.resetBasePositionAndOrientation(body, [-0.9, 0.1, 0.2], [0, 0, 0, 1], physicsClientId=c)  # beyond the table
+    for _ in range(1500):  # 6.25 s at 240 Hz
+        p.stepSimulation(physicsClientId=c)
+    z = p.getBasePositionAndOrientation(body, physicsClientId=c)[0][2]
+    assert scene.floor_z == -0.6 and scene.floor_z - 0.01 < z < scene.floor_z + 0.11  # resting on it, any pose
+    with pytest.raises(ValueError, match="below the table"):
+        Scene(robot, floor_z=-0.06)
+    with pytest.raises(ValueError, match="sink to the floor"):
+        scene.set_table_height(-0.58)
 
 
 def test_perturbation_moves_object_when_palm_is_near(robot, scene):

@@ -83,6 +83,10 @@ class Scene:
         table: ``{center_xy: [x, y], size: [depth_x, width_y], top_z: z, thickness, rgba, friction}``.
         objects: ``{name: {shape, size, position, rgba, mass_kg, friction, role}}`` added at construction.
         perturbations: list of ``{obj, trigger_distance_m, new_position}``.
+        floor_z: height [m] of an invisible static floor plane (default -0.6: the standing iCub's soles are about
+            0.6 m below the root frame; the legs themselves are removed from the model), so that an object knocked
+            off the table lands instead of falling forever (it used to report lifts of -58 m); None: no floor.
+            It has no visual shape: camera images are unchanged.
     """
 
     def __init__(
@@ -91,6 +95,7 @@ class Scene:
         table: Mapping[str, Any] | None = None,
         objects: Mapping[str, Mapping[str, Any]] | None = None,
         perturbations: Sequence[Mapping[str, Any]] | None = None,
+        floor_z: float | None = -0.6,
     ) -> None:
         self.robot = robot
         self.client = robot.client
@@ -106,6 +111,9 @@ class Scene:
         self.table_top_z = float(t["top_z"])
         if np.any(self.table_size <= 0) or t["thickness"] <= 0:
             raise ValueError(f"table size and thickness must be positive, got {t['size']}, {t['thickness']}")
+        fz = None if floor_z is None else float(floor_z)
+        if fz is not None and (not np.isfinite(fz) or fz >= self.table_top_z - float(t["thickness"])):
+            raise ValueError(f"floor_z = {floor_z} must be finite and below the table ({self.table_top_z} m top)")
         half = np.r_[self.table_size / 2, t["thickness"] / 2]
         center = np.r_[self.table_center_xy, self.table_top_z - t["thickness"] / 2]
         c = self.client
@@ -120,6 +128,13 @@ class Scene:
             p.removeBody(self.table_id, physicsClientId=c)
             raise ValueError(f"the table overlaps the robot (link {clear[0]}); move it away from the robot")
         self.table_rgba = tuple(float(v) for v in t["rgba"])
+        self.floor_z, self.floor_id = fz, None
+        if fz is not None:
+            self.floor_id = p.createMultiBody(
+                0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), -1, basePosition=[0.0, 0.0, fz],
+                physicsClientId=c)  # fmt: skip
+            # a body without a visual shape is drawn from its collision shape: make that drawing fully transparent
+            p.changeVisualShape(self.floor_id, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
         self.objects: dict[str, SceneObject] = {}
         self.perturbations: list[Perturbation] = []
         self.n_steps = 0
@@ -150,6 +165,8 @@ class Scene:
         top_z = float(top_z)
         if not np.isfinite(top_z):
             raise ValueError(f"top_z must be finite, got {top_z}")
+        if self.floor_z is not None and top_z <= self.floor_z + 0.05:
+            raise ValueError(f"a table top at z = {top_z:.3f} would sink to the floor (floor_z = {self.floor_z})")
         pos, orn = p.getBasePositionAndOrientation(self.table_id, physicsClientId=self.client)
         new = [pos[0], pos[1], pos[2] + top_z - self.table_top_z]
         p.resetBasePositionAndOrientation(self.table_id, new, orn, physicsClientId=self.client)
