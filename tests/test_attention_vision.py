@@ -151,6 +151,77 @@ def test_gibbs_is_seeded_and_checks_its_input():
         gibbs_sample(lam, 10, n_chains=0)
 
 
+def _window_pixels(corners, shape, w=20):
+    """Boolean pixel masks (K, H, W) of the windows at top-left ``corners`` (an independent overlap reference)."""
+    m = np.zeros((len(corners), *shape), bool)
+    for k, (u, v) in enumerate(corners):
+        m[k, v : v + w, u : u + w] = True
+    return m
+
+
+def _max_shared_fraction(anchors, shape, w=20):
+    from vmtorch.vision.detectors import HistogramDetector
+
+    corners = HistogramDetector(np.ones((4, 4), np.float32), window=w).corners(anchors, shape)  # the detector's
+    m = _window_pixels(corners, shape, w).reshape(len(corners), -1).astype(np.int64)
+    shared = m @ m.T  # pixels shared by each pair of windows
+    np.fill_diagonal(shared, 0)
+    return shared.max() / (w * w)
+
+
+def test_gibbs_distinct_windows_share_at_most_the_fraction_and_cover_more():
+    """The inhibition-of-return option (beyond the thesis): M windows, no pair sharing more than max_overlap of a
+    window's area, placed as the detector places them -- also for a mode at the image border, where the detector
+    shifts windows inside the image -- and more pixels covered than the plain sampler's windows."""
+    H, W = 240, 320
+    peaked = gaussian_landscape(torch.tensor([170.0, 120.0]), torch.tensor([[40.0, 0.0], [12.0, 30.0]]), (H, W)).numpy()
+    border = gaussian_landscape(torch.tensor([4.0, 236.0]), torch.tensor([[60.0, 0.0], [0.0, 54.0]]), (H, W)).numpy()
+    for lam, M in ((peaked, 50), (border, 20)):  # the border mode's support (a quarter ellipse) holds fewer windows
+        plain = gibbs_sample(lam, M, rng=0)
+        assert _max_shared_fraction(plain, (H, W)) > 0.5  # the plain sampler does pile windows up (test has power)
+        for f in (0.0, 0.25, 0.5):
+            a = gibbs_sample(lam, M, rng=0, max_overlap=f, window=20)
+            assert a.shape == (M, 2) and a.dtype == np.int64
+            assert (lam[a[:, 1], a[:, 0]] > 0).all()  # on the landscape's support
+            assert _max_shared_fraction(a, (H, W)) <= f + 1e-12
+        from vmtorch.vision.detectors import HistogramDetector
+
+        hd = HistogramDetector(np.ones((4, 4), np.float32), window=20)
+        cover = lambda x: _window_pixels(hd.corners(x, (H, W)), (H, W)).any(0).sum()  # noqa: E731
+        assert cover(gibbs_sample(lam, M, rng=0, max_overlap=0.25)) > 1.1 * cover(plain)
+
+
+def test_gibbs_distinct_is_seeded_keeps_the_input_and_checks_its_settings():
+    lam = _two_blobs().astype(np.float32)
+    before = lam.copy()
+    a = gibbs_sample(lam, 12, rng=5, max_overlap=0.25, window=8)
+    np.testing.assert_array_equal(a, gibbs_sample(lam, 12, rng=5, max_overlap=0.25, window=8))
+    assert not np.array_equal(a, gibbs_sample(lam, 12, rng=6, max_overlap=0.25, window=8))
+    np.testing.assert_array_equal(lam, before)  # the inhibition works on a copy
+    with pytest.raises(EmptyAttentionError, match="zero everywhere"):
+        gibbs_sample(np.zeros((20, 30)), 5, max_overlap=0.0, window=4)
+    with pytest.raises(EmptyAttentionError, match="zero windows"):
+        gibbs_sample(lam, 0, max_overlap=0.0)
+    with pytest.raises(ValueError, match="max_overlap"):
+        gibbs_sample(lam, 5, max_overlap=1.0)
+    with pytest.raises(ValueError, match="window"):
+        gibbs_sample(lam, 5, max_overlap=0.5, window=64)
+    with pytest.raises(ValueError, match="one chain"):
+        gibbs_sample(lam, 5, n_chains=2, max_overlap=0.5, window=8)
+
+
+def test_gibbs_distinct_returns_fewer_anchors_only_when_the_support_is_full():
+    lam = np.zeros((60, 80))
+    lam[20:40, 30:50] = 1.0  # a 20 x 20 support: at most a 3 x 3 grid of disjoint 8-px windows fits inside it
+    a = gibbs_sample(lam, 50, rng=1, max_overlap=0.0, window=8)
+    assert 4 <= len(a) <= 9 and _max_shared_fraction(a, lam.shape, 8) == 0
+    assert (lam[a[:, 1], a[:, 0]] > 0).all()
+    m = _window_pixels(a - 4, lam.shape, 8).any(0)  # interior windows: corner = anchor - w // 2
+    # nothing more fits: every support pixel is an anchor whose window would share pixels with a chosen one
+    free = [(u, v) for v in range(20, 40) for u in range(30, 50) if not m[max(0, v - 4) : v + 4, max(0, u - 4) : u + 4].any()]
+    assert free == []
+
+
 # ------------------------------------------------------------------------------------------------ detectors
 
 

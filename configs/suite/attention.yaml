@@ -42,6 +42,8 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback
   motor_mix: null        # weight of the peripersonal Gaussian mixed into the motor landscape (null: thesis, path only)
   lost_after: 5
+  max_overlap: null      # null: the thesis' Gibbs sampler; a fraction in [0, 1): two windows of a pass share at most
+                         # this much of a window's area (inhibition of return within the pass; beyond the thesis)
 plans:                   # the motor plans of the motor plans-primed landscape (thesis 5.2.3, 5.3.2): their sum
   hand_point: grasp      # reach plan of the hand's grasp centre (ends at the target estimate); palm: the palm path
   obstacles: [obstacle]  # models whose tracked estimates are one-point motor plans of their own ([]: the reach only)

@@ -162,7 +162,8 @@ def _inverse_cdf(rows: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 
 def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int = 0, n_chains: int = 1,
-                 burn_in: int = 0, thin: int = 1) -> np.ndarray:  # fmt: skip
+                 burn_in: int = 0, thin: int = 1, max_overlap: float | None = None, window: int = 20
+                 ) -> np.ndarray:  # fmt: skip
     """Scanning-window anchors from a landscape by Gibbs sampling, thesis 5.3.1 (steps 1-6).
 
     Each chain starts from ``v_0`` drawn from the marginal of v (step 1), then alternates ``u_j ~ Lambda(u |
@@ -173,9 +174,20 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
     (columns) and inverts their cumulative sums at once. Only the rows and columns the chains visit are summed,
     O(M (H + W)) per call instead of the O(H W) of full look-up tables (which cost more than 50 samples).
 
+    ``max_overlap`` (an option beyond the thesis; None: the thesis' sampler above): windows of side ``window``
+    centred on the anchors, placed inside the image like the histogram detector places them
+    (:meth:`vmtorch.vision.detectors.HistogramDetector.corners`), may share at most this fraction of a window's area
+    with any other window of the call. 50 anchors of a peaked landscape otherwise pile up near its mode and many
+    windows are processed twice. After each stored anchor the landscape (a copy) is set to zero at every anchor
+    whose window would overlap that anchor's window by more (*inhibition of return* within one call), and the one
+    chain goes on sampling the inhibited landscape, so every stored anchor is admissible and no draw is rejected.
+    A conditional that the inhibition emptied restarts the chain from the marginal of v. Returns fewer than M anchors
+    only when the landscape's support cannot hold more such windows. One chain only.
+
     Args:
         landscape: (H, W) non-negative landscape ``[v, u]`` (need not be normalised).
         n_samples: M anchors; rng: numpy Generator or a seed.
+        max_overlap: None, or the largest shared fraction of a window's area in [0, 1); window: the window side [px].
     Returns:
         (M, 2) int64 anchors ``(u, v)`` [px], gathered chain by chain.
     Raises:
@@ -188,6 +200,15 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
         raise ValueError(f"need n_chains >= 1, thin >= 1, burn_in >= 0; got {n_chains}, {thin}, {burn_in}")
     a = check_landscape(landscape)
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(int(rng))
+    if max_overlap is not None:
+        f, w = float(max_overlap), int(window)
+        if not 0.0 <= f < 1.0:
+            raise ValueError(f"max_overlap must be in [0, 1) (a fraction of the window area) or None, got {max_overlap}")
+        if not 1 <= w <= min(a.shape):
+            raise ValueError(f"window must be 1..{min(a.shape)} px for a {a.shape[1]}x{a.shape[0]} landscape, got {window}")
+        if C != 1:
+            raise ValueError(f"max_overlap samples one chain (the windows of one call inhibit each other), got n_chains={C}")
+        return _gibbs_distinct(a, M, rng, f, w, int(burn_in), int(thin))
     per_chain = -(-M // C)  # ceil
     n_steps = int(burn_in) + per_chain * int(thin)
     R = rng.random((n_steps, 2, C))  # all uniforms at once
@@ -216,6 +237,57 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
             out[k, :, 0], out[k, :, 1] = u, v  # step 5
             k += 1
     return out.transpose(1, 0, 2).reshape(-1, 2)[:M]  # (M, 2), chain-major
+
+
+def _gibbs_distinct(a: np.ndarray, M: int, rng: np.random.Generator, f: float, w: int, burn_in: int, thin: int
+                    ) -> np.ndarray:  # fmt: skip
+    """:func:`gibbs_sample` with ``max_overlap = f`` (one chain, inhibition of return; see there)."""
+    H, W = a.shape
+    a = a.copy()  # the inhibited copy (the caller's landscape is not changed); columns are read strided (no
+    # transposed copy to keep in step: 50 strided column sums cost less than inhibiting a second array)
+    h = w // 2
+    cu_all = np.clip(np.arange(W) - h, 0, W - w)  # the window's left edge for each anchor u (detector placement)
+    cv_all = np.clip(np.arange(H) - h, 0, H - w)
+    thr = f * w * w  # largest admissible shared area [px^2]
+    d = w - np.abs(np.arange(1 - w, w))  # shared columns (rows) at anchor offsets -(w-1) .. w-1 away from the border
+    keep_in = (np.multiply.outer(d, d) <= thr).astype(a.dtype)  # (2w-1, 2w-1) the interior inhibition stencil
+    u_lo, u_hi, v_lo, v_hi = w + h, W - w - 1 + h - (w - 1), w + h, H - w - 1 + h - (w - 1)
+
+    def inhibit(ui: int, vi: int) -> None:
+        # anchors whose window shares more than thr px with the window of (ui, vi): overlap = ou(u') ov(v')
+        if u_lo <= ui <= u_hi and v_lo <= vi <= v_hi:  # every window within w - 1 px is placed unclipped
+            a[vi - w + 1 : vi + w, ui - w + 1 : ui + w] *= keep_in
+            return
+        cu, cv = cu_all[ui], cv_all[vi]
+        c0, c1 = cu_all.searchsorted(cu - w + 1, "left"), cu_all.searchsorted(cu + w - 1, "right")
+        r0, r1 = cv_all.searchsorted(cv - w + 1, "left"), cv_all.searchsorted(cv + w - 1, "right")
+        ou = w - np.abs(cu_all[c0:c1] - cu)  # (c1 - c0,) shared columns
+        ov = w - np.abs(cv_all[r0:r1] - cv)
+        keep = np.multiply.outer(ov, ou) <= thr  # (r1 - r0, c1 - c0)
+        a[r0:r1, c0:c1] *= keep
+
+    def restart() -> int | None:  # v from the marginal of the inhibited landscape (None: nothing left)
+        F = a.sum(1).cumsum()
+        if not F[-1] > 0:
+            return None
+        return min(int(F.searchsorted(rng.random() * F[-1], "right")), H - 1)
+
+    vi = restart()
+    pts: list[tuple[int, int]] = []
+    j = 0
+    while len(pts) < M and vi is not None:
+        F = a[vi].cumsum()  # step 3: u ~ Lambda(u | v) on the inhibited landscape
+        if not F[-1] > 0:  # the inhibition emptied this row
+            vi = restart()
+            continue
+        ui = min(int(F.searchsorted(rng.random() * F[-1], "right")), W - 1)
+        F = a[:, ui].cumsum()  # step 4: v ~ Lambda(v | u); the column holds (ui, vi) > 0
+        vi = min(int(F.searchsorted(rng.random() * F[-1], "right")), H - 1)
+        if j >= burn_in and (j - burn_in) % thin == thin - 1:
+            pts.append((ui, vi))  # step 5: admissible, since Lambda(ui, vi) > 0 after all earlier inhibitions
+            inhibit(ui, vi)
+        j += 1
+    return np.array(pts, dtype=np.int64).reshape(-1, 2)
 
 
 def _median_ms(fn: Callable[[], Any], repeats: int, warmup: int = 5) -> float:

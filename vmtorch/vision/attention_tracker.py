@@ -54,7 +54,10 @@ class AttentionSettings:
     the torso + head range check; out_of_range: ``full`` (fall back to full-image processing for a configuration
     outside the training range) or ``flag`` (use the network's extrapolation, flagged in the pass); motor_mix:
     weight of the peripersonal Gaussian mixed into the motor plans landscape (None: the pure motor landscape of the
-    thesis; both parts normalised to unit mass first; attends objects off the planned path); lost_after: tracker cycles without the target before it returns to peripersonal."""
+    thesis; both parts normalised to unit mass first; attends objects off the planned path); lost_after: tracker cycles without the target before it returns to peripersonal;
+    max_overlap: None (the thesis' Gibbs sampler) or the largest fraction of a window's area that two histogram windows
+    of a pass may share (inhibition of return within the pass, beyond the thesis:
+    :func:`vmtorch.vision.attention.gibbs_sample`)."""
 
     n_windows: int = 50
     mix: float | None = 0.2
@@ -68,8 +71,11 @@ class AttentionSettings:
     out_of_range: str = "full"
     motor_mix: float | None = None
     lost_after: int = 5
+    max_overlap: float | None = None
 
     def __post_init__(self):
+        if self.max_overlap is not None and not 0.0 <= float(self.max_overlap) < 1.0:
+            raise ValueError(f"max_overlap must be in [0, 1) or None, got {self.max_overlap}")
         if self.motor_mix is not None and not 0.0 <= float(self.motor_mix) <= 1.0:
             raise ValueError(f"motor_mix must be in [0, 1] or None, got {self.motor_mix}")
         if self.out_of_range not in ("full", "flag"):
@@ -145,6 +151,12 @@ class AttentionPipeline:
                                                repeats=repeats, clock=self.clock)  # fmt: skip
         self.n_pixels = self.budget.units(self.s.pixel_fraction * self.budget.measured_s)
         return self.n_pixels
+
+    def _window(self) -> int:
+        """The histogram windows' side [px] (what the sampler's overlap option keeps apart)."""
+        if self.hist is None:
+            raise ValueError("no histogram detector configured")
+        return int(getattr(self.hist, "ref", self.hist).window)
 
     # ------------------------------------------------------------------ one pass
     def _detect(self, detector: str, image: np.ndarray, anchors=None, mask=None) -> dict[str, Detection]:
@@ -262,7 +274,8 @@ class AttentionPipeline:
             t0 = self.clock()
             try:
                 if detector == "histogram":
-                    a = gibbs_sample(lams[j], M, self.rng, n_chains=self.s.n_chains)
+                    a = gibbs_sample(lams[j], M, self.rng, n_chains=self.s.n_chains, max_overlap=self.s.max_overlap,
+                                     window=self._window())  # fmt: skip
                     out.anchors[j] = a
                 else:
                     m = threshold_by_budget(lams[j], self.n_pixels, self.s.threshold_subsample).mask
