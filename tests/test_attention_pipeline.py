@@ -439,7 +439,9 @@ def test_attention_suite_records_a_short_reach_and_reports_every_key(tmp_path):
         cfg = compose("evaluate", overrides=["suite=attention", f"suite.frames={frames}", f"out_dir={tmp_path}",
                                              "suite.timing_repeats=1", "suite.progress=false",
                                              "suite.record.n_trials=1", "suite.record.every=2",
-                                             "+suite.record.controller.timeout_s=0.4"])  # fmt: skip
+                                             "+suite.record.controller.timeout_s=0.4",
+                                             f"suite.random.frames={tmp_path / 'random.npz'}",
+                                             "suite.random.n_frames=3"])  # fmt: skip
     m, obj = evaluate_attention(cfg)
     d = load_frames(frames)
     assert len(d["rgb"]) == m["n_frames"] >= 4
@@ -459,8 +461,51 @@ def test_attention_suite_records_a_short_reach_and_reports_every_key(tmp_path):
             fp = m.get(f"false_positive_rate_{mode}_{det}")  # left out when no distractor was visible
             assert fp is None or 0 <= fp <= 1
     assert "Table 5.4" in obj["tables"] and (tmp_path / "attention_tables.md").is_file()
-    for f in ("fig_5_2.png", "fig_5_5.png", "fig_5_6.png"):
+    for f in ("fig_5_2.png", "fig_5_5.png", "fig_5_6.png", "fig_random.png"):
         assert (tmp_path / f).stat().st_size > 10_000
+    assert m["random_n_frames"] == 3 and m["random_n_draws"] >= 3  # the thesis' random-posture protocol
+    for det in ("histogram", "keypoints"):
+        assert m[f"random_speedup_peripersonal_{det}"] > 0
+        for mode in ("full", "peripersonal"):
+            for obj in ("target", "obstacle"):
+                v = m.get(f"random_recall_rate_{obj}_{mode}_{det}")  # left out when the object was never visible
+                assert v is None or 0 <= v <= 1
+
+
+def test_random_posture_frames_put_the_objects_in_reach_and_in_view():
+    """The thesis' peripersonal protocol (Fig. 5.6(a-b)): a random posture within the given range, the glass and
+    the obstacle at random reachable positions of the table region, apart; only frames with an object in view."""
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.attention_record import record_random_frames
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    s = OmegaConf.to_container(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"), resolve=True)
+    rnd = {**s["random"], "n_frames": 2}
+    lo = np.radians([0, 0, 0, -30, -10, -30, -30, -30, 3.0])
+    hi = np.radians([40, 0, 0, 0, 10, 30, 5, 30, 30.0])
+    near = lambda x: float(np.linalg.norm(np.asarray(x)[:2] - np.array([-0.3, 0.1]))) < 0.15  # noqa: E731
+    d = record_random_frames(s["record"], rnd, s["cds_ckpt"], lo, hi, near, progress=False)
+    assert len(d["rgb"]) == 2 and d["rgb"].shape[1:] == (2, 240, 320, 3)
+    assert ((d["q_proj"] >= lo - 1e-6) & (d["q_proj"] <= hi + 1e-6)).all()
+    xy = d["positions"][:, :2, :2]  # the glass and the obstacle
+    assert all(near(p) for p in xy.reshape(-1, 2))
+    assert (np.linalg.norm(xy[:, 0] - xy[:, 1], axis=1) >= rnd["min_separation_m"]).all()
+    assert ((d["boxes"][:, :, :2, 4] >= 30).any((1, 2))).all()  # the glass or the obstacle in view in every frame
+    assert len(set(map(tuple, np.round(xy[:, 0], 4)))) == 2  # new positions per draw
+
+
+@pytest.mark.slow
+def test_random_posture_frames_refuse_a_reachable_distractor():
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.attention_record import record_random_frames
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    s = OmegaConf.to_container(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"), resolve=True)
+    with pytest.raises(ValueError, match="distractor"):
+        record_random_frames(s["record"], {**s["random"], "n_frames": 1}, s["cds_ckpt"], np.zeros(9), np.zeros(9),
+                             lambda x: True, progress=False)  # fmt: skip
 
 
 @pytest.mark.slow

@@ -42,8 +42,10 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback
   motor_mix: null        # weight of the peripersonal Gaussian mixed into the motor landscape (null: thesis, path only)
   lost_after: 5
-  max_overlap: null      # null: the thesis' Gibbs sampler; a fraction in [0, 1): two windows of a pass share at most
-                         # this much of a window's area (inhibition of return within the pass; beyond the thesis)
+  max_overlap: 0.0       # two histogram windows of a pass share at most this fraction of a window's area (0: no pixel;
+                         # inhibition of return within the pass, beyond the thesis: 50 anchors of the peaked Gaussian
+                         # otherwise pile up near its centre). null: the thesis' plain Gibbs sampler. Over 10 sampler
+                         # seeds, peripersonal obstacle recall 0.751 (null) -> 0.818 (0.5), 0.878 (0.25), 0.962 (0.0)
 plans:                   # the motor plans of the motor plans-primed landscape (thesis 5.2.3, 5.3.2): their sum
   hand_point: grasp      # reach plan of the hand's grasp centre (ends at the target estimate); palm: the palm path
   obstacles: [obstacle]  # models whose tracked estimates are one-point motor plans of their own ([]: the reach only)
@@ -60,6 +62,17 @@ curve:                   # recall vs speed-up over the budget (budget_curve.json
   every: 3               # every 3rd frame, one timing run per pass
   n_windows: [25, 50, 100, 150, 200]            # histogram windows per image
   pixel_fraction: [0.1, 0.2, 0.3, 0.45, 0.6]    # SIFT budget: fraction of the measured full-image time
+random:                  # the thesis' peripersonal detection protocol (5.4, Fig. 5.6(a-b)): a random posture and the
+                         # glass and the obstacle at random positions in the reachable space (no reach, peripersonal
+                         # only), next to the reach frames; keys random_*, fig_random.png (null: off)
+  frames: data/attention/random_frames.npz   # cache (not committed); recorded when missing
+  rerecord: false
+  n_frames: 213          # kept frames: the glass or the obstacle visible (>= min_area_px) in at least one image
+  seed: 1000             # draw k uses the generator seeded seed + k
+  xy_lo: [-0.55, -0.35]  # object positions: uniform on this table region (x, y) [m], kept where the tracker's arm IK
+  xy_hi: [-0.15, 0.40]   # test (ReachCheck, torso lean as the reach controller) reaches the object's centre
+  min_separation_m: 0.08 # from each other and from the distractors
+  max_draws_per_frame: 20
 progress: true
 plot: true               # tables (attention_tables.md), fig_5_2.png, fig_5_6.png, overlay strip
 record:                  # vmtorch.experiments.attention_record.record_reach_frames

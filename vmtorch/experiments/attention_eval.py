@@ -32,7 +32,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
 
-__all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames", "reach_plans"]
+__all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames",
+           "get_random_frames", "reach_plans"]
 
 MODES = ("full", "peripersonal", "motor")
 DETS = ("histogram", "keypoints")
@@ -236,6 +237,8 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
             metrics[f"speedup_{m}_histogram_vs_stride_window"] = (metrics["total_ms_full_histogram_stride_window"]
                                                                  / metrics[f"total_ms_{m}_histogram"])  # fmt: skip
     metrics.update(tracker)
+    if s.get("random"):  # the thesis' peripersonal protocol (Fig. 5.6(a-b)): random posture, objects anywhere in reach
+        metrics.update(_random_protocol(s, att, pipe, tol, min_pts, min_area, reps, out_dir))
     curve = None
     if s.get("curve"):  # recall vs speed-up over the budget (every k-th frame, one timing run per pass)
         curve = _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, totals, roles, like, tol,
@@ -271,6 +274,103 @@ def _frame_hits(frames, i, res, roles, like, tol: float, min_points: int, min_ar
                 centre = 0.5 * (boxes[k, :2] + boxes[k, 2:4])
                 err.append(float(np.linalg.norm(det.uv - centre)))
     return {k: (v[0], v[1]) for k, v in out.items()}
+
+
+def get_random_frames(s: Mapping[str, Any], att, progress: bool = True) -> dict[str, np.ndarray]:
+    """The cached random-posture frames ``s["random"]["frames"]`` (recorded first when missing or ``rerecord``): the
+    posture range is the attention network's training range, reachability the tracker's arm IK test."""
+    from vmtorch.experiments.attention_record import load_frames, record_random_frames
+
+    rnd = dict(s["random"])
+    path = Path(rnd["frames"])
+    if rnd.get("rerecord") or not path.is_file():
+        d = record_random_frames(s["record"], rnd, s["cds_ckpt"], att.q_min.numpy(), att.q_max.numpy(),
+                                 _reach_check(s), float(s["min_area_px"]), progress)  # fmt: skip
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **d)
+    return load_frames(path)
+
+
+def _random_protocol(s, att, pipe, tol, min_pts, min_area, reps: int, out_dir: Path) -> dict[str, Any]:
+    """Peripersonal attention against the full image on the random-posture frames (:func:`get_random_frames`), both
+    detectors, timed and scored like the reach frames. Keys ``random_*`` (the same names as the reach frames' keys
+    after the prefix); a figure ``fig_random.png`` of a few frames (like Fig. 5.6(a-b))."""
+    from tqdm.auto import tqdm
+
+    fr = get_random_frames(s, att, bool(s.get("progress", True)))
+    n = len(fr["rgb"])
+    like, roles = _like(fr, s), [str(r) for r in fr["roles"]]
+    combos = [(m, d) for d in DETS for m in ("full", "peripersonal")]
+    tot = {c: [] for c in combos}
+    hits = {c: {r: [0, 0] for r in ("target", "obstacle", "distractor")} for c in combos}
+    keep = {}
+    shown = set(np.linspace(0, n - 1, min(4, n)).round().astype(int).tolist())
+    n_oor = 0
+    for i in tqdm(range(n), desc="random-posture frames", disable=not s.get("progress", True)):
+        for c in combos:
+            best = None
+            for _ in range(reps):
+                r = pipe.run(fr["rgb"][i], fr["q_proj"][i], c[0], c[1])
+                best = r if best is None or r.total_s < best.total_s else best
+            tot[c].append(best.total_s)
+            n_oor += int(c == ("peripersonal", "histogram") and best.out_of_range)
+            for key, (h, m_) in _frame_hits(fr, i, best, roles, like, float(tol[c[1]]), min_pts[c[1]], min_area).items():
+                hits[c][key][0] += h
+                hits[c][key][1] += m_
+            if i in shown and c[0] == "peripersonal":
+                keep[(i, c)] = best
+    m: dict[str, Any] = {"random_n_frames": n, "random_n_draws": int(fr["n_draws"]),
+                         "random_head_out_of_range_rate": n_oor / n}  # fmt: skip
+    for c in combos:
+        tag = f"{c[0]}_{c[1]}"
+        m[f"random_total_ms_{tag}"] = float(np.median(tot[c])) * 1e3
+        for r in ("target", "obstacle"):
+            h, v = hits[c][r]
+            m[f"random_recall_rate_{r}_{tag}"] = h / v if v else float("nan")
+        h, v = hits[c]["distractor"]
+        m[f"random_false_positive_rate_{tag}"] = h / v if v else float("nan")
+    for r in ("target", "obstacle", "distractor"):
+        m[f"random_n_visible_{r}"] = hits[combos[0]][r][1]
+    for d in DETS:
+        m[f"random_speedup_peripersonal_{d}"] = m[f"random_total_ms_full_{d}"] / m[f"random_total_ms_peripersonal_{d}"]
+        for r in ("target", "obstacle"):
+            full = m[f"random_recall_rate_{r}_full_{d}"]
+            m[f"random_recall_ratio_{r}_peripersonal_{d}"] = (m[f"random_recall_rate_{r}_peripersonal_{d}"] / full
+                                                             if full else float("nan"))  # fmt: skip
+    if s.get("plot", True) and keep:
+        _random_figure(fr, keep, sorted(shown), out_dir / "fig_random.png")
+    return m
+
+
+def _random_figure(fr, keep, shown, path: Path) -> None:
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vmtorch.vision.attention import overlay
+
+    fig, ax = plt.subplots(2, len(shown), figsize=(3.4 * len(shown), 5.6), squeeze=False)
+    for b, i in enumerate(shown):
+        for a, det in enumerate(DETS):
+            r = keep[(i, ("peripersonal", det))]
+            img = fr["rgb"][i, 0]
+            o = img
+            if r.landscapes is not None and r.landscapes[0].any():
+                o = overlay(img, r.landscapes[0], r.anchors[0])
+                if r.masks[0] is not None:
+                    cs, _ = cv2.findContours(r.masks[0].astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                    cv2.drawContours(o, cs, -1, (255, 255, 0), 1)
+                    for d in r.detections[0].values():
+                        for u, v in d.positives.astype(int):
+                            cv2.circle(o, (int(u), int(v)), 3, (40, 80, 255), 1)
+            ax[a, b].imshow(o)
+            ax[a, b].set_title(f"random posture {i}: peripersonal / {det}", fontsize=8)
+            ax[a, b].axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, totals, roles, like, tol, min_pts,

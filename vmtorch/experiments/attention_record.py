@@ -28,7 +28,8 @@ import torch
 from omegaconf import OmegaConf
 from vmtorch.utils.config import to_container
 
-__all__ = ["record_reach_frames", "load_frames", "setup_world", "start_trial", "World", "texture_png", "FRAMES_VERSION"]
+__all__ = ["record_reach_frames", "record_random_frames", "load_frames", "setup_world", "start_trial", "World",
+           "texture_png", "FRAMES_VERSION"]
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 FRAMES_VERSION = 2  # 2: measured torso joints in q_proj (1 had the configured torso), yaw, target_est
@@ -286,6 +287,97 @@ def record_reach_frames(rec: Mapping[str, Any], cds_ckpt: str, seed: int = 0, pr
     res = {k: np.stack(v) if v else np.zeros(0) for k, v in out.items()}
     res.update(objects=np.array(names), roles=np.array(roles), outcomes=np.array(outcomes),
                version=np.array(FRAMES_VERSION))  # fmt: skip
+    return res
+
+
+def record_random_frames(rec: Mapping[str, Any], rnd: Mapping[str, Any], cds_ckpt: str, q_lo: Any, q_hi: Any,
+                         reachable, min_area_px: float = 30.0, progress: bool = True) -> dict:  # fmt: skip
+    """Frames of the thesis' peripersonal detection experiment (5.4, Fig. 5.6(a-b)): "the robot adopts a random
+    configuration, and the object adopts a random position within the reachable space". No reach, no motor plan.
+
+    The scene of :func:`setup_world` (textured glass, the distractors outside the reachable space); per draw ``k``
+    (generator seeded ``rnd["seed"] + k``): the glass and the obstacle at independent positions drawn uniformly on the
+    table region ``rnd["xy_lo"]``..``rnd["xy_hi"]`` and kept when ``reachable(centre)`` (e.g. the tracker's arm IK
+    test :class:`vmtorch.vision.attention_tracker.ReachCheck`) and at least ``min_separation_m`` from each other and
+    from the distractors; the torso + head joints (9, ``q_proj``) uniform in ``[q_lo, q_hi]`` (the attention network's
+    training range: its "random configuration"); the arm at its rest posture. A draw is kept when the glass or the
+    obstacle shows at least ``min_area_px`` pixels in one image (only visible instances are scored), until
+    ``rnd["n_frames"]`` frames (at most ``max_draws_per_frame`` draws each on average).
+
+    Returns the keys of :func:`record_reach_frames` that apply (rgb, boxes, q_proj, positions, trial = the draw,
+    objects, roles) plus ``n_draws`` and ``version``. Raises ``ValueError`` if a distractor is ``reachable``."""
+    from tqdm.auto import tqdm
+
+    rec, rnd = to_container(rec), to_container(rnd)
+    w = setup_world(rec, cds_ckpt)
+    robot, scene = w.robot, w.scene
+    target = w.ctl.cfg.target
+    q_lo, q_hi = np.asarray(q_lo, float), np.asarray(q_hi, float)
+    if q_lo.shape != (9,) or q_hi.shape != (9,) or (q_hi < q_lo).any():
+        raise ValueError(f"q_lo / q_hi must be 9 torso + head joint bounds with q_lo <= q_hi, got {q_lo}, {q_hi}")
+    lo, hi = np.asarray(rnd["xy_lo"], float), np.asarray(rnd["xy_hi"], float)
+    sep, n_frames = float(rnd["min_separation_m"]), int(rnd["n_frames"])
+    if n_frames < 1 or not (hi > lo).all() or sep < 0:
+        raise ValueError(f"random frames: need n_frames >= 1, xy_hi > xy_lo, min_separation_m >= 0; got {rnd}")
+    out: dict[str, list] = {k: [] for k in ("rgb", "boxes", "q_proj", "positions", "trial")}
+    try:
+        if "obstacle" not in scene.objects:
+            _place(scene, "obstacle", rec["obstacle"]["spec"], scene.object_position(target)[:2] + 0.1, None,
+                   rec.get("texture"), w.tmp)  # fmt: skip
+        fixed = [scene.object_position(n)[:2] for n in w.names[2:]]
+        for n in w.names[2:]:
+            if reachable(scene.object_position(n)):
+                raise ValueError(f"distractor {n} is reachable by the given test: not a false-positive probe")
+        k, max_draws = 0, int(rnd.get("max_draws_per_frame", 20)) * n_frames
+        bar = tqdm(total=n_frames, desc="random-posture frames", disable=not progress)
+        while len(out["rgb"]) < n_frames:
+            if k >= max_draws:
+                raise RuntimeError(f"{k} draws gave only {len(out['rgb'])} frames with a visible object")
+            rng = np.random.default_rng(int(rnd["seed"]) + k)
+            k += 1
+            placed: list[np.ndarray] = []
+            for name in (target, "obstacle"):
+                for _ in range(200):
+                    xy = lo + (hi - lo) * rng.random(2)
+                    if any(np.linalg.norm(xy - o) < sep for o in (*fixed, *placed)):
+                        continue
+                    try:
+                        c = scene.move_object(name, xy)
+                    except ValueError:  # not a valid place on the table (the scene's check)
+                        continue
+                    if reachable(c):
+                        placed.append(xy)
+                        break
+                else:
+                    raise RuntimeError(f"no reachable position for {name} in 200 tries: check xy_lo / xy_hi")
+            q = q_lo + (q_hi - q_lo) * rng.random(9)
+            robot.reset_joints("torso", q[:3])
+            robot.reset_joints("head", q[3:])
+            imgs, boxes = [], []
+            for side in SIDES:
+                res = robot.render(side, with_seg=True)
+                seg = res.seg & ((1 << 24) - 1)
+                b = np.full((len(w.names), 5), -1.0)
+                for i, name in enumerate(w.names):
+                    vs, us = np.nonzero(seg == scene.objects[name].body_id)
+                    if len(us):
+                        b[i] = us.min(), vs.min(), us.max(), vs.max(), len(us)
+                imgs.append(res.rgb)
+                boxes.append(b)
+            boxes = np.stack(boxes)
+            if not (boxes[:, :2, 4] >= float(min_area_px)).any():  # neither the glass nor the obstacle in view
+                continue
+            out["rgb"].append(np.stack(imgs))
+            out["boxes"].append(boxes)
+            out["q_proj"].append(np.r_[robot.joints("torso"), robot.joints("head")])
+            out["positions"].append(np.stack([scene.object_position(n) for n in w.names]))
+            out["trial"].append(k - 1)
+            bar.update(1)
+        bar.close()
+    finally:
+        w.close()
+    res = {key: np.stack(v) for key, v in out.items()}
+    res.update(objects=np.array(w.names), roles=np.array(w.roles), n_draws=np.array(k), version=np.array(FRAMES_VERSION))
     return res
 
 

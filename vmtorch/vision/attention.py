@@ -217,14 +217,13 @@ def gibbs_sample(landscape: Any, n_samples: int, rng: np.random.Generator | int 
     out = np.empty((per_chain, C, 2), dtype=np.int64)
     if C == 1:  # the thesis' single chain: scalar searchsorted on one row / column CDF per step (fewer numpy calls)
         Wm, Hm = a.shape[1] - 1, a.shape[0] - 1
-        aT = np.ascontiguousarray(a.T)  # columns as contiguous rows (one copy beats 50 strided column gathers)
         r = R[:, :, 0].tolist()  # Python floats: no numpy scalar indexing in the loop
         cs = np.cumsum
         vi, pts = int(v[0]), []
         for j in range(n_steps):
             F = cs(a[vi])  # (W,) step 3: u ~ Lambda(u | v), in the landscape's dtype
             ui = min(int(F.searchsorted(r[j][0] * F[-1], "right")), Wm)
-            F = cs(aT[ui])  # (H,) step 4: v ~ Lambda(v | u)
+            F = cs(a[:, ui])  # (H,) step 4: v ~ Lambda(v | u) (a strided column: as fast as a transposed copy's row)
             vi = min(int(F.searchsorted(r[j][1] * F[-1], "right")), Hm)
             if j >= burn_in and (j - burn_in) % thin == thin - 1:
                 pts.append((ui, vi))  # step 5
@@ -251,38 +250,51 @@ def _gibbs_distinct(a: np.ndarray, M: int, rng: np.random.Generator, f: float, w
     thr = f * w * w  # largest admissible shared area [px^2]
     d = w - np.abs(np.arange(1 - w, w))  # shared columns (rows) at anchor offsets -(w-1) .. w-1 away from the border
     keep_in = (np.multiply.outer(d, d) <= thr).astype(a.dtype)  # (2w-1, 2w-1) the interior inhibition stencil
+    fill = not keep_in.any()  # (max_overlap below one pixel row: the whole square is inhibited, a plain fill)
     u_lo, u_hi, v_lo, v_hi = w + h, W - w - 1 + h - (w - 1), w + h, H - w - 1 + h - (w - 1)
 
     def inhibit(ui: int, vi: int) -> None:
         # anchors whose window shares more than thr px with the window of (ui, vi): overlap = ou(u') ov(v')
         if u_lo <= ui <= u_hi and v_lo <= vi <= v_hi:  # every window within w - 1 px is placed unclipped
-            a[vi - w + 1 : vi + w, ui - w + 1 : ui + w] *= keep_in
+            if fill:
+                a[vi - w + 1 : vi + w, ui - w + 1 : ui + w] = 0.0
+            else:
+                a[vi - w + 1 : vi + w, ui - w + 1 : ui + w] *= keep_in
             return
         cu, cv = cu_all[ui], cv_all[vi]
         c0, c1 = cu_all.searchsorted(cu - w + 1, "left"), cu_all.searchsorted(cu + w - 1, "right")
         r0, r1 = cv_all.searchsorted(cv - w + 1, "left"), cv_all.searchsorted(cv + w - 1, "right")
         ou = w - np.abs(cu_all[c0:c1] - cu)  # (c1 - c0,) shared columns
         ov = w - np.abs(cv_all[r0:r1] - cv)
-        keep = np.multiply.outer(ov, ou) <= thr  # (r1 - r0, c1 - c0)
-        a[r0:r1, c0:c1] *= keep
+        a[r0:r1, c0:c1] *= np.multiply.outer(ov, ou) <= thr  # (r1 - r0, c1 - c0) keep
+
+    n_r = 2 * (burn_in + M * thin) + 8
+    R, k = rng.random(n_r).tolist(), 0  # the uniforms, drawn at once (more if restarts use them up)
+
+    def uniform() -> float:
+        nonlocal R, k
+        if k == len(R):
+            R, k = rng.random(n_r).tolist(), 0
+        k += 1
+        return R[k - 1]
 
     def restart() -> int | None:  # v from the marginal of the inhibited landscape (None: nothing left)
         F = a.sum(1).cumsum()
-        if not F[-1] > 0:
-            return None
-        return min(int(F.searchsorted(rng.random() * F[-1], "right")), H - 1)
+        tot = float(F[-1])
+        return None if not tot > 0 else min(int(F.searchsorted(uniform() * tot, "right")), H - 1)
 
     vi = restart()
     pts: list[tuple[int, int]] = []
     j = 0
     while len(pts) < M and vi is not None:
         F = a[vi].cumsum()  # step 3: u ~ Lambda(u | v) on the inhibited landscape
-        if not F[-1] > 0:  # the inhibition emptied this row
+        tot = float(F[-1])
+        if not tot > 0:  # the inhibition emptied this row
             vi = restart()
             continue
-        ui = min(int(F.searchsorted(rng.random() * F[-1], "right")), W - 1)
+        ui = min(int(F.searchsorted(uniform() * tot, "right")), W - 1)
         F = a[:, ui].cumsum()  # step 4: v ~ Lambda(v | u); the column holds (ui, vi) > 0
-        vi = min(int(F.searchsorted(rng.random() * F[-1], "right")), H - 1)
+        vi = min(int(F.searchsorted(uniform() * float(F[-1]), "right")), H - 1)
         if j >= burn_in and (j - burn_in) % thin == thin - 1:
             pts.append((ui, vi))  # step 5: admissible, since Lambda(ui, vi) > 0 after all earlier inhibitions
             inhibit(ui, vi)
@@ -313,7 +325,8 @@ def benchmark_attention(attention_ckpt: str = "checkpoints/attention.pt",
     """Median times [ms] of the attention stages for ONE 320x240 image (thesis Tables 5.1-5.4 report both cameras):
     inferring the peripersonal parameters (both cameras), the peripersonal landscape (Eq. 5.4-5.5) and its balanced
     mixture (Eq. 5.10, pi = 0.2), projecting a 50-point palm path through both cameras, the motor-plans landscape
-    (Eq. 5.7-5.9), 50 Gibbs anchors (one chain as in the thesis, and 10 parallel chains), and thresholding at 30 %
+    (Eq. 5.7-5.9), 50 Gibbs anchors (one chain as in the thesis, 10 parallel chains, and one chain with windows
+    that share no pixel, ``max_overlap=0``), and thresholding at 30 %
     of the pixels (full selection and the thesis' 4800-pixel subsample).
 
     ``python -c "from vmtorch.vision.attention import benchmark_attention as b; print(b())"``
@@ -346,6 +359,8 @@ def benchmark_attention(attention_ckpt: str = "checkpoints/attention.pt",
         out[f"gibbs_{n_windows}_{name}_ms"] = _median_ms(lambda: gibbs_sample(lam, n_windows, rng), repeats)
         out[f"gibbs_{n_windows}_{name}_10chains_ms"] = _median_ms(
             lambda: gibbs_sample(lam, n_windows, rng, n_chains=10), repeats)  # fmt: skip
+        out[f"gibbs_{n_windows}_{name}_distinct_ms"] = _median_ms(
+            lambda: gibbs_sample(lam, n_windows, rng, max_overlap=0.0, window=20), repeats)  # fmt: skip
         k = int(pixel_fraction * lam.size)
         out[f"threshold_{name}_ms"] = _median_ms(lambda: threshold_by_budget(lam, k), repeats)
         out[f"threshold_{name}_subsample4_ms"] = _median_ms(lambda: threshold_by_budget(lam, k, 4), repeats)
