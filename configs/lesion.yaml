@@ -10,6 +10,8 @@ kinematic:
   substeps: 4                    # ... integrated in substeps (as the controllers do)
   duration_s: 3.0
   transport_frac: 0.05           # end of the transport: |xi_a| below this fraction of its start
+  mga_threshold: 0.05            # MGA time = first time the aperture is within 5 % of its maximum opening
+                                 # (mga_time_argmax_*: the argmax itself, also reported)
 grasp:                           # closed-loop trials on pybullet (vmtorch.experiments.joint_eval.lesion_grasp_trials)
   n_trials: 5                    # per condition (0: kinematic profiles only)
   mode: feedback                 # JointCDSController mode (open_loop | feedback)

@@ -60,6 +60,16 @@ def test_open_loop_saccade_runs_without_vision_and_lands_on_the_map_target(rig):
     x_t = np.asarray(st.log["x_t"][0])
     xa = np.linalg.norm(np.asarray(st.log["x_c"]) - x_t, axis=1)
     assert xa[-1] < 0.8 * xa[0]
+    # the hand DS runs towards the checkpoint's hand attractor; the logs are in the chapter-3 convention (hand
+    # minus the power grasp) whatever the attractor, the model's own desired state beside them
+    from vmtorch.sim.hand import hand_posture
+
+    q_cmd = np.asarray(st.log["q_hand_cmd"])
+    np.testing.assert_allclose(np.asarray(st.log["xi_h"]), q_cmd - hand_posture("power_grasp"), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(st.log["xi_h_des"]) - np.asarray(st.log["xi_h_des_model"]),
+                               np.broadcast_to(ctl.hand_target - hand_posture("power_grasp"), q_cmd.shape), atol=1e-12)
+    dh = np.linalg.norm(q_cmd - ctl.hand_target, axis=1)
+    assert dh[-1] < dh[0]
 
 
 def test_wrong_model_and_mode_fail_clearly(rig):
@@ -78,6 +88,18 @@ def test_wrong_model_and_mode_fail_clearly(rig):
     with pytest.raises(ValueError, match="jump_approach"):
         JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
                            config={"jump_approach": "around"})
+    with pytest.raises(ValueError, match="hand_target"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, hand_target=[0.1] * 8)
+    # the suites' controller takes the shipped checkpoint's hand attractor (the pre-grasp aperture)
+    from vmtorch.models.cds_joint_training import load_joint_cds
+
+    jc = load_joint_cds(suite["ckpt"])
+    assert jc.hand_attractor == "mga"
+    np.testing.assert_array_equal(ctl.hand_target, jc.hand_target)
+    with pytest.raises(ValueError, match="hand_clip"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, config={"hand_clip": "box"})
+    with pytest.raises(ValueError, match="hand range"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, config={"hand_clip": "demos"})
 
 
 def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(rig):

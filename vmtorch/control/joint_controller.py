@@ -15,8 +15,13 @@ Every control cycle (``dt`` = 40 ms, like Algorithm 1):
 * **arm target in joint coordinates** (first pass and on perturbation only): ``x_t = f_ga(q_t)`` (Eq. 4.7, the
   IMLE gaze-arm map ``checkpoints/imle_gaze_arm.pt``, best branch);
 * **arm DS in joint space** ``xi_a = x_c - x_t`` (7D, ``x_c`` read from the arm encoders), **hand DS**
-  ``xi_h = h_c - h_t`` (9D, the commanded hand as in Algorithm 1), FULL-state couplings (6D gaze error -> 7D arm
-  error -> 9D hand error); the arm is commanded to ``x_t + xi_a'`` (position targets): no IK in the loop.
+  ``xi_h = h_c - h_t`` (9D, the commanded hand as in Algorithm 1; ``h_t`` the model's hand attractor
+  ``hand_target``: the pre-grasp aperture of the shipped ``cds_joint.pt``, whose hand DS opens the grip, or the
+  power grasp of older checkpoints), FULL-state couplings (6D gaze error -> 7D arm error -> 9D hand error); the
+  arm is commanded to ``x_t + xi_a'`` (position targets): no IK in the loop. The logged ``xi_h``/``xi_h_des`` are
+  in the chapter-3 convention (hand minus the POWER GRASP), so that the coordination metrics of ``reach_eval``
+  (``mga_time_norm``, ``hand_reopen_rad``) mean the same for both controllers; the model's own ``xi_h_des`` is
+  logged as ``xi_h_des_model``.
 
 ``mode`` (the switch of the issue): ``open_loop`` is Algorithm 2 as written (vision only at fixations, the arm
 target only from the gaze-arm map); ``feedback`` adds visual and proprioceptive feedback: the arm target from the
@@ -107,6 +112,9 @@ class JointControllerConfig(ControllerConfig):
     # to the grasp posture re-solves the grasp posture this far higher, once per arm target (0: off)
     grasp_up_m: float = 0.0  # feedback mode: the joint-space grasp target's palm this far above the glass centre (the
     # reflex ends at the centre): clearance for the forearm over the table at near glasses
+    hand_clip: str = "limits"  # the hand commands clipped to the motor limits ("limits") or to the range of the
+    # demonstrated hand postures stored in the checkpoint ("demos"): the full-state arm-hand coupling extrapolates
+    # wildly for arm states unlike the demonstrations' (docs/chapter4.md)
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
 
@@ -120,10 +128,13 @@ class JointCDSController(CDSController):
         gaze_map, gaze_arm_map: IMLE models (``vmtorch.models.imle_training.load_map``) and the gaze map's context
             joints ``gaze_context``.
         config: :class:`JointControllerConfig` or a mapping of its fields.
+        hand_target: the hand attractor ``h_t`` (9 motors, rad) the model's ``xi_h`` is relative to
+            (:func:`vmtorch.models.cds_joint_training.load_joint_cds`); default the power grasp.
+        hand_range: ``(lo, hi)`` of the demonstrated hand postures (9 each; ``hand_clip: demos`` needs it).
     """
 
     def __init__(self, robot, scene, model, gaze_map, gaze_arm_map, vision: Mapping[str, Any], config=None,
-                 kinematics=None, gaze_context: Sequence[int] = (0, 2, 3, 4, 5)):
+                 kinematics=None, gaze_context: Sequence[int] = (0, 2, 3, 4, 5), hand_target=None, hand_range=None):
         from vmtorch.models.cds import JOINT_STATE_REPRESENTATION
 
         if model.state_representation != JOINT_STATE_REPRESENTATION:
@@ -143,6 +154,24 @@ class JointCDSController(CDSController):
         self.gaze_context = [int(c) for c in gaze_context]
         self.lo_head, self.hi_head = J.limits("head")
         self.lo_arm, self.hi_arm = J.limits("arm")
+        if hand_target is None:
+            self.hand_target = self.q_grasp.copy()
+        else:
+            h = np.asarray(hand_target, float)
+            if h.shape != (9,) or not np.all(np.isfinite(h)):
+                raise ValueError(f"hand_target must be 9 finite hand motor angles [rad], got {hand_target}")
+            self.hand_target = J.check_in_limits("hand", h)
+        if cfg.hand_clip not in ("limits", "demos"):
+            raise ValueError(f"hand_clip must be 'limits' or 'demos', got {cfg.hand_clip!r}")
+        self.hand_lo, self.hand_hi = J.limits("hand")
+        if cfg.hand_clip == "demos":
+            if hand_range is None:
+                raise ValueError("hand_clip='demos' needs the demonstrated hand range (hand_range=(lo, hi)); the "
+                                 "checkpoint has none: retrain it with task=cds_joint")
+            lo, hi = (np.asarray(v, float) for v in hand_range)
+            if lo.shape != (9,) or hi.shape != (9,) or np.any(lo > hi):
+                raise ValueError(f"hand_range must be (lo (9,), hi (9,)) with lo <= hi, got {hand_range}")
+            self.hand_lo, self.hand_hi = np.maximum(lo, self.hand_lo), np.minimum(hi, self.hand_hi)
 
     # ------------------------------------------------------------------ the reference-frame maps (Eqs. 4.5-4.7)
     def biretinal_error(self, est: np.ndarray, q_head: np.ndarray, q_torso: np.ndarray | None = None) -> np.ndarray:
@@ -270,8 +299,8 @@ class JointCDSController(CDSController):
             return st
         for k in ("gaze_map", "arm_map"):
             st.timings[k] = []
-        for k in ("q_head", "q_t", "x_c", "x_t", "xi_e_q", "xi_a_q", "reach_err_m", "gaze_target_err_m", "efference",
-                  "q_torso"):
+        for k in ("q_head", "q_t", "x_c", "x_t", "xi_e_q", "xi_a_q", "xi_h_des_model", "reach_err_m",
+                  "gaze_target_err_m", "efference", "q_torso"):
             st.log[k] = []
         st.log["events"] = []
         self._pending = "first_pass"
@@ -372,7 +401,7 @@ class JointCDSController(CDSController):
         tm["arm_map"].append(t_am)
         tm["arm_ik"].append(t_ik)
         tm["gaze_ik"].append(0.0)
-        q_t, x_t, h_t = self._q_t, self._x_t, self.q_grasp
+        q_t, x_t, h_t = self._q_t, self._x_t, self.hand_target
         # 3. states and the CDS (full couplings)
         xi_e = q_head - q_t
         xi_a = x_c - x_t
@@ -400,8 +429,7 @@ class JointCDSController(CDSController):
             w = float(np.clip(np.linalg.norm(xi_a_n) / max(self._xa_ref, 1e-6), 0.0, 1.0))
             state.q_torso_cmd = self._torso_t + w * (self._torso_from - self._torso_t)
             robot.set_targets("torso", state.q_torso_cmd)
-        lo, hi = J.limits("hand")
-        state.q_hand_cmd = np.clip(h_t + xi_h_n, lo, hi)
+        state.q_hand_cmd = np.clip(h_t + xi_h_n, self.hand_lo, self.hand_hi)
         xi_h_new = state.q_hand_cmd - h_t
         robot.set_targets("hand", state.q_hand_cmd)
         # log (the chapter-3 keys with Cartesian states for the comparison, plus the joint-space ones)
@@ -413,8 +441,10 @@ class JointCDSController(CDSController):
         xi_a_m = (palm - seg.palm_position) @ _rz(seg.yaw)
         fix = self._gaze_point(q_head, q_torso)
         xi_a_des, xi_h_des = out["xi_a_des"][0].numpy(), out["xi_h_des"][0].numpy()
-        for key, v in (("t", k * cfg.dt), ("xi_e", xi_e_px), ("xi_a", xi_a_m), ("xi_h", xi_h_new),
-                       ("xi_a_des", xi_a_des), ("xi_h_des", xi_h_des), ("target_est", state.est),
+        to_grasp = h_t - self.q_grasp  # the logs in the chapter-3 convention (module docstring)
+        for key, v in (("t", k * cfg.dt), ("xi_e", xi_e_px), ("xi_a", xi_a_m), ("xi_h", xi_h_new + to_grasp),
+                       ("xi_a_des", xi_a_des), ("xi_h_des", xi_h_des + to_grasp), ("xi_h_des_model", xi_h_des),
+                       ("target_est", state.est),
                        ("target_true", true_c), ("palm", palm), ("vision_ok", ok),
                        ("gaze_dist_m", float(np.linalg.norm(fix - true_c)) if fix is not None else np.nan),
                        ("q_hand_cmd", state.q_hand_cmd), ("gaze_point", state.est.copy()), ("segment", 0),

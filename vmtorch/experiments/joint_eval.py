@@ -44,19 +44,21 @@ def _build(suite: Mapping[str, Any], lesion: bool = False):
     """Robot, scene and JointCDSController of one worker."""
     from vmtorch.control.joint_controller import JointCDSController
     from vmtorch.experiments.reach_eval import _world
-    from vmtorch.models.cds import JOINT_STATE_REPRESENTATION, load_cds
+    from vmtorch.models.cds_joint_training import load_joint_cds
     from vmtorch.models.imle_training import GAZE_ARM_KIND, GAZE_KIND, load_map
 
     ctl_cfg = dict(suite["controller"])
     # the chapter-3 suite's robot, scene and vision (the joint controller's q_torso_deg is the chapter-3 one)
     robot, scene, vision = _world(suite["chapter3"])
-    model = load_cds(suite["ckpt"], expect_representation=JOINT_STATE_REPRESENTATION)
+    jc = load_joint_cds(suite["ckpt"])
+    model = jc.model
     if lesion:
         model = model.with_lesion("arm_hand")
     gaze_map, payload = load_map(suite["gaze_map"], GAZE_KIND)
     gaze_arm_map, _ = load_map(suite["gaze_arm_map"], GAZE_ARM_KIND)
     ctl = JointCDSController(robot, scene, model, gaze_map, gaze_arm_map, vision, config=ctl_cfg,
-                             gaze_context=payload["config"]["task"]["context_joints"])
+                             gaze_context=payload["config"]["task"]["context_joints"], hand_target=jc.hand_target,
+                             hand_range=jc.hand_range)
     from vmtorch.sim.fixation import Fixator
 
     vsign = float((payload["config"]["task"].get("kinematic") or {}).get("version_sign", 1.0))  # the map's split rule

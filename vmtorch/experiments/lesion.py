@@ -69,10 +69,17 @@ class GripAperture:
             self.robot.close()
 
 
-def grip_profiles(model, demos: Sequence, q_grasp: np.ndarray, aperture: GripAperture, dt: float = 0.04,
-                  substeps: int = 4, duration_s: float = 3.0, transport_frac: float = 0.05) -> list[dict]:
+def grip_profiles(model, demos: Sequence, q_grasp: np.ndarray | None, aperture: GripAperture, dt: float = 0.04,
+                  substeps: int = 4, duration_s: float = 3.0, transport_frac: float = 0.05,
+                  mga_threshold: float = 0.05) -> list[dict]:
     """Coupled vs lesioned kinematic rollouts from the demos' start states (module docstring): per demo the time
-    (s), the normalised time, the arm state norm, the aperture (m) and the 0-100 % aperture of both conditions."""
+    (s), the normalised time, the arm state norm, the aperture (m) and the 0-100 % aperture of both conditions.
+
+    ``q_grasp``: the hand attractor the model's ``xi_h`` is relative to; None: each demo's own ``extra["h_t"]``
+    (:func:`vmtorch.models.cds_joint_training.joint_space_demos`). The demonstration's aperture is measured on its
+    recorded hand motors (``extra["q_hand"]``, opening AND closing) when present."""
+    if not 0.0 <= mga_threshold < 1.0:
+        raise ValueError(f"mga_threshold must be in [0, 1), got {mga_threshold}")
     lesioned = model.with_lesion("arm_hand")
     fz = {"coupled": model.frozen(), "lesioned": lesioned.frozen()}
     h = dt / max(1, int(substeps))
@@ -87,29 +94,40 @@ def grip_profiles(model, demos: Sequence, q_grasp: np.ndarray, aperture: GripApe
         below = np.flatnonzero(a <= transport_frac * a[0])
         T = t[below[0]] if len(below) else t[-1]
         row: dict[str, Any] = {"t": t, "t_norm": t / T, "transport_s": float(T), "arm": a}
-        for c, r in rolls.items():
-            row.update(_aperture_stats(c, aperture(q_grasp + r.xi_h[i].numpy()), t, T))
-        # the demonstration itself, measured the same way (reference for the coupled model)
         d = demos[i]
+        h_t = np.asarray(d.extra["h_t"] if q_grasp is None else q_grasp, float)
+        for c, r in rolls.items():
+            row.update(_aperture_stats(c, aperture(h_t + r.xi_h[i].numpy()), t, T, mga_threshold))
+        # the demonstration itself, measured the same way (reference for the coupled model)
         ad = np.linalg.norm(d.xi_a, axis=1)
         below = np.flatnonzero(ad <= transport_frac * ad[0])
         Td = d.t[below[0]] if len(below) else d.t[-1]
         row["t_norm_demo"] = d.t / Td
-        row.update(_aperture_stats("demo", aperture(q_grasp + d.xi_h), d.t, Td))
+        q_demo = d.extra["q_hand"] if "q_hand" in d.extra else h_t + d.xi_h
+        row.update(_aperture_stats("demo", aperture(q_demo), d.t, Td, mga_threshold))
         rows.append(row)
     return rows
 
 
-def _aperture_stats(c: str, ap: np.ndarray, t: np.ndarray, T: float, min_opening_m: float = 1e-3) -> dict:
+def _aperture_stats(c: str, ap: np.ndarray, t: np.ndarray, T: float, mga_threshold: float = 0.05,
+                    min_opening_m: float = 1e-3) -> dict:
     """Aperture (m), its 0-100 % normalisation over the transport and the normalised MGA time of one condition.
-    A hand that never opens more than ``min_opening_m`` beyond its start has its maximum at the start (MGA time 0,
-    ``opened_*`` False) and a profile in % of its start aperture minus 100 (it only closes)."""
+
+    Two MGA times (both over ``t <= T``, the transport; module docstring): ``mga_time_*`` the FIRST time the
+    aperture is within ``mga_threshold`` of its maximum opening (``ap >= ap0 + (1 - thr) (max - ap0)``; a DS that
+    converges exponentially to an open attractor creeps up for ever, so its argmax is the end of the window, not
+    the end of the opening), and ``mga_time_argmax_*`` the time of the maximum itself (the definition before
+    2026-12-13; the same as the threshold one for ``mga_threshold=0``). A hand that never opens more than
+    ``min_opening_m`` beyond its start has its maximum at the start (MGA times 0, ``opened_*`` False) and a
+    profile in % of its start aperture minus 100 (it only closes)."""
     m = t <= T  # the grip closes on the object at the end of the transport; Rand et al. normalise the reach
     i = int(np.argmax(ap[m]))
     opening = float(ap[m].max() - ap[0])
     opened = opening > min_opening_m
     pct = 100.0 * (ap - ap[0]) / opening if opened else 100.0 * ap / max(ap[0], 1e-9) - 100.0
-    return {f"aperture_{c}": ap, f"aperture_pct_{c}": pct, f"mga_time_{c}": float(t[m][i] / T) if opened else 0.0,
+    j = int(np.argmax(ap[m] >= ap[0] + (1.0 - mga_threshold) * opening)) if opened else 0
+    return {f"aperture_{c}": ap, f"aperture_pct_{c}": pct, f"mga_time_{c}": float(t[m][j] / T) if opened else 0.0,
+            f"mga_time_argmax_{c}": float(t[m][i] / T) if opened else 0.0,
             f"opened_{c}": bool(opened), f"max_opening_m_{c}": max(opening, 0.0)}
 
 
@@ -121,12 +139,18 @@ def mga_statistics(rows: Sequence[dict]) -> dict[str, float]:
     out = {"mga_time_coupled": mc, "mga_time_lesioned": ml, "mga_shift_fraction": mc - ml,
            "mga_shift_relative": (mc - ml) / mc if mc > 0 else 0.0,
            "mga_earlier_in_lesioned_rate": float(np.mean(lz < c)), "n_profiles": len(rows)}
+    if "mga_time_argmax_coupled" in rows[0]:
+        ca = float(np.median([r["mga_time_argmax_coupled"] for r in rows]))
+        la = float(np.median([r["mga_time_argmax_lesioned"] for r in rows]))
+        out.update({"mga_time_argmax_coupled": ca, "mga_time_argmax_lesioned": la, "mga_shift_fraction_argmax": ca - la})
     for k in ("coupled", "lesioned", "demo"):
         if f"opened_{k}" in rows[0]:
             out[f"opening_rate_{k}"] = float(np.mean([r[f"opened_{k}"] for r in rows]))
             out[f"max_opening_m_{k}_median"] = float(np.median([r[f"max_opening_m_{k}"] for r in rows]))
     if "mga_time_demo" in rows[0]:
         out["mga_time_demo"] = float(np.median([r["mga_time_demo"] for r in rows]))
+        if "mga_time_argmax_demo" in rows[0]:
+            out["mga_time_argmax_demo"] = float(np.median([r["mga_time_argmax_demo"] for r in rows]))
     return out
 
 
@@ -168,18 +192,20 @@ def run_lesion(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     from hydra.utils import to_absolute_path
 
     from vmtorch.data.demos import ensure_default_demos, load_demos
-    from vmtorch.models.cds import JOINT_STATE_REPRESENTATION, load_cds
-    from vmtorch.models.cds_joint_training import joint_space_demos
-    from vmtorch.sim.hand import hand_posture
+    from vmtorch.models.cds_joint_training import joint_space_demos, load_joint_cds
     from vmtorch.utils.runs import run_output_dir
 
-    model = load_cds(to_absolute_path(str(cfg.ckpt)), expect_representation=JOINT_STATE_REPRESENTATION)
-    demos = joint_space_demos(load_demos(ensure_default_demos(to_absolute_path(str(cfg.demos)))))
+    jc = load_joint_cds(to_absolute_path(str(cfg.ckpt)))
+    model, hand_attractor = jc.model, jc.hand_attractor
+    # the demos' states relative to the same kind of hand attractor as the model's (each demo its own h_t)
+    demos = joint_space_demos(load_demos(ensure_default_demos(to_absolute_path(str(cfg.demos)))),
+                              hand_attractor=hand_attractor)
     k = cfg.kinematic
     ap = GripAperture()
     try:
-        rows = grip_profiles(model, demos, hand_posture("power_grasp"), ap, dt=float(k.dt), substeps=int(k.substeps),
-                             duration_s=float(k.duration_s), transport_frac=float(k.transport_frac))
+        rows = grip_profiles(model, demos, None, ap, dt=float(k.dt), substeps=int(k.substeps),
+                             duration_s=float(k.duration_s), transport_frac=float(k.transport_frac),
+                             mga_threshold=float(k.get("mga_threshold", 0.05)))
     finally:
         ap.close()
     metrics: dict[str, Any] = dict(mga_statistics(rows))
