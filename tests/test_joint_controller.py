@@ -70,6 +70,12 @@ def test_open_loop_saccade_runs_without_vision_and_lands_on_the_map_target(rig):
                                np.broadcast_to(ctl.hand_target - hand_posture("power_grasp"), q_cmd.shape), atol=1e-12)
     dh = np.linalg.norm(q_cmd - ctl.hand_target, axis=1)
     assert dh[-1] < dh[0]
+    # hand_clip: demos (the suites): every hand command inside the demonstrated hand postures of the checkpoint
+    from vmtorch.models.cds_joint_training import load_joint_cds
+
+    assert ctl.cfg.hand_clip == "demos"
+    lo, hi = load_joint_cds(suite["ckpt"]).hand_range
+    assert np.all(q_cmd >= lo - 1e-12) and np.all(q_cmd <= hi + 1e-12)
 
 
 def test_wrong_model_and_mode_fail_clearly(rig):
