@@ -343,3 +343,26 @@ def _draw(gen, rng):
             return gen.propose(rng)
         except Rejected:
             pass
+
+
+def test_the_cloud_height_band_keeps_the_points_in_it_and_leaves_other_fingerprints_alone():
+    """Optional ``cloud_z_band_m`` (beyond the thesis: the reachable space just above the table): the band's cloud is
+    exactly the plain cloud's points in the band; a config without it resolves as before (same fingerprint)."""
+    from vmtorch.data.babbling import AttentionGenerator, make_generator
+    from vmtorch.data.runner import BabblingError
+
+    cfg = {"cloud_size": 120, "cloud_x_max_m": 1.0}
+    plain = make_generator("attention", cfg)
+    band = make_generator("attention", {**cfg, "cloud_z_band_m": [-0.05, 0.10]})
+    try:
+        z = plain.cloud[:, 2]
+        inside = (z >= -0.05) & (z <= 0.10)
+        assert 0 < inside.sum() < len(z)
+        np.testing.assert_allclose(band.cloud, plain.cloud[inside])
+    finally:
+        plain.close()
+        band.close()
+    assert "cloud_z_band_m" not in AttentionGenerator.resolve(cfg)
+    assert AttentionGenerator.resolve({**cfg, "cloud_z_band_m": None}) == AttentionGenerator.resolve(cfg)
+    with pytest.raises(BabblingError, match="cloud_z_band_m"):
+        make_generator("attention", {"cloud_size": 10, "cloud_z_band_m": [0.2, 0.1]})

@@ -637,6 +637,16 @@ class AttentionGenerator(BabblingGenerator):
         "head_hi_deg": None,
         "stats": "front",  # summary over the cloud points in front of the camera (front) or inside the image (image)
     }
+    # optional keys, not in the defaults (the data sets and fingerprints of configs that do not set them stay as they
+    # were): cloud_z_band_m [z_lo, z_hi] root-frame heights [m], keep only the cloud points in this band (e.g. just
+    # above a table, where objects standing on it are; beyond the thesis, whose cloud is the whole reachable space)
+    optional = {"cloud_z_band_m": None}
+
+    @classmethod
+    def resolve(cls, cfg: Mapping[str, Any]) -> dict[str, Any]:
+        cfg = dict(cfg)
+        opt = {k: cfg.pop(k) for k in list(cfg) if k in cls.optional}
+        return {**super().resolve(cfg), **{k: v for k, v in opt.items() if v is not None}}
 
     def __init__(self, cfg, camera_cfg):
         super().__init__(cfg, camera_cfg)
@@ -673,10 +683,17 @@ class AttentionGenerator(BabblingGenerator):
         # Peripersonal space = the reachable points in front of the body (the uniform arm babbling also reaches
         # beside and behind the torso, x > 0, where nothing is looked at).
         keep = cloud[:, 0] <= float(self.cfg["cloud_x_max_m"])
+        band = self.cfg.get("cloud_z_band_m")
+        if band is not None:
+            z_lo, z_hi = (float(v) for v in band)
+            if not z_lo < z_hi:
+                raise BabblingError(f"attention: cloud_z_band_m must be [z_lo, z_hi] with z_lo < z_hi, got {band}")
+            keep &= (cloud[:, 2] >= z_lo) & (cloud[:, 2] <= z_hi)
         self.cloud = cloud[keep]
         self.cloud_chest = np.stack(chest)[keep]  # (N, 3) the same points in the chest frame
         if len(self.cloud) < 3:
-            raise BabblingError(f"attention: only {len(self.cloud)} cloud points with x <= cloud_x_max_m")
+            raise BabblingError(f"attention: only {len(self.cloud)} cloud points with x <= cloud_x_max_m"
+                                + ("" if band is None else f" in the height band cloud_z_band_m {band}"))
 
     def _torso_range(self, lo_key: str, hi_key: str) -> tuple[np.ndarray, np.ndarray] | None:
         lo_d, hi_d = self.cfg[lo_key], self.cfg[hi_key]
