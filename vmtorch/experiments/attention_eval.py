@@ -397,14 +397,16 @@ def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, 
             cp.n_pixels = pipe.budget.units(float(cp.s.pixel_fraction) * pipe.budget.measured_s)
             for kind in ("peripersonal", "motor"):
                 hit = {r: 0 for r in full}
-                ms = []
+                ms, used = [], []
                 for i in idx:
                     r = cp.run(frames["rgb"][i], frames["q_proj"][i], kind, det, plans_of[i])
                     ms.append(r.total_s * 1e3)
+                    used += [len(a) for a in r.anchors if a is not None]  # fewer when distinct windows fill the support
                     for role, (h, _) in _frame_hits(frames, i, r, roles, like, float(tol[det]), min_pts[det],
                                                     min_area).items():  # fmt: skip
                         hit[role] += h
                 rows.append({"kind": kind, key: v, "n_units": int(cp.n_pixels) if det == "keypoints" else v,
+                             "windows_per_image_mean": float(np.mean(used)) if used else None,
                              "total_ms": float(np.median(ms)), "speedup": full_ms / float(np.median(ms)),
                              **{f"recall_ratio_{r}": hit[r] / full[r] if full[r] else None for r in ("target", "obstacle")},
                              "false_positive_rate": hit["distractor"] / vis["distractor"] if vis["distractor"] else None})
