@@ -593,6 +593,18 @@ def _tables(m: Mapping[str, Any]) -> str:
         cells = [f"{_f(m[f'recall_rate_target_{kind}_{d}'])} / {_f(m[f'recall_rate_obstacle_{kind}_{d}'])}, "
                  f"FP {_f(m[f'false_positive_rate_{kind}_{d}'])}" for d in ("histogram", "keypoints")]
         lines.append(f"| {kind} | " + " | ".join(cells) + " |")
+    if "random_n_frames" in m:  # the thesis' peripersonal protocol (Fig. 5.6(a-b)), next to the reach frames
+        lines += [f"\n## Random posture, objects at random reachable positions ({m['random_n_frames']} frames; "
+                  "thesis Fig. 5.6(a-b) protocol)\n",
+                  "| | histogram | keypoints |", "|---|---|---|"]  # fmt: skip
+        for kind in ("full", "peripersonal"):
+            cells = [f"{_f(m.get(f'random_recall_rate_target_{kind}_{d}'))} / "
+                     f"{_f(m.get(f'random_recall_rate_obstacle_{kind}_{d}'))}, "
+                     f"FP {_f(m.get(f'random_false_positive_rate_{kind}_{d}'))}, "
+                     f"{m[f'random_total_ms_{kind}_{d}']:.2f} ms" for d in ("histogram", "keypoints")]  # fmt: skip
+            lines.append(f"| {kind} | " + " | ".join(cells) + " |")
+        lines.append("| speed-up | " + " | ".join(f"{m[f'random_speedup_peripersonal_{d}']:.2f}x"
+                                                 for d in ("histogram", "keypoints")) + " |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
