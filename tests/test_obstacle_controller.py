@@ -481,3 +481,107 @@ def test_horizontal_trigger_fires_for_a_hand_passing_over_the_obstacle(world):
     finally:
         scene.perturbations.clear()
         scene.__dict__.pop("check_perturbations", None)
+
+
+def test_prediction_posture_near_takes_the_nearest_point_of_the_segment():
+    from vmtorch.control.obstacle_controller import Prediction
+
+    pts = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]])
+    pred = Prediction(pts, np.arange(4)[:, None] * np.ones((4, 7)), np.arange(4)[:, None] * np.ones((4, 3)),
+                      np.array(["via", "via", "pre", "pre"]))
+    q, qt = pred.posture_near([0.19, 0.0, 0.0], "via")  # nearest *via* point is index 1, not the pre point 2
+    np.testing.assert_array_equal(q, np.ones(7))
+    np.testing.assert_array_equal(qt, np.ones(3))
+    assert pred.posture_near([0.0, 0, 0], "pre")[0][0] == 2
+    assert pred.posture_near([0.0, 0, 0], "descent") is None
+
+
+def test_via_segment_with_follow_prediction_stays_near_the_predicted_posture(world):
+    """follow_prediction: while the palm goes to the via-point and waits there, the arm IK's rest posture is the
+    checker's predicted one, so the executed posture at the via-point stays near the prediction; with the GMR rest
+    (the previous behaviour) the null space drifts away from it (docs/obstacle.md: wrist 40 deg in trial 31)."""
+    from vmtorch.control.obstacle_controller import ViaSegment
+    from vmtorch.control.planning import plan_obstacles
+
+    robot, scene = world
+    err = {}
+    for follow in (True, False):
+        oc = _controller(robot, scene, follow_prediction=follow)
+        try:
+            _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
+            st = oc.ctl.begin_trial()
+            cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
+            paths, _ = oc.plan(st)
+            tag = plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0]
+            best = oc.choose_via(st, tag, cyls)
+            pred, via = best["pred"], best["via"]
+            for k in range(90):  # to the via-point and 1-2 s waiting there
+                palm = robot.palm_pose()[0]
+                q_rest, qt_rest = pred.posture_near(palm, "via") if follow else (oc._rest(palm), None)
+                oc.ctl.cycle(st, ViaSegment(gaze_point=via, palm_position=via, hand_posture=best["hand"],
+                                            q_rest=q_rest, torso_rest=qt_rest, grasp=False, hold_hand=best["hand"]))
+            palm = robot.palm_pose()[0]
+            assert np.linalg.norm(palm - via) < 0.03
+            q_pred, qt_pred = pred.posture_near(palm, "via")
+            err[follow] = np.degrees(np.abs(np.r_[robot.joints("arm") - q_pred, robot.joints("torso") - qt_pred]).max())
+        finally:
+            oc.close()
+    assert err[True] < 10.0
+    assert err[True] < err[False]
+
+
+def test_arm_overlap_test_of_the_obstacle_blob(world):
+    """arm_overlaps: a blob around the projection of the palm (the arm in front of the obstacle) is occluded; the
+    same blob in the far image corner, or with the obstacle in front of the arm, is not."""
+    robot, scene = world
+    oc = _controller(robot, scene)
+    try:
+        _start(oc.ctl, robot, scene, [-0.30, 0.05], [-0.45, -0.15])
+        palm = robot.palm_pose()[0]
+        robot.reset_joints("head", oc.ctl.gaze.solve(palm, oc.ctl.q_torso, robot.joints("head"), max_iter=30).q_head)
+        T, K = robot.camera_pose("right"), robot.intrinsics["right"]
+        pc = T[:3, :3].T @ (palm - T[:3, 3])
+        u, v = K.fx * pc[0] / pc[2] + K.cx, K.fy * pc[1] / pc[2] + K.cy
+        assert 20 < u < K.width - 20 and 20 < v < K.height - 20
+        mask = np.zeros((K.height, K.width), bool)
+        mask[int(v) - 5:int(v) + 6, int(u) - 5:int(u) + 6] = True
+        behind = palm + 0.2 * (palm - T[:3, 3]) / np.linalg.norm(palm - T[:3, 3])  # obstacle behind the palm
+        assert oc.arm_overlaps(mask, T, K, behind)
+        in_front = T[:3, 3] + 0.5 * (palm - T[:3, 3])  # halfway between camera and palm: the arm is behind it
+        assert not oc.arm_overlaps(mask, T, K, in_front)
+        far = np.zeros_like(mask)
+        far[:6, :6] = True
+        pts = oc.arm_points()
+        pcs = (pts - T[:3, 3]) @ T[:3, :3]
+        uu, vv = K.fx * pcs[:, 0] / pcs[:, 2] + K.cx, K.fy * pcs[:, 1] / pcs[:, 2] + K.cy
+        if np.all((uu > 6 + oc.ocfg.occlusion_margin_px) | (vv > 6 + oc.ocfg.occlusion_margin_px)):
+            assert not oc.arm_overlaps(far, T, K, behind)
+        assert not oc.arm_overlaps(np.zeros_like(mask), T, K, behind)
+    finally:
+        oc.close()
+
+
+def test_replan_fallback_takes_the_clearest_of_the_wider_search(world):
+    """replan_below_m: when the best via candidate is predicted below the threshold (here: always), the wider
+    search (higher via-points, straight up first, the accepted yaws, descent scored) runs and its clearest plan is
+    taken: at least as clear as that search's candidates at the chosen yaw; with min_clearance_m above every
+    prediction the choice is refused (None -> outcome blocked), never a plan with a foreseen contact."""
+    from vmtorch.control.planning import plan_obstacles
+
+    robot, scene = world
+    oc = _controller(robot, scene, replan_below_m=1.0, replan_yaw=False)
+    try:
+        _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
+        st = oc.ctl.begin_trial()
+        cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
+        paths, _ = oc.plan(st)
+        tag = plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0]
+        best = oc.choose_via(st, tag, cyls)
+        assert best is not None and best["replanned"]
+        wide = [c for c in oc.candidates[oc.n_plain_candidates:] if c[-1]["max_position_error_m"] <= 2 * oc.ocfg.via_reach_tol_m]
+        assert {c[0] for c in wide} >= {"up"}
+        assert best["clearance_m"] == pytest.approx(max(c[-1]["clearance_m"] for c in wide))
+        oc.ocfg.min_clearance_m = best["clearance_m"] + 0.01
+        assert oc.choose_via(st, tag, cyls) is None
+    finally:
+        oc.close()

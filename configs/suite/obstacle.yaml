@@ -80,6 +80,16 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   stall_progress_m: 0.002
   stall_pass_m: 0.04
   min_clearance_m: null
+  # session 5 (docs/obstacle.md, "Session 5"):
+  follow_prediction: true      # via and pre-grasp segments: the arm IK's rest posture is the checker's predicted
+                               # posture (arm + torso) at the nearest predicted palm point, so the executed posture
+                               # stays the predicted one (the GMR rest let the arm drift in its null space while
+                               # the palm waited at the via-point; the forearm then swung into the obstacle)
+  replan_below_m: 0.005        # a best via candidate predicted below 5 mm clearance starts a wider search:
+  replan_dz_m: [0.09, 0.12]    # higher via-points, straight up from the palm first, and the other approach yaws
+  replan_yaw: true             # the controller accepted at the start (descent scored); the clearest is taken
+  occluded_jump_cycles: 10     # a jump of the obstacle estimate seen while the arm overlaps its blob (projected
+  occlusion_margin_px: 12.0    # arm links, bounding box + margin) needs 10 consecutive agreeing detections
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]

@@ -131,6 +131,23 @@ class ObstacleConfig:
     # posture and the predicted descent from the pre-grasp point, the smaller clearance)
     via_hands: Sequence[str] = ("passing",)  # candidate hand postures held in the via segment: "passing" (the
     # model's passing configuration), "start" (the hand as it is at the start), or a hand_posture preset
+    replan_below_m: float | None = None  # with clearance_check: a best via candidate predicted below this
+    # clearance (the checker foresees a contact, e.g. after the obstacle moved) starts a wider search: higher
+    # via-points (replan_dz_m), straight up from the palm first, and (replan_yaw) the other approach yaws the
+    # controller accepted at the start, the descent scored; the clearest plan is taken (None: off)
+    replan_dz_m: Sequence[float] = (0.09, 0.12)
+    replan_yaw: bool = True
+    occluded_jump_cycles: int | None = None  # a jump of an obstacle estimate seen while the arm (its links
+    # projected into the images with the known joint angles) overlaps the obstacle's blob in either image is taken
+    # only after this many consecutive occluded detections agree on it (within jump_m / 2); unoccluded jumps at
+    # once. The hand above the obstacle occludes it and its estimate jumped by 3-4 cm, re-tagging it up to seven
+    # times in one trial (None: every jump at once)
+    occlusion_margin_px: float = 12.0  # the blob's bounding box is enlarged by this for the arm overlap test
+    follow_prediction: bool = False  # with clearance_check: in the via and pre-grasp segments the arm IK's rest
+    # posture (arm and torso) is the checker's predicted posture at the nearest predicted palm point of that
+    # segment, not the GMR rest: with the GMR rest the arm drifted in its null space while the palm waited at the
+    # via-point (wrist 40 deg, elbow 11 deg, torso 14 deg off the prediction) and the forearm swung into the
+    # obstacle when the grasp orientation was imposed; the clearance the checker predicted is then the executed one
 
 
 @dataclass
@@ -155,6 +172,26 @@ class ObstacleTrial:
     yaw_deg: float = float("nan")  # approach yaw of the trial
     yaw_scores: dict = field(default_factory=dict)  # clearance choice: yaw [deg] -> predicted clearance [m] (None:
     # rejected by the controller)
+    occluded_jumps_rejected: int = 0  # detections of an estimate jump not taken (occluded view, not confirmed)
+
+
+@dataclass
+class Prediction:
+    """The checker's predicted path of a chosen plan: palm points (N, 3), arm (N, 7) and torso (N, 3) postures and
+    the segment of each point (N,) ("via", "pre", "descent", "grasp")."""
+
+    points: np.ndarray
+    q_arm: np.ndarray
+    q_torso: np.ndarray
+    segment: np.ndarray
+
+    def posture_near(self, palm: np.ndarray, segment: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """Arm and torso posture predicted at the point of ``segment`` nearest to ``palm`` (None: no such point)."""
+        idx = np.flatnonzero(self.segment == segment)
+        if not len(idx):
+            return None
+        i = idx[np.argmin(np.linalg.norm(self.points[idx] - np.asarray(palm, float), axis=1))]
+        return self.q_arm[i].copy(), self.q_torso[i].copy()
 
 
 @dataclass
@@ -168,6 +205,8 @@ class ViaSegment(Segment):
     fixed_rotation: bool = False  # the attractor's orientation throughout (no orientation coupling to |xi_a|)
     straight: bool = False  # palm commands projected onto the vertical line through the attractor (the arm DS
     # output keeps its height; its horizontal transient is removed): the straight descent (ObstacleConfig.descent)
+    torso_rest: Any = None  # (3,) rest posture of the torso for the arm IK in this segment (None: the controller's
+    # q_torso), or a callable f(ctl, state) -> (3,)
 
 
 class _CachingController(CDSController):
@@ -178,23 +217,29 @@ class _CachingController(CDSController):
     freeze_target: bool = False  # perceive() keeps the last target estimate (pre-grasp and descent segments)
 
     def cycle(self, state, segment=None):
-        if getattr(segment, "straight", False):
-            real_solve = self.arm.solve
-            line = grasp_frame(state.est, state.yaw)[0] if segment.palm_position is None else None
+        straight = getattr(segment, "straight", False)
+        torso_rest = getattr(segment, "torso_rest", None)
+        if not straight and torso_rest is None:
+            return self._cycle_hold(state, segment)
+        real_solve = self.arm.solve
+        line = grasp_frame(state.est, state.yaw)[0] if straight and segment.palm_position is None else None
+        qt_rest = torso_rest(self, state) if callable(torso_rest) else torso_rest
 
-            def solve(position, *a, **k):  # the arm command of this cycle, onto the vertical line
-                p = np.array(position, float)
+        def solve(position, *a, **k):  # the arm command of this cycle (onto the vertical line; its torso rest)
+            p = np.array(position, float)
+            if straight:
                 xy = line if line is not None else np.asarray(
                     segment.palm_position(self, state) if callable(segment.palm_position) else segment.palm_position)
                 p[:2] = xy[:2]
-                return real_solve(p, *a, **k)
+            if qt_rest is not None:
+                k["q_torso_rest"] = np.asarray(qt_rest, float)
+            return real_solve(p, *a, **k)
 
-            self.arm.solve = solve
-            try:
-                return self._cycle_hold(state, segment)
-            finally:
-                del self.arm.solve  # back to the class method
-        return self._cycle_hold(state, segment)
+        self.arm.solve = solve
+        try:
+            return self._cycle_hold(state, segment)
+        finally:
+            del self.arm.solve  # back to the class method
 
     def _cycle_hold(self, state, segment):
         hold = getattr(segment, "hold_hand", None)
@@ -300,12 +345,16 @@ class ClearanceChecker:
 
     def path(self, points, rotations, hands, q_arm0, q_torso0, q_torso_rest, iters: int = 15) -> dict:
         """Clearance along palm ``points`` (N, 3) with palm ``rotations`` (N entries, None: position only) and
-        hand postures (N, 9): ``{"clearance_m", "link", "index", "max_position_error_m", "q_arm", "q_torso"}``."""
+        hand postures (N, 9): ``{"clearance_m", "link", "index", "max_position_error_m", "q_arm", "q_torso",
+        "distances", "q_path", "qt_path"}`` (the last three per point: clearance, arm and torso posture)."""
         q, qt = np.asarray(q_arm0, float).copy(), np.asarray(q_torso0, float).copy()
-        out = {"clearance_m": self.max_d, "link": "-", "index": -1, "max_position_error_m": 0.0, "distances": []}
+        out = {"clearance_m": self.max_d, "link": "-", "index": -1, "max_position_error_m": 0.0, "distances": [],
+               "q_path": [], "qt_path": []}
         for i, (x, R, h) in enumerate(zip(points, rotations, hands)):
             r = self.arm.solve(x, R, qt, q, max_iter=iters, q_rest=self.rest_fn(x), q_torso_rest=q_torso_rest)
             q, qt = r.q_arm, r.q_torso
+            out["q_path"].append(q.copy())
+            out["qt_path"].append(qt.copy())
             out["max_position_error_m"] = max(out["max_position_error_m"], r.position_error_m)
             d, link = self.posture_distance(q, qt, h)
             out["distances"].append(d)
@@ -352,6 +401,7 @@ class ObstacleController:
                 raise ValueError(f"no colour spec for the obstacle {name!r} (have {sorted(specs)})")
             self.specs[name] = specs.get(name)
         self._obs_gates: dict = {}  # obstacle name -> OcclusionGate
+        self.occluded: dict = {}  # obstacle name -> the arm overlapped its blob at the last perception
         self._last_side: dict = {}
         if self.ocfg.passing_hand_deg is not None:
             self.passing_hand = np.radians(np.asarray(self.ocfg.passing_hand_deg, float))
@@ -392,6 +442,7 @@ class ObstacleController:
         if not self.ocfg.vision:
             return {n: self.scene.object_position(n) for n in self.specs}
         imgs = self.ctl.images
+        self.occluded = {}  # obstacle name -> the arm overlaps its blob in an image (arm_overlaps)
         if set(imgs) != {"left", "right"}:
             return {}
         out = {}
@@ -413,6 +464,8 @@ class ObstacleController:
             except DegenerateStereoError:
                 continue
             out[name] = np.asarray(est.point_root, float)
+            self.occluded[name] = any(self.arm_overlaps(b[sd].mask, imgs[sd][1], self.robot.intrinsics[sd],
+                                                        out[name]) for sd in ("left", "right"))
             if self.ocfg.estimate == "axis" and b["left"].mask is not None and b["right"].mask is not None:
                 r, h = (float(v) for v in self.scene._get(name).size[:2])
                 z0 = self.scene.table_top_z
@@ -424,6 +477,37 @@ class ObstacleController:
                 if xy is not None and np.hypot(*(xy - out[name][:2])) <= self.ocfg.axis_max_shift_m:
                     out[name][:2] = xy
         return out
+
+    ARM_LINKS = ("r_elbow_1", "r_wrist_1", "r_palm", "r_index_3", "r_middle_3", "r_ring_3", "r_little_3",
+                 "r_thumb_3")
+
+    def arm_points(self) -> np.ndarray:
+        """Points (N, 3) along the right forearm and hand from the robot's link poses (known joint angles):
+        elbow -> wrist -> palm (5 points per segment) and the fingertips."""
+        P = {n: self.robot.link_pose(n)[:3, 3] for n in self.ARM_LINKS}
+        t = np.linspace(0.0, 1.0, 5)[:, None]
+        seg = [P["r_elbow_1"] + t * (P["r_wrist_1"] - P["r_elbow_1"]), P["r_wrist_1"] + t * (P["r_palm"] - P["r_wrist_1"])]
+        return np.vstack(seg + [np.stack([P[n] for n in self.ARM_LINKS[3:]])])
+
+    def arm_overlaps(self, mask, cam_pose, K, center) -> bool:
+        """True when a point of the arm (:meth:`arm_points`), projected into the camera, falls inside the blob's
+        bounding box enlarged by ``occlusion_margin_px`` and lies nearer the camera than the obstacle's far side
+        (it may hide part of the silhouette)."""
+        if mask is None:
+            return False
+        vs, us = np.nonzero(np.asarray(mask))
+        if not len(us):
+            return False
+        T = np.asarray(cam_pose, float)
+        pc = (self.arm_points() - T[:3, 3]) @ T[:3, :3]  # camera frame (z forward)
+        zc = (np.asarray(center, float) - T[:3, 3]) @ T[:3, :3]
+        ok = (pc[:, 2] > 1e-3) & (pc[:, 2] < zc[2] + 0.05)
+        if not np.any(ok):
+            return False
+        u = K.fx * pc[ok, 0] / pc[ok, 2] + K.cx
+        v = K.fy * pc[ok, 1] / pc[ok, 2] + K.cy
+        m = self.ocfg.occlusion_margin_px
+        return bool(np.any((u >= us.min() - m) & (u <= us.max() + m) & (v >= vs.min() - m) & (v <= vs.max() + m)))
 
     def cylinder(self, name: str, center: np.ndarray) -> Cylinder:
         """The obstacle model (known radius and height) at the estimated position; with ``on_table`` it stands on
@@ -551,28 +635,30 @@ class ObstacleController:
         return P[idx]
 
     def predicted_segments(self, st, palm: np.ndarray, via: np.ndarray, via_hand=None,
-                           descent: bool = True) -> tuple[list, list, list]:
+                           descent: bool = True, labels: bool = False) -> tuple[list, ...]:
         """The palm points, palm rotations (None: free) and hand postures the controller is predicted to go
         through: start -> via-point (free orientation, passing hand), [via -> pre-grasp (grasp orientation,
         passing hand), pre-grasp -> grasp (grasp orientation, descent hand) | via -> grasp]. ``descent=False``
-        leaves out the descent from the pre-grasp point (the same for every via-point)."""
+        leaves out the descent from the pre-grasp point (the same for every via-point). ``labels=True`` adds a
+        fourth list: the segment of every point ("via", "pre", "descent" or "grasp")."""
         g, R = grasp_frame(st.est, st.yaw)
         pre = self.pregrasp_point(st)
         R_via = None if self.ocfg.free_rotation else R
         hv = self.passing_hand if via_hand is None else via_hand
-        pts, rots, hands = [], [], []
-        segs = [(palm, via, R_via, hv)]
+        pts, rots, hands, names = [], [], [], []
+        segs = [(palm, via, R_via, hv, "via")]
         if pre is not None:
-            segs += [(via, pre, R, hv)] + ([(pre, g, R, self.descent_hand)] if descent else [])
+            segs += [(via, pre, R, hv, "pre")] + ([(pre, g, R, self.descent_hand, "descent")] if descent else [])
         else:
-            segs += [(via, g, R, self.descent_hand)]
-        for a, b, rot, hand in segs:
+            segs += [(via, g, R, self.descent_hand, "grasp")]
+        for a, b, rot, hand, name in segs:
             down = pre is not None and a is pre
             P = self.descent_path(st.est, st.yaw) if down else self._segment_path(a, b, st.yaw)
             pts += list(P)
             rots += [rot] * len(P)
             hands += [hand] * len(P)
-        return pts, rots, hands
+            names += [name] * len(P)
+        return (pts, rots, hands, names) if labels else (pts, rots, hands)
 
     def choose_via(self, st, tag, cyls: dict) -> dict | None:
         """The via-point for the tagged obstacle ``tag``: with ``clearance_check`` the candidate (side: the
@@ -596,23 +682,69 @@ class ObstacleController:
         self.checker.set_obstacles(cyls)
         q0, qt0 = self.robot.joints("arm"), st.q_torso_cmd
         keep = self._last_side.get(tag.name)  # re-tag of an obstacle that moved: its side is kept unless the
+        keep = None if keep == "up" else keep  # (straight up from the palm is no side of the obstacle)
         if keep is not None:                  # other side is side_switch_gain_m clearer
             sides = [keep] + [x for x in sides if x != keep]
-        best, self.candidates = None, []  # (side, distance scale, dz, checker result) of every candidate
         hands_c = {h: self._hand(h) for h in self.ocfg.via_hands}
-        if self.ocfg.over_height_m is not None:
+        if self.ocfg.over_height_m is not None and "over" not in sides:
             sides = sides + ["over"]
-        for side, ds, dz, hn in ((a, b, c, d) for a in sides for b in self.ocfg.via_distance_scale
-                                 for c in self.ocfg.via_dz_m for d in hands_c):
-            if side == "over":  # above the axis (an iCub addition: its hand is as wide as the gaps it passes)
-                if ds != self.ocfg.via_distance_scale[0]:
-                    continue
-                v = np.array([cyl.x, cyl.y, E.z_top + self.ocfg.over_height_m + float(dz)])
-            else:
-                v = via_point(cyl, side, self.pcfg.d_safety_m * float(ds), z0 + float(dz))
-            if not self._outside_others(v, tag.name, cyls):
-                continue
-            pts, rots, hands = self.predicted_segments(st, palm, v, hands_c[hn], descent=self.ocfg.via_score_descent)
+
+        def candidates(dzs, up: bool = False):  # (side, distance scale, dz, hand name, via-point)
+            out = []
+            for side, ds, dz, hn in ((a, b, c, d) for a in sides for b in self.ocfg.via_distance_scale
+                                     for c in dzs for d in hands_c):
+                if side == "over":  # above the axis (an iCub addition: its hand is as wide as the gaps it passes)
+                    if ds != self.ocfg.via_distance_scale[0]:
+                        continue
+                    v = np.array([cyl.x, cyl.y, E.z_top + self.ocfg.over_height_m + float(dz)])
+                else:
+                    v = via_point(cyl, side, self.pcfg.d_safety_m * float(ds), z0 + float(dz))
+                out.append((side, float(ds), float(dz), hn, v))
+            if up:  # straight up from the palm first (re-approach from higher)
+                out += [("up", 0.0, float(dz), hn, palm + np.array([0.0, 0.0, float(dz)]))
+                        for dz in dzs for hn in hands_c]
+            return [c for c in out if self._outside_others(c[4], tag.name, cyls)]
+
+        self.candidates = []  # (side, distance scale, dz, hand name, checker result) of every candidate
+        cands = candidates(self.ocfg.via_dz_m)
+        best = self._best_via(st, palm, cands, base, tag, keep, q0, qt0, hands_c, self.ocfg.via_score_descent)
+        self.n_plain_candidates = len(self.candidates)  # the rest of self.candidates: the fall-back search
+        lim = self.ocfg.replan_below_m
+        if lim is not None and (best is None or best["clearance_m"] < lim):
+            # fall-back (the checker foresees a contact): higher via-points, straight up first, and the other
+            # approach yaws the controller accepted at the start; the descent is scored (it differs by yaw)
+            cands = cands + candidates(self.ocfg.replan_dz_m, up=True)
+            yaws = [st.yaw]
+            if self.ocfg.replan_yaw:
+                yaws += [np.radians(float(y)) for y, v in self.yaw_scores.items()
+                         if isinstance(v, float) and abs(np.radians(float(y)) - st.yaw) > 1e-6]
+            yaw0, fb = st.yaw, None
+            try:
+                for yaw in yaws:
+                    st.yaw = float(yaw)
+                    if self.target_blocked(st.est, st.yaw, cyls) is not None:
+                        continue
+                    bb = self._best_via(st, palm, cands, base, tag, None, q0, qt0, hands_c, True)
+                    if bb is not None and (fb is None or bb["clearance_m"] > fb["clearance_m"] + 1e-4):
+                        fb = {**bb, "yaw": float(yaw)}
+            finally:
+                st.yaw = yaw0
+            if fb is not None:
+                fb["replanned"] = True
+                best = fb
+        if best is not None:
+            self._last_side[tag.name] = best["side"]
+        if best is not None and self.ocfg.min_clearance_m is not None and \
+                best["clearance_m"] < self.ocfg.min_clearance_m:
+            return None
+        return best
+
+    def _best_via(self, st, palm, cands, base, tag, keep, q0, qt0, hands_c, descent: bool) -> dict | None:
+        """The candidate of ``cands`` (side, distance scale, dz, hand name, via-point) with the largest predicted
+        clearance at the trial's yaw ``st.yaw`` (a switch from the ``keep`` side needs side_switch_gain_m)."""
+        best = None
+        for side, ds, dz, hn, v in cands:
+            pts, rots, hands, names = self.predicted_segments(st, palm, v, hands_c[hn], descent=descent, labels=True)
             r = self.checker.path(pts, rots, hands, q0, qt0, self.ctl.q_torso, self.ocfg.check_iters)
             self.candidates.append((side, round(float(ds), 2), float(dz), hn, r))
             if r["max_position_error_m"] > 2 * self.ocfg.via_reach_tol_m:
@@ -622,12 +754,9 @@ class ObstacleController:
                 best = {**base, "side": side, "via": v, "switched": side != tag.side,
                         "clearance_m": float(r["clearance_m"]), "link": r["link"],
                         "distance_m": self.pcfg.d_safety_m * float(ds), "dz_m": float(dz),
-                        "hand": hands_c[hn], "hand_name": hn}
-        if best is not None:
-            self._last_side[tag.name] = best["side"]
-        if best is not None and self.ocfg.min_clearance_m is not None and \
-                best["clearance_m"] < self.ocfg.min_clearance_m:
-            return None
+                        "hand": hands_c[hn], "hand_name": hn,
+                        "pred": Prediction(np.asarray(pts), np.asarray(r["q_path"]), np.asarray(r["qt_path"]),
+                                           np.asarray(names))}
         return best
 
     def _hand(self, name: str) -> np.ndarray:
@@ -701,14 +830,28 @@ class ObstacleController:
         n_max = int(np.ceil(ocfg.timeout_s / cfg.dt))
         grasp_cycle, grasp_seg = None, None
         extra = {k: [] for k in ("palm_obstacle_m", "robot_obstacle_m", "obstacle_est", "via", "active", "speed",
-                                 "q_robot")}
+                                 "q_robot", "obstacle_occluded")}
         prev_palm = robot.palm_pose()[0]
+        pred = None  # the checker's prediction of the chosen plan (Prediction), for follow_prediction
+        occ_jumps: dict = {}  # obstacle name -> consecutive occluded detections of a jump (occluded_jump_cycles)
+        n_occ_rejected = 0
         while st.k < n_max:
             # 1. obstacle perception (images of the last target perception)
             for n, new in self.perceive_obstacles().items():
                 old = est_obs.get(n)
                 jump = ocfg.jump_passed_m if (n in passed and ocfg.jump_passed_m is not None) else ocfg.jump_m
-                if old is None or np.linalg.norm((new - old)[:2]) > jump:
+                is_jump = old is not None and np.linalg.norm((new - old)[:2]) > jump
+                if is_jump and ocfg.occluded_jump_cycles is not None and self.occluded.get(n, False):
+                    # an occluded view: the jump must be confirmed by consecutive occluded detections
+                    h = occ_jumps.setdefault(n, [])
+                    if h and np.linalg.norm((new - h[-1])[:2]) > 0.5 * ocfg.jump_m:
+                        h.clear()
+                    h.append(new)
+                    if len(h) < ocfg.occluded_jump_cycles:
+                        n_occ_rejected += 1
+                        continue
+                occ_jumps.pop(n, None)
+                if old is None or is_jump:
                     est_obs[n] = new
                     if old is not None:
                         passed.discard(n)  # a moved obstacle is planned for again
@@ -744,20 +887,32 @@ class ObstacleController:
                         outcome = "blocked"
                         break
                     approach = None
+                    if active.get("yaw") is not None:  # the re-plan's fall-back chose another approach yaw
+                        st.yaw = active["yaw"]
                     plans.append({"cycle": st.k, "path": path, "via": active["via"], "obstacle": t.name,
                                   "kind": t.kind, "side": active["side"], "clearance_m": active["clearance_m"],
-                                  "link": active["link"]})
+                                  "link": active["link"], "replanned": bool(active.get("replanned", False)),
+                                  "yaw_deg": float(np.degrees(st.yaw))})
                 elif not plans or plans[-1].get("via") is not None:
                     plans.append({"cycle": st.k, "path": path, "via": None})
             elif active is not None:  # follow the (smoothed) estimate of the obstacle
                 c = cyls[active["name"]]
                 if active["side"] == "over":
                     active["via"] = np.array([c.x, c.y, active["via"][2]])
-                else:
+                elif active["side"] != "up":  # (straight up from the palm: a fixed point)
                     active["via"] = via_point(c, active["side"], active.get("distance_m") or self.pcfg.d_safety_m,
                                               active["via"][2])
             palm = robot.palm_pose()[0]
             q_rest = self._rest(palm)
+            if active is not None and active.get("pred") is not None:
+                pred = active["pred"]  # kept for the pre-grasp segment after the via-point
+            stage = "via" if active is not None else approach
+            follow = pred.posture_near(palm, stage) if (ocfg.follow_prediction and pred is not None and
+                                                        stage in ("via", "pre")) else None
+            if follow is not None:  # the checker's predicted posture as the IK's rest (ObstacleConfig)
+                q_rest, torso_rest = follow
+            else:
+                torso_rest = None
             if active is not None:
                 # the release is kept once made (hysteresis: the eye-arm coupling moves the palm when the gaze jumps)
                 active["released"] = active.get("released", False) or \
@@ -766,14 +921,14 @@ class ObstacleController:
                 pass_hand = active.get("hand", self.passing_hand)
                 seg = ViaSegment(gaze_point=None if release else est_obs[active["name"]], palm_position=active["via"],
                                  hand_posture=pass_hand, q_rest=q_rest, grasp=False, tol_m=ocfg.pass_tol_m,
-                                 free_rotation=ocfg.free_rotation,
+                                 free_rotation=ocfg.free_rotation, torso_rest=torso_rest,
                                  hold_hand=pass_hand if ocfg.hold_passing_hand else None)
             gz_above = None if ocfg.eye_arm_above else self._fixation_point
             if approach == "pre" and active is None:  # via-point -> pre-grasp point above the grasp
                 seg = ViaSegment(gaze_point=gz_above, palm_position=lambda c, s: self.pregrasp_point(s),
                                  palm_rotation=lambda c, s: grasp_frame(s.est, s.yaw)[1], q_rest=q_rest,
                                  grasp=False, tol_m=ocfg.pregrasp_tol_m, free_rotation=False, fixed_rotation=True,
-                                 hold_hand=pass_hand if ocfg.hold_passing_hand else None)
+                                 torso_rest=torso_rest, hold_hand=pass_hand if ocfg.hold_passing_hand else None)
             elif approach == "descent" and active is None:  # pre-grasp point -> grasp, the hand held open
                 seg = ViaSegment(gaze_point=gz_above, q_rest=q_rest, grasp=True, free_rotation=False,
                                  straight=ocfg.descent == "straight",
@@ -803,6 +958,7 @@ class ObstacleController:
             extra["obstacle_est"].append(np.array([est_obs.get(n, np.full(3, np.nan)) for n in self.specs]))
             extra["via"].append(active["via"] if active is not None else np.full(3, np.nan))
             extra["active"].append(active["name"] if active is not None else "")
+            extra["obstacle_occluded"].append(any(self.occluded.values()))
             extra["speed"].append(float(np.linalg.norm(palm - prev_palm) / cfg.dt))
             extra["q_robot"].append(np.r_[robot.joints("arm"), robot.joints("torso"), robot.joints("hand")])
             prev_palm = palm
@@ -849,6 +1005,7 @@ class ObstacleController:
         trial.contact_cycles = first_contact
         trial.yaw_deg = float(np.degrees(st.yaw))
         trial.yaw_scores = dict(getattr(self, "yaw_scores", {}))
+        trial.occluded_jumps_rejected = n_occ_rejected
         return trial
 
     def _finish(self, res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,
