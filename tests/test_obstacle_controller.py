@@ -585,3 +585,12 @@ def test_replan_fallback_takes_the_clearest_of_the_wider_search(world):
         assert oc.choose_via(st, tag, cyls) is None
     finally:
         oc.close()
+
+
+def test_success_by_distance_bins():
+    from vmtorch.experiments.obstacle_eval import success_by_distance
+
+    rows = [{"target": [0.0, 0.0, 0.0], "obstacle_start": [0.0, d], "success": ok}
+            for d, ok in [(0.05, True), (0.069, False), (0.07, True), (0.09, True), (0.09, False), (0.2, True)]]
+    rows.append({"outcome": "error", "success": False})  # no scene: not counted
+    assert success_by_distance(rows, (0.07, 0.085, 0.10)) == [(1, 2), (1, 1), (1, 2), (1, 1)]

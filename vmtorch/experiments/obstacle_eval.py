@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -519,6 +519,58 @@ def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6) -> Non
     fig.suptitle(f"{title}:{sep}predicted (dashed) and executed palm paths,{sep}via-points (stars)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+DISTANCE_BINS_M = (0.07, 0.085, 0.10)  # obstacle axis - glass axis bins of plot_success_by_distance
+
+
+def success_by_distance(rows: Sequence[dict], bins: Sequence[float] = DISTANCE_BINS_M) -> list[tuple[int, int]]:
+    """(successes, trials) per bin of the horizontal distance obstacle axis - glass axis at the start (bins: the
+    edges between them, one more bin than edges). Rows are ``trials.json`` rows (``target``, ``obstacle_start``)."""
+    out = [[0, 0] for _ in range(len(bins) + 1)]
+    for r in rows:
+        if "target" not in r or "obstacle_start" not in r:
+            continue
+        d = float(np.hypot(*(np.asarray(r["target"][:2]) - np.asarray(r["obstacle_start"][:2]))))
+        b = int(np.searchsorted(np.asarray(bins), d, side="right"))
+        out[b][0] += int(bool(r["success"]))
+        out[b][1] += 1
+    return [tuple(x) for x in out]
+
+
+def plot_success_by_distance(runs: Mapping[str, Sequence], path, bins: Sequence[float] = DISTANCE_BINS_M) -> None:
+    """Bar chart of the success rate by the obstacle's start distance from the glass axis, one bar group per run
+    (label -> ``trials.json`` paths of its chunks), the counts on the bars (docs/img/obstacle_by_distance.png)::
+
+        python -c "from vmtorch.experiments.obstacle_eval import plot_success_by_distance as p; p({'session 5':
+            ['outputs/obstacle_v5/obstacle_s0/trials.json', 'outputs/obstacle_v5/obstacle_s25/trials.json']},
+            'docs/img/obstacle_by_distance.png')"
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    edges = [100 * b for b in bins]
+    names = [f"< {edges[0]:g}"] + [f"{a:g}-{b:g}" for a, b in zip(edges[:-1], edges[1:])] + [f">= {edges[-1]:g}"]
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    w = 0.8 / max(1, len(runs))
+    for j, (label, files) in enumerate(runs.items()):
+        rows = [r for f in files for r in json.loads(Path(f).read_text())]
+        counts = success_by_distance(rows, bins)
+        x = np.arange(len(counts)) + (j - (len(runs) - 1) / 2) * w
+        rate = [k / n if n else 0.0 for k, n in counts]
+        ax.bar(x, rate, w, label=f"{label} ({sum(k for k, _ in counts)}/{sum(n for _, n in counts)})")
+        for xi, ri, (k, n) in zip(x, rate, counts):
+            ax.text(xi, ri + 0.02, f"{k}/{n}", ha="center", fontsize=7)
+    ax.set_xticks(np.arange(len(names)), names)
+    ax.set_xlabel("obstacle axis - glass axis at the start [cm]")
+    ax.set_ylabel("success (grasped, held, no contact)")
+    ax.set_ylim(0, 1.15)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
