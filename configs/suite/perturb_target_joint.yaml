@@ -35,6 +35,8 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   pregrasp_tol_rad: 0.12       # |x_c - x_pre| at which the arm target becomes the grasp posture
   table_touch_up_m: 0.0        # forearm touches the table on the way to the grasp posture: that posture re-solved
                                # this much higher (0.02: trial 12 freed, trial 18 lost, 17/20 again; docs/chapter4.md)
+  coupling_deadband_rad: 0.01   # = fixation_tol_rad: at a fixation the eye-arm coupling reads a gaze state of 0
+                               # (its GMR is hypersensitive near the attractor: converged arms were pulled away)
   hand_clip: demos             # hand commands inside the demonstrated hand postures (the full-state arm-hand
                                # coupling extrapolates for unlike arm states: fingers into the glass, docs/chapter4.md)
   grasp_up_m: 0.0              # grasp palm this far above the glass centre (0.015 freed the forearm of trial 12 but

@@ -33,6 +33,8 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   pregrasp_m: 0.08
   pregrasp_up_m: 0.0
   pregrasp_tol_rad: 0.12
+  coupling_deadband_rad: 0.01   # = fixation_tol_rad: at a fixation the eye-arm coupling reads a gaze state of 0
+                               # (its GMR is hypersensitive near the attractor: converged arms were pulled away)
   hand_clip: demos             # hand commands inside the demonstrated hand postures (the full-state arm-hand
                                # coupling extrapolates for unlike arm states: fingers into the glass, docs/chapter4.md)
   grasp_up_m: 0.0

@@ -115,6 +115,10 @@ class JointControllerConfig(ControllerConfig):
     hand_clip: str = "limits"  # the hand commands clipped to the motor limits ("limits") or to the range of the
     # demonstrated hand postures stored in the checkpoint ("demos"): the full-state arm-hand coupling extrapolates
     # wildly for arm states unlike the demonstrations' (docs/chapter4.md)
+    coupling_deadband_rad: float = 0.0  # the eye-arm coupling reads a gaze state of exactly 0 while |xi_e| is below
+    # this (a fixation): near its attractor the GMR of the full-state coupling is hypersensitive (a 0.4 mrad gaze
+    # error gives desired arm states up to 0.3-0.5 rad), which pulled converged arms away again (docs/chapter4.md);
+    # the gaze DS itself runs on the true state. 0: off
     efference_pulse: Sequence[float] | None = None  # TMS-like offset (6, rad) of the gaze efference copy ...
     efference_pulse_cycles: Sequence[int] = field(default_factory=tuple)  # ... in these cycles (thesis 4.4.4)
 
@@ -147,6 +151,8 @@ class JointCDSController(CDSController):
             raise ValueError(f"refine_seed must be 'map' or 'map_or_current', got {cfg.refine_seed!r}")
         if cfg.jump_approach not in ("direct", "pregrasp"):
             raise ValueError(f"jump_approach must be 'direct' or 'pregrasp', got {cfg.jump_approach!r}")
+        if not cfg.coupling_deadband_rad >= 0:
+            raise ValueError(f"coupling_deadband_rad must be >= 0, got {cfg.coupling_deadband_rad}")
         if cfg.efference_pulse is not None and np.asarray(cfg.efference_pulse).shape != (6,):
             raise ValueError(f"efference_pulse must give 6 head-joint offsets [rad], got {cfg.efference_pulse}")
         super().__init__(robot, scene, model, vision, config=cfg, kinematics=kinematics)
@@ -411,8 +417,14 @@ class JointCDSController(CDSController):
         pulse = None
         if cfg.efference_pulse is not None and k in set(int(c) for c in cfg.efference_pulse_cycles):
             pulse = torch.as_tensor(np.asarray(cfg.efference_pulse, float)[None], dtype=dt_t)
+        h_dt = cfg.dt / cfg.cds_substeps
         for _ in range(cfg.cds_substeps):
-            out = self.fz.step(e_, a_, h_, cfg.dt / cfg.cds_substeps, check=False, efference=pulse)
+            eff = pulse
+            if cfg.coupling_deadband_rad > 0:
+                e_next = e_ + self.fz.plans["eye"](e_, check=False) * h_dt  # the state the coupling reads (CDS.step)
+                if float(e_next.norm()) < cfg.coupling_deadband_rad:
+                    eff = -e_next if pulse is None else pulse - e_next
+            out = self.fz.step(e_, a_, h_, h_dt, check=False, efference=eff)
             e_, a_, h_ = out["xi_e"], out["xi_a"], out["xi_h"]
         tm["cds"].append(1000 * (time.perf_counter() - t0))
         xi_e_n, xi_a_n, xi_h_n = (out[n][0].numpy() for n in ("xi_e", "xi_a", "xi_h"))

@@ -6,14 +6,19 @@ is 0, so the hand DS evolves on its own from the start of the movement, as if ar
 
 **Kinematics** (``kinematic`` section): for every demonstration's start state (the held-out ones and the training
 ones, each listed), the coupled and the lesioned CDS are rolled out (kinematic plant, ``dt`` in ``substeps``); the
-hand motors ``q_grasp + xi_h`` are set on the simulated hand (pybullet, no physics) and the **grip aperture** is the
-distance between the tips of the thumb and the index finger. Time is normalised by the arm's transport time (the
-same arm trajectory in both conditions: the arm is the hand's master): ``t_norm = t / T`` with ``T`` the time at
-which ``|xi_a|`` falls below ``transport_frac`` of its start. The aperture is normalised per trial to 0 (start
-posture) .. 100 % (maximum grip aperture). ``mga_time_*`` are the medians over trials of the normalised time of the
-maximum grip aperture; ``mga_shift_fraction = mga_time_coupled - mga_time_lesioned`` (in units of the movement
-time: Rand et al. report ~0.2 earlier in cerebellar patients); ``mga_shift_relative`` divides it by the coupled
-time.
+hand motors ``h_t + xi_h`` (``h_t`` each demo's own hand attractor, of the kind the checkpoint was trained with:
+the pre-grasp aperture of the shipped model, :func:`vmtorch.models.cds_joint_training.load_joint_cds`) are set on
+the simulated hand (pybullet, no physics) and the **grip aperture** is the distance between the tips of the thumb
+and the index finger (the demonstrations: their recorded hand, opening and closing). Time is normalised by the
+arm's transport time (the same arm trajectory in both conditions: the arm is the hand's master): ``t_norm = t / T``
+with ``T`` the time at which ``|xi_a|`` falls below ``transport_frac`` of its start. The aperture is normalised per
+trial to 0 (start posture) .. 100 % (maximum grip aperture), as thesis Fig. 4.4. ``mga_time_*`` are the medians
+over trials of the normalised time at which the aperture FIRST comes within ``mga_threshold`` (5 %) of its maximum
+opening over the transport; ``mga_time_argmax_*`` those of the maximum itself (the definition before 2026-12-13:
+ill-posed for a DS that converges exponentially to an open attractor, whose aperture creeps up to the end of the
+window). ``mga_shift_fraction = mga_time_coupled - mga_time_lesioned`` (in units of the movement time: Rand et al.
+report ~0.2 earlier in cerebellar patients), ``mga_shift_fraction_argmax`` the same for the argmax times;
+``mga_shift_relative`` divides the shift by the coupled time.
 
 **Grasps** (``grasp`` section, optional): closed-loop reach-and-grasp trials on pybullet with the joint-space
 controller (:mod:`vmtorch.control.joint_controller`), coupled and lesioned on the same targets:
@@ -176,9 +181,10 @@ def _plot(path: Path, rows: Sequence[dict], stats: dict) -> None:
     axes[0].set_ylabel("grip aperture [% of maximum opening]\n(a hand that never opens: % change from its start)")
     axes[0].set_ylim(-60, 110)
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"MGA at {100 * stats['mga_time_coupled']:.0f} % (coupled) vs "
-                      f"{100 * stats['mga_time_lesioned']:.0f} % (lesioned)")
-    axes[1].set_xlabel("time of maximum grip aperture [% of the transport]")
+    thr = 100 * stats.get("mga_threshold", 0.0)
+    axes[0].set_title(f"MGA (first within {thr:.0f} % of the max. opening) at {100 * stats['mga_time_coupled']:.0f} % "
+                      f"(coupled) vs {100 * stats['mga_time_lesioned']:.0f} % (lesioned)", fontsize=9)
+    axes[1].set_xlabel("time of maximum grip aperture [% of the transport] (dashed lines: medians)")
     axes[1].set_ylabel("trials")
     axes[1].legend(fontsize=8)
     fig.suptitle("virtual lesion of the arm-hand coupling (thesis Fig. 4.4; Rand et al. 2000: ~20 % earlier)")
@@ -209,6 +215,7 @@ def run_lesion(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     finally:
         ap.close()
     metrics: dict[str, Any] = dict(mga_statistics(rows))
+    metrics["mga_threshold"] = float(k.get("mga_threshold", 0.05))
     n_val = int(cfg.n_val)
     if n_val > 0:
         for key, v in mga_statistics(rows[-n_val:]).items():
