@@ -70,6 +70,17 @@ def test_open_loop_saccade_runs_without_vision_and_lands_on_the_map_target(rig):
                                np.broadcast_to(ctl.hand_target - hand_posture("power_grasp"), q_cmd.shape), atol=1e-12)
     dh = np.linalg.norm(q_cmd - ctl.hand_target, axis=1)
     assert dh[-1] < dh[0]
+    # coupling_deadband_rad (the suites: 0.01): at a fixation the eye-arm coupling reads a gaze state of 0, i.e. the
+    # desired arm state is the coupling's value at 0 (by the model itself, independent of the controller's code)
+    import torch
+
+    db = ctl.cfg.coupling_deadband_rad
+    assert db > 0
+    fixated = np.linalg.norm(np.asarray(st.log["xi_e_q"]), axis=1) < 0.5 * db
+    assert fixated.sum() >= 3
+    a0 = ctl.model.desired_arm(torch.zeros(1, 6, dtype=torch.float64)).detach().numpy()[0]
+    np.testing.assert_allclose(np.asarray(st.log["xi_a_des"])[fixated], np.broadcast_to(a0, (fixated.sum(), 7)),
+                               atol=1e-12)
     # hand_clip: demos (the suites): every hand command inside the demonstrated hand postures of the checkpoint
     from vmtorch.models.cds_joint_training import load_joint_cds
 
@@ -102,6 +113,9 @@ def test_wrong_model_and_mode_fail_clearly(rig):
     jc = load_joint_cds(suite["ckpt"])
     assert jc.hand_attractor == "mga"
     np.testing.assert_array_equal(ctl.hand_target, jc.hand_target)
+    with pytest.raises(ValueError, match="coupling_deadband_rad"):
+        JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision,
+                           config={"coupling_deadband_rad": -0.1})
     with pytest.raises(ValueError, match="hand_clip"):
         JointCDSController(robot, scene, ctl.model, ctl.gaze_map, ctl.gaze_arm_map, vision, config={"hand_clip": "box"})
     with pytest.raises(ValueError, match="hand range"):

@@ -184,7 +184,7 @@ def _plot(path: Path, rows: Sequence[dict], stats: dict) -> None:
     thr = 100 * stats.get("mga_threshold", 0.0)
     axes[0].set_title(f"MGA (first within {thr:.0f} % of the max. opening) at {100 * stats['mga_time_coupled']:.0f} % "
                       f"(coupled) vs {100 * stats['mga_time_lesioned']:.0f} % (lesioned)", fontsize=9)
-    axes[1].set_xlabel("time of maximum grip aperture [% of the transport] (dashed lines: medians)")
+    axes[1].set_xlabel("time of maximum grip aperture [% of the transport]; dashed: medians")
     axes[1].set_ylabel("trials")
     axes[1].legend(fontsize=8)
     fig.suptitle("virtual lesion of the arm-hand coupling (thesis Fig. 4.4; Rand et al. 2000: ~20 % earlier)")
