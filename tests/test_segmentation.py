@@ -124,6 +124,28 @@ def test_smaller_noise_blobs_are_ignored(segmenter):
 
 
 @pytest.mark.parametrize("segmenter", [LogPolarSegmenter(), FullImageSegmenter()], ids=["logpolar", "full"])
+def test_near_uv_takes_the_nearest_blob_not_the_biggest(segmenter):
+    small, big = np.array([130.4, 110.2]), np.array([240.0, 170.0])  # a partly hidden glass, a bigger distractor
+    img = disc_image([small, big], [7, 14])
+    assert np.linalg.norm(segmenter.segment(img, RED).uv - big) < 1.0  # default: the biggest
+    b = segmenter.segment(img, RED, near_uv=small + [6.0, -4.0])  # last frame's centroid, a few px off
+    assert b.found and np.linalg.norm(b.uv - small) < 1.0
+    assert b.area_px == pytest.approx(np.pi * 49, rel=0.2)
+    assert segmenter.segment(img, RED, near_uv=big - 3.0, max_px=20.0).uv == pytest.approx(big, abs=1.0)
+    far = segmenter.segment(img, RED, near_uv=[40.0, 40.0], max_px=30.0)  # nothing within 30 px: not seen
+    assert not far.found and np.isnan(far.u)
+    tiny = disc_image([small, big], [3, 14])  # the near blob is below min_area_px: the other one
+    strict = type(segmenter)(min_area_px=60.0)
+    assert strict.segment(tiny, RED, near_uv=small).uv == pytest.approx(big, abs=1.0)
+    with pytest.raises(ValueError, match="near_uv"):
+        segmenter.segment(img, RED, near_uv=[np.nan, 3.0])
+    with pytest.raises(ValueError, match="max_px needs near_uv"):
+        segmenter.segment(img, RED, max_px=10.0)
+    with pytest.raises(ValueError, match="max_px"):
+        segmenter.segment(img, RED, near_uv=small, max_px=-1.0)
+
+
+@pytest.mark.parametrize("segmenter", [LogPolarSegmenter(), FullImageSegmenter()], ids=["logpolar", "full"])
 def test_not_found_is_explicit(segmenter):
     blob = segmenter.segment(disc_image([], []), RED)
     assert not blob.found and np.isnan(blob.u) and np.isnan(blob.v) and blob.area_px == 0.0

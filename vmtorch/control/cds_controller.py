@@ -94,6 +94,11 @@ class ControllerConfig:
     jump_near_m: float | None = None  # a jump while near must exceed this (None: jump_m); the occluding hand shifts
     # the centroids by 1.5-2 cm, the perturbations move the glass by 5-10 cm
     occlusion_frac: float = 0.8  # blob area ratio below which a detection counts as occluded (see perceive)
+    track_blob_px: float | None = None  # each camera takes the target-coloured blob nearest the target's centroid
+    # of the last accepted estimate, within this many pixels (none within: not seen this cycle), instead of the
+    # biggest blob: with a same-coloured distractor in view, the biggest blob is the distractor whenever the hand
+    # hides enough of the glass. A target jump farther than this in the image is then not followed (static
+    # targets only). None: the biggest blob (the thesis' segmentation)
     occlusion_max_cycles: int = 12
     arm_iters: int = 15
     torso_dofs: Sequence[int] = ()  # torso joints the arm IK may move too (0 = pitch): a lean towards near/far targets
@@ -259,6 +264,7 @@ class CDSController:
         self.q_grasp = hand_posture("power_grasp")
         self.n_sub = max(1, int(round(self.cfg.dt / robot.timestep_s)))
         self.occlusion = OcclusionGate(self.cfg.occlusion_frac, self.cfg.occlusion_max_cycles)  # the target's
+        self._track_uv: dict[str, np.ndarray] = {}
         self.view = {"distance": 0.7}  # external camera of the recorded frames (vmtorch.sim.scene.external_view)
 
     # ------------------------------------------------------------------ perception
@@ -268,9 +274,12 @@ class CDSController:
         from vmtorch.vision.stereo import DegenerateStereoError, triangulate
 
         blobs, poses = {}, {}
+        track = self.cfg.track_blob_px
         for side in ("left", "right"):
             poses[side] = self.robot.camera_pose(side)
-            blobs[side] = self.segmenter.segment(self.robot.render(side), self.spec)
+            near = self._track_uv.get(side) if track is not None else None
+            blobs[side] = self.segmenter.segment(self.robot.render(side), self.spec, near_uv=near,
+                                                 max_px=None if near is None else track)
         uv_r = blobs["right"].uv if blobs["right"].found else None
         if not (blobs["left"].found and blobs["right"].found):
             return None, uv_r
@@ -283,6 +292,7 @@ class CDSController:
                               min_ray_angle_rad=self.min_ray_angle)
         except DegenerateStereoError:
             return None, uv_r
+        self._track_uv = {side: blobs[side].uv for side in ("left", "right")}
         return np.asarray(est.point_root, float), uv_r
 
     def choose_yaw(self, c: np.ndarray, q_torso: np.ndarray | None = None) -> float | None:
@@ -351,6 +361,7 @@ class CDSController:
         cfg, robot, scene = self.cfg, self.robot, self.scene
         intr_r = robot.intrinsics["right"]
         self.occlusion.reset()
+        self._track_uv = {}  # track_blob_px: the target's centroids of the last accepted estimate
         obj_z0 = float(scene.object_position(cfg.target)[2])
         est, uv_r = self.perceive()
         if est is None:

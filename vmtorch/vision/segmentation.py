@@ -210,6 +210,30 @@ def _morphology(mask: np.ndarray, open_k: np.ndarray | None, close_k: np.ndarray
     return mask
 
 
+def _check_near(near_uv, max_px) -> np.ndarray | None:
+    if near_uv is None:
+        if max_px is not None:
+            raise ValueError("max_px needs near_uv (the pixel the blob must be near)")
+        return None
+    near = np.asarray(near_uv, float).reshape(-1)
+    if near.shape != (2,) or not np.all(np.isfinite(near)):
+        raise ValueError(f"near_uv must be a finite (u, v) pixel, got {near_uv!r}")
+    if max_px is not None and not (np.isfinite(max_px) and max_px > 0):
+        raise ValueError(f"max_px must be a positive number of pixels, got {max_px}")
+    return near
+
+
+def _choose(areas: np.ndarray, centroids: np.ndarray, min_area: float, near: np.ndarray | None,
+            max_px: float | None) -> int | None:
+    """Index of the chosen component: the biggest, or (``near``) the one nearest ``near`` among those of at least
+    ``min_area`` (and within ``max_px``); None when ``near`` is given and no component qualifies."""
+    if near is None:
+        return int(np.argmax(areas))
+    d = np.linalg.norm(np.asarray(centroids, float) - near, axis=1)
+    ok = (areas >= min_area) & np.isfinite(d) & (d <= (np.inf if max_px is None else max_px))
+    return int(np.flatnonzero(ok)[np.argmin(d[ok])]) if ok.any() else None
+
+
 class _SegmenterBase:
     def __init__(self, open_kernel_px: int, close_kernel_px: int, min_area_px: float) -> None:
         if min_area_px < 0 or not np.isfinite(min_area_px):
@@ -224,13 +248,21 @@ class _SegmenterBase:
         """Checked RGB image -> HSV image in the processing domain."""
         raise NotImplementedError
 
-    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec) -> Blob:  # pragma: no cover - abstract
+    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec, near: np.ndarray | None = None,
+                     max_px: float | None = None) -> Blob:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def segment(self, image_rgb: np.ndarray, spec: ColorSpec) -> Blob:
-        """Biggest blob of colour ``spec`` in ``image_rgb`` ``(H, W, 3)`` uint8 RGB."""
+    def segment(self, image_rgb: np.ndarray, spec: ColorSpec, near_uv: Sequence[float] | None = None,
+                max_px: float | None = None) -> Blob:
+        """Biggest blob of colour ``spec`` in ``image_rgb`` ``(H, W, 3)`` uint8 RGB.
+
+        ``near_uv`` (u, v): instead the blob (of at least ``min_area_px``) whose centroid is nearest that pixel,
+        e.g. the object's centroid in the previous frame, so that a bigger blob of the same colour elsewhere (a
+        distractor, while the object is partly hidden) is not taken; with ``max_px`` only blobs within that
+        distance count (none: not found)."""
         _check_spec(spec)
-        return self._segment_hsv(self._prepare(image_rgb), spec)
+        near = _check_near(near_uv, max_px)
+        return self._segment_hsv(self._prepare(image_rgb), spec, near, max_px)
 
     def segment_all(self, image_rgb: np.ndarray, specs: Mapping[str, ColorSpec]) -> dict[str, Blob]:
         """Segment several objects in one image, ``{name: Blob}`` (the image is mapped and converted once)."""
@@ -256,13 +288,17 @@ class FullImageSegmenter(_SegmenterBase):
         _check_image(image_rgb)
         return cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV)
 
-    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec) -> Blob:
+    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec, near: np.ndarray | None = None,
+                     max_px: float | None = None) -> Blob:
         mask = _morphology(_hsv_mask(hsv, spec), self._open_k, self._close_k)
         n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n <= 1:
             return Blob(False, float("nan"), float("nan"), 0.0, 0)
-        areas = stats[1:, cv2.CC_STAT_AREA]
-        best = int(np.argmax(areas)) + 1
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(float)
+        best = _choose(areas, centroids[1:], self.min_area_px, near, max_px)
+        if best is None:
+            return Blob(False, float("nan"), float("nan"), float(areas.max()), n - 1)
+        best += 1
         area = float(stats[best, cv2.CC_STAT_AREA])
         if area < self.min_area_px:
             return Blob(False, float("nan"), float("nan"), area, n - 1)
@@ -399,7 +435,8 @@ class LogPolarSegmenter(_SegmenterBase):
         _check_image(image_rgb, self.image_size)
         return cv2.cvtColor(self.to_logpolar(image_rgb), cv2.COLOR_RGB2HSV)  # (H_lp, W_lp, 3)
 
-    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec) -> Blob:
+    def _segment_hsv(self, hsv: np.ndarray, spec: ColorSpec, near: np.ndarray | None = None,
+                     max_px: float | None = None) -> Blob:
         mask = _hsv_mask(hsv, spec) & self._valid_u8
         mask = _morphology(mask, self._open_k, self._close_k)
         n, labels = cv2.connectedComponents(mask, connectivity=8)
@@ -412,6 +449,15 @@ class LogPolarSegmenter(_SegmenterBase):
         area[0] = -1.0  # background
         n_blobs = int(np.count_nonzero(np.bincount(ids, minlength=n)[1:]))
         best = int(np.argmax(area))
+        if near is not None and area[best] >= self.min_area_px:  # centroids of all labels (area-weighted)
+            ws = np.bincount(ids, weights=w, minlength=n)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cu = np.bincount(ids, weights=w * self.map_x.ravel(), minlength=n) / ws
+                cv = np.bincount(ids, weights=w * self.map_y.ravel(), minlength=n) / ws
+            pick = _choose(area[1:], np.stack([cu[1:], cv[1:]], 1), self.min_area_px, near, max_px)
+            if pick is None:
+                return Blob(False, float("nan"), float("nan"), float(area[best]), n_blobs)
+            best = pick + 1
         if area[best] < self.min_area_px:
             return Blob(False, float("nan"), float("nan"), float(max(area[best], 0.0)), n_blobs)
         sel = ids == best
