@@ -15,3 +15,8 @@ first_trial: 0          # scenario seeds seed + first_trial + i (the recorded tr
 robust_px: 30           # target pixel = mean of the positives within 30 px of the densest one (AttentionTracker)
 refine_px: 45           # colour centroid within 45 px of the densest cluster of positive windows (null: windows' mean)
 bootstrap_looks: 5      # before the first estimate: up to 5 peripersonal looks (new windows each) before "not_visible"
+record:
+  controller:             # overrides of the reach suite's controller (both controllers; the attended one perceives
+    track_blob_px: 40     # its own way): the full-image baseline takes the red blob nearest its last centroid, not
+                          # the biggest, so the distractor is not taken while the hand hides the glass (scenario 1
+                          # was dropped that way; ControllerConfig.track_blob_px). null: the biggest blob
