@@ -151,6 +151,29 @@ def test_perturbation_moves_object_when_palm_is_near(robot, scene):
     assert scene.perturbations[0].fired and scene.step(1) == []  # fires once
 
 
+def test_a_jump_towards_the_hand_falls_back_to_an_alternative(robot, scene):
+    target = scene.object_position("target")
+    ik = palm_ik(robot, target + np.array([0.0, 0.10, 0.03]), q0=np.radians([-30, 30, 0, 60, 0, 0, 0]))
+    assert ik.success
+    robot.reset_joints("arm", ik.q_arm)  # palm 10 cm to the side of the glass, fingers towards it
+    before = scene.robot_distance("target")
+    towards, away = target[:2] + [0.0, 0.04], target[:2] + [-0.03, -0.09]
+    with pytest.raises(ValueError, match="clearance_m"):
+        scene.add_perturbation("target", 0.2, towards, clearance_m=-1.0)
+    pert = scene.add_perturbation("target", 0.2, towards, alternatives=[towards, away], clearance_m="pre_jump")
+    assert scene.step(1) == ["target"]
+    assert pert.alternative_used == 2 and pert.clear  # the first two would bring the glass closer to the fingers
+    np.testing.assert_allclose(scene.object_position("target")[:2], away, atol=1e-6)
+    np.testing.assert_allclose(pert.new_position[:2], away, atol=1e-6)
+    assert scene.robot_distance("target") >= before
+    scene.move_object("target", target[:2])
+    scene.perturbations.clear()
+    pert = scene.add_perturbation("target", 0.2, towards, clearance_m=1.0)  # nothing keeps 1 m: the jump as drawn
+    scene.step(1)
+    assert pert.alternative_used == 0 and not pert.clear
+    np.testing.assert_allclose(scene.object_position("target")[:2], towards, atol=1e-6)
+
+
 def test_external_view_shows_scene(robot, scene):
     img = external_view(robot.client, 160, 120)
     assert img.shape == (120, 160, 3)

@@ -22,6 +22,10 @@ perturbation:
   jump_m: [0.05, 0.10]          # horizontal jump, random direction, kept inside the workspace box
   max_cos_to_hand: 0.5          # ... and at least 60 deg away from the direction of the approaching hand
   trigger_distance_m: [0.09, 0.15]   # palm-glass distance that fires it (thesis 0.09-0.15 m)
+  jump_clearance: pre_jump      # at firing, a jump that would bring the glass closer to the robot than it was (onto
+                                # the approaching fingers) is replaced by the next of n_alternatives drawn with the
+                                # same rules (a distance [m] instead: that clearance; null: off, the jump as drawn)
+  n_alternatives: 8
 batch_scenes: 10000    # batched kinematic rollout for batched_scene_steps_per_s
 plot: true             # states.png, targets.png, trial.gif (first trial)
 progress: true

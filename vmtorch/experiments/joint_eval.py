@@ -148,6 +148,7 @@ def _worker(args) -> list[dict]:
             if perturb:
                 pert = scene.perturbations[0]
                 summ["perturbation_fired"] = bool(pert.fired)
+                summ["jump_alternative_used"], summ["jump_clear"] = int(pert.alternative_used), bool(pert.clear)
                 summ.update(_reopen(r, pert, robot.timestep_s, ctl.n_sub))
             if keep_logs:
                 summ["log"] = {k: v for k, v in r.log.items()}
@@ -213,6 +214,7 @@ def _metrics(rows, perturb: bool, joint: bool) -> dict:
                                                   m["arm_ik_ms_median"]]))
     if perturb:
         m["perturbation_fired_rate"] = float(np.mean([r.get("perturbation_fired", False) for r in rows]))
+        m["jump_alternative_used_n"] = int(sum(r.get("jump_alternative_used", 0) > 0 for r in rows))
         m["hand_reopen_rad_median"] = _median(rows, "hand_reopen_rad")
     return {k: v for k, v in m.items() if not isinstance(v, float) or np.isfinite(v)}  # no NaN in metrics.json
 

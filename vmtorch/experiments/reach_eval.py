@@ -55,20 +55,27 @@ def _sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], perturb: bo
         # hand would put the glass inside it, which the scene refuses). Sideways, forward, backward-left jumps all occur.
         v = off[:2] / np.linalg.norm(off[:2])
         max_cos = float(p.get("max_cos_to_hand", 0.5))
-        new = None
-        for _ in range(2000):
-            a, d = rng.uniform(0, 2 * np.pi), rng.uniform(*p["jump_m"])
-            u = np.array([np.cos(a), np.sin(a)])
-            cand = target + d * np.array([u[0], u[1], 0.0])
-            if np.all(cand[:2] >= lo[:2] - 1e-9) and np.all(cand[:2] <= hi[:2] + 1e-9) and u @ v <= max_cos:
-                new = cand
-                break
-        if new is None:
+
+        def draw_jump():
+            for _ in range(2000):
+                a, d = rng.uniform(0, 2 * np.pi), rng.uniform(*p["jump_m"])
+                u = np.array([np.cos(a), np.sin(a)])
+                cand = target + d * np.array([u[0], u[1], 0.0])
+                if np.all(cand[:2] >= lo[:2] - 1e-9) and np.all(cand[:2] <= hi[:2] + 1e-9) and u @ v <= max_cos:
+                    return cand, float(u @ v)
             raise ValueError(f"no jump of {p['jump_m']} m keeps the target inside the workspace {c.tolist()}, "
                              f"{size.tolist()} without pointing at the hand (max_cos_to_hand {max_cos})")
-        out["jump_cos_to_hand"] = float(u @ v)
-        out["new_target"] = new
+
+        out["new_target"], out["jump_cos_to_hand"] = draw_jump()
         out["trigger_m"] = rng.uniform(*p["trigger_distance_m"])
+        # jump_clearance: the jump is checked against the hand's actual position when it fires (the direction rule
+        # above only knows the start); alternatives drawn with the same rule, AFTER every other draw of the
+        # scenario, so the trial is the same draw as without them until a jump would land within min_clearance_m
+        # of a robot link ("pre_jump": closer than the glass was; the fingers reach 6-8 cm beyond the palm, which the
+        # trigger distance measures)
+        out["jump_clearance_m"] = p.get("jump_clearance")
+        out["jump_alternatives"] = ([draw_jump()[0] for _ in range(int(p.get("n_alternatives", 8)))]
+                                    if out["jump_clearance_m"] is not None else [])
     return out
 
 
@@ -113,7 +120,8 @@ def set_up_trial(ctl, robot, scene, sc: Mapping[str, Any], suite: Mapping[str, A
     gz = ctl.gaze.solve(sc["gaze_point"], ik.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
     robot.reset_joints("head", gz.q_head)
     if perturb:
-        scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"])
+        scene.add_perturbation(ctl.cfg.target, sc["trigger_m"], sc["new_target"],
+                               alternatives=sc.get("jump_alternatives", ()), clearance_m=sc.get("jump_clearance_m"))
     return c, bool(ik.success)
 
 
@@ -160,6 +168,7 @@ def _worker(args) -> list[dict]:
                 summ["perturbation_fired"] = bool(pert.fired)
                 summ.update(_reopen(r, pert, robot.timestep_s, ctl.n_sub))
                 summ["jump_cos_to_hand"] = sc["jump_cos_to_hand"]
+                summ["jump_alternative_used"], summ["jump_clear"] = int(pert.alternative_used), bool(pert.clear)
             if keep_logs:
                 summ["log"] = {k: v for k, v in r.log.items()}
             out.append(summ)
@@ -310,6 +319,7 @@ def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
         metrics["hand_reopen_rate"] = float(np.mean(reo[fin] > 0.1)) if fin.any() else float("nan")
         metrics["trigger_palm_distance_m_median"] = _median(rows, "trigger_palm_distance_m")
         metrics["perturbation_fired_rate"] = float(np.mean([r.get("perturbation_fired", False) for r in rows]))
+        metrics["jump_alternative_used_n"] = int(sum(r.get("jump_alternative_used", 0) > 0 for r in rows))
         metrics["hand_reopen_rad_median"] = _median(rows, "hand_reopen_rad")
     metrics["start_distance_m_median"] = _median(rows, "start_distance_m")
     dropped = sorted(k for k, v in metrics.items() if isinstance(v, float) and not np.isfinite(v))

@@ -17,7 +17,7 @@ distance of the object's centre; it is checked on every physics step of ``Scene.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -70,9 +70,14 @@ class SceneObject:
 class Perturbation:
     obj: str
     trigger_distance_m: float
-    new_position: np.ndarray
+    new_position: np.ndarray  # the position it jumped to once fired (an alternative's, if one was used)
     fired: bool = False
     fired_at_step: int | None = None
+    alternatives: list = field(default_factory=list)  # fall-back positions (validated like new_position)
+    clearance_m: float | str | None = None  # a position nearer than this to any robot link at firing time is
+    # skipped; "pre_jump": nearer than the object was just before the jump (the jump must not bring it closer)
+    alternative_used: int = 0  # 0: new_position itself, k: alternatives[k - 1]
+    clear: bool = True  # False: no candidate kept clearance_m, the first valid one was used
 
 
 class Scene:
@@ -315,19 +320,61 @@ class Scene:
         return self._get(name).rgba
 
     # ---------------------------------------------------------------------------------------------- dynamics
-    def add_perturbation(self, obj: str, trigger_distance_m: float, new_position: Sequence[float]) -> Perturbation:
+    def add_perturbation(self, obj: str, trigger_distance_m: float, new_position: Sequence[float],
+                         alternatives: Sequence[Sequence[float]] = (), clearance_m: float | None = None) -> Perturbation:
         """Move ``obj`` to ``new_position`` ((3,) or (x, y) on the table) once the palm comes within
         ``trigger_distance_m`` of its centre. Fires once; checked on every ``step`` (and ``check_perturbations``).
-        The new position is validated now against the table (and against the robot when it fires)."""
+        The new position is validated now against the table (and against the robot when it fires).
+
+        ``clearance_m``: at firing time a position closer than this to any robot link (the approaching fingers) is
+        skipped for the next of ``alternatives`` (same validation); without one that keeps the clearance, the first
+        valid candidate is used and ``Perturbation.clear`` is False. A position inside the robot is always skipped
+        when alternatives are given (without them it raises, as before)."""
         o = self._get(obj)
         if not np.isfinite(trigger_distance_m) or trigger_distance_m <= 0:
             raise ValueError(f"trigger_distance_m must be positive, got {trigger_distance_m}")
-        pos = self._resolve_position(o, new_position)
-        if o.mass_kg > 0 and not self._on_table(o, pos):
-            raise ValueError(f"perturbation target {np.round(pos, 4).tolist()} of {obj!r} is outside the table")
-        pert = Perturbation(obj, float(trigger_distance_m), pos)
+        if clearance_m is not None and clearance_m != "pre_jump" and not (
+                isinstance(clearance_m, (int, float)) and np.isfinite(clearance_m) and clearance_m > 0):
+            raise ValueError(f"clearance_m must be a positive distance or 'pre_jump', got {clearance_m!r}")
+        cands = []
+        for k, position in enumerate([new_position, *alternatives]):
+            pos = self._resolve_position(o, position)
+            if o.mass_kg > 0 and not self._on_table(o, pos):
+                what = "perturbation target" if k == 0 else f"perturbation alternative {k}"
+                raise ValueError(f"{what} {np.round(pos, 4).tolist()} of {obj!r} is outside the table")
+            cands.append(pos)
+        pert = Perturbation(obj, float(trigger_distance_m), cands[0], alternatives=cands[1:],
+                            clearance_m=clearance_m if clearance_m in (None, "pre_jump") else float(clearance_m))
         self.perturbations.append(pert)
         return pert
+
+    def robot_distance(self, name: str, max_m: float = 1.0) -> float:
+        """Smallest surface distance [m] between the object ``name`` and any robot link (``max_m`` if farther)."""
+        pts = p.getClosestPoints(self.robot.id, self._get(name).body_id, max_m, physicsClientId=self.client)
+        return float(min((pt[8] for pt in pts), default=max_m))
+
+    def _fire(self, q: Perturbation) -> None:
+        """Jump ``q.obj`` to the first candidate (new position, then the alternatives) that is valid and keeps
+        ``q.clearance_m`` from the robot (see :meth:`add_perturbation`)."""
+        if not q.alternatives and q.clearance_m is None:
+            self.move_object(q.obj, q.new_position)
+            return
+        first_valid, body = None, self._get(q.obj).body_id
+        need = self.robot_distance(q.obj) if q.clearance_m == "pre_jump" else q.clearance_m
+        for k, pos in enumerate([q.new_position, *q.alternatives]):
+            try:
+                self.move_object(q.obj, pos)
+            except ValueError:
+                continue
+            first_valid = (k, pos) if first_valid is None else first_valid
+            if need is None or not p.getClosestPoints(self.robot.id, body, need - 1e-9, physicsClientId=self.client):
+                q.new_position, q.alternative_used, q.clear = np.asarray(pos, float), k, True
+                return
+        if first_valid is None:
+            raise ValueError(f"no perturbation position of {q.obj!r} is valid at firing time (all inside the robot)")
+        k, pos = first_valid
+        self.move_object(q.obj, pos)
+        q.new_position, q.alternative_used, q.clear = np.asarray(pos, float), k, False
 
     def check_perturbations(self) -> list[str]:
         """Fire every pending perturbation whose trigger distance the palm has reached; returns their objects."""
@@ -338,7 +385,7 @@ class Scene:
         palm, _ = self.robot.palm_pose()
         for q in pending:
             if np.linalg.norm(palm - self.object_position(q.obj)) <= q.trigger_distance_m:
-                self.move_object(q.obj, q.new_position)
+                self._fire(q)
                 q.fired, q.fired_at_step = True, self.n_steps
                 fired.append(q.obj)
         return fired
