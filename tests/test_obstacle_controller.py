@@ -106,6 +106,17 @@ def _start(ctl, robot, scene, target, obstacle, offset=(0.03, 0.15, 0.03)):
                                               max_iter=30).q_head)
 
 
+def _tagged_obstacle_on_the_path(oc, robot, scene):
+    """The glass at (-0.30, 0.04), the obstacle on the palm's path to it: (trial state, first tag, cylinders)."""
+    from vmtorch.control.planning import plan_obstacles
+
+    _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
+    st = oc.ctl.begin_trial()
+    cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
+    paths, _ = oc.plan(st)
+    return st, plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0], cyls
+
+
 def test_obstacle_at_the_grasp_position_ends_as_target_blocked_without_moving(world):
     robot, scene = world
     oc = _controller(robot, scene)
@@ -165,17 +176,13 @@ def test_clearance_choice_beats_the_thesis_via_point_and_is_the_best_candidate(w
     """With the clearance check the chosen via-point's predicted whole-robot clearance is the largest among the
     reachable candidates and not below that of the thesis' via-point (d_safety on the tagged side, at the palm
     height) on the same predicted segments; the pre-grasp point is pregrasp_height_m above the grasp."""
-    from vmtorch.control.planning import plan_obstacles, via_point
+    from vmtorch.control.planning import via_point
     from vmtorch.data.demos import grasp_frame
 
     robot, scene = world
     oc = _controller(robot, scene)
     try:
-        _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
-        st = oc.ctl.begin_trial()
-        cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
-        paths, _ = oc.plan(st)
-        tag = plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0]
+        st, tag, cyls = _tagged_obstacle_on_the_path(oc, robot, scene)
         assert tag.kind == "certain"
         best = oc.choose_via(st, tag, cyls)
         assert best is not None
@@ -501,18 +508,13 @@ def test_via_segment_with_follow_prediction_stays_near_the_predicted_posture(wor
     checker's predicted one, so the executed posture at the via-point stays near the prediction; with the GMR rest
     (the previous behaviour) the null space drifts away from it (docs/obstacle.md: wrist 40 deg in trial 31)."""
     from vmtorch.control.obstacle_controller import ViaSegment
-    from vmtorch.control.planning import plan_obstacles
 
     robot, scene = world
     err = {}
     for follow in (True, False):
         oc = _controller(robot, scene, follow_prediction=follow)
         try:
-            _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
-            st = oc.ctl.begin_trial()
-            cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
-            paths, _ = oc.plan(st)
-            tag = plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0]
+            st, tag, cyls = _tagged_obstacle_on_the_path(oc, robot, scene)
             best = oc.choose_via(st, tag, cyls)
             pred, via = best["pred"], best["via"]
             for k in range(90):  # to the via-point and 1-2 s waiting there
@@ -566,16 +568,11 @@ def test_replan_fallback_takes_the_clearest_of_the_wider_search(world):
     search (higher via-points, straight up first, the accepted yaws, descent scored) runs and its clearest plan is
     taken: at least as clear as that search's candidates at the chosen yaw; with min_clearance_m above every
     prediction the choice is refused (None -> outcome blocked), never a plan with a foreseen contact."""
-    from vmtorch.control.planning import plan_obstacles
 
     robot, scene = world
     oc = _controller(robot, scene, replan_below_m=1.0, replan_yaw=False)
     try:
-        _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, 0.145], offset=(0.0, 0.16, 0.07))
-        st = oc.ctl.begin_trial()
-        cyls = {"obstacle": oc.cylinder("obstacle", scene.object_position("obstacle"))}
-        paths, _ = oc.plan(st)
-        tag = plan_obstacles(paths, list(cyls.values()), oc.pcfg)[0]
+        st, tag, cyls = _tagged_obstacle_on_the_path(oc, robot, scene)
         best = oc.choose_via(st, tag, cyls)
         assert best is not None and best["replanned"]
         wide = [c for c in oc.candidates[oc.n_plain_candidates:] if c[-1]["max_position_error_m"] <= 2 * oc.ocfg.via_reach_tol_m]
