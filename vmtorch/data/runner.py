@@ -31,7 +31,6 @@ from vmtorch.data.shards import (
     FORMAT_VERSION,
     MANIFEST,
     ManifestError,
-    _plain,
     fingerprint,
     read_manifest,
     sample_rng,
@@ -41,6 +40,7 @@ from vmtorch.data.shards import (
     write_manifest,
     write_shard,
 )
+from vmtorch.utils.config import plain
 
 __all__ = ["BabblingError", "Rejected", "babble", "generate_shard", "describe_run"]
 
@@ -198,7 +198,7 @@ def describe_run(cfg: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _resolve(cfg: Any) -> dict[str, Any]:
-    cfg = _plain(cfg)
+    cfg = plain(cfg)
     for key in ("dataset", "n_samples", "seed", "out_dir"):
         if key not in cfg or cfg[key] is None:
             raise BabblingError(f"babbling config needs {key!r}")
@@ -386,7 +386,7 @@ def _differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "
     for k, v in new.items():
         if isinstance(v, Mapping) and isinstance(old.get(k), Mapping):
             out += _differences(old[k], v, f"{prefix}{k}.")
-        elif _plain(old.get(k)) != _plain(v):
+        elif plain(old.get(k)) != plain(v):
             out.append(f"{prefix}{k}")
     return out[:8]
 

@@ -31,9 +31,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-from omegaconf import DictConfig, ListConfig
 
-from vmtorch.utils.config import to_container
+from vmtorch.utils.config import plain
 
 __all__ = [
     "FORMAT",
@@ -104,24 +103,9 @@ def sample_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
 
 
-def _plain(obj: Any) -> Any:
-    """JSON-able plain Python version of configs / numpy values."""
-    if isinstance(obj, (DictConfig, ListConfig)):
-        return to_container(obj)
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def fingerprint(description: Mapping[str, Any]) -> str:
     """SHA-256 (16 hex digits) of a JSON-able description of everything that determines the samples."""
-    text = json.dumps(_plain(description), sort_keys=True, separators=(",", ":"))
+    text = json.dumps(plain(description), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -175,7 +159,7 @@ def write_shard(
         raise ShardError(f"{where}: sample_index is not the contiguous range starting at {meta['start']}")
     out = {name: np.asarray(arrays[name], dtype=spec.dtype) for name, spec in fields.items()}
     out["sample_index"] = index
-    out["__meta__"] = np.array(json.dumps(_plain(meta), sort_keys=True))
+    out["__meta__"] = np.array(json.dumps(plain(meta), sort_keys=True))
     path = shard_path(folder, shard_id)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as fh:
@@ -228,7 +212,7 @@ def write_manifest(folder: str | Path, manifest: Mapping[str, Any]) -> Path:
     """Atomically write ``manifest.json``."""
     path = Path(folder) / MANIFEST
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_plain(manifest), indent=2, sort_keys=True) + "\n")
+    tmp.write_text(json.dumps(plain(manifest), indent=2, sort_keys=True) + "\n")
     os.replace(tmp, path)
     return path
 

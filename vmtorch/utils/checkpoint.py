@@ -15,28 +15,14 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import torch
-from omegaconf import DictConfig, ListConfig
 
-from vmtorch.utils.config import to_container
+from vmtorch.utils.config import plain
 
 FORMAT = "vmtorch-checkpoint"
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, of the wrong kind, or of an unsupported version."""
-
-
-def _plain(obj: Any) -> Any:
-    """Convert OmegaConf containers and numpy scalars into plain Python objects."""
-    if isinstance(obj, (DictConfig, ListConfig)):
-        return to_container(obj)
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if hasattr(obj, "item") and not isinstance(obj, torch.Tensor):
-        return obj.item()
-    return obj
 
 
 def save_checkpoint(
@@ -54,9 +40,9 @@ def save_checkpoint(
         "format": FORMAT,
         "kind": str(kind),
         "version": int(version),
-        "config": _plain(config or {}),
+        "config": plain(config or {}),
         "state_dict": {k: v.detach().cpu() for k, v in state_dict.items()},
-        "extra": _plain(extra or {}),
+        "extra": plain(extra or {}),
     }
     torch.save(payload, path)
     return path
