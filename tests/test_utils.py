@@ -26,3 +26,15 @@ def test_metrics_reject_nan_and_bad_keys(tmp_path):
         write_metrics(tmp_path, {"error_m_median": math.nan})
     with pytest.raises(ValueError, match="snake_case"):
         write_metrics(tmp_path, {"ErrorM": 1.0})
+
+
+def test_checkpoint_config_holds_numpy_values_as_plain_python(tmp_path):
+    import numpy as np
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create({"q": [1.0, 2.0], "n": 3})
+    p = save_checkpoint(tmp_path / "b.pt", "seds", {}, config={"cfg": cfg, "arr": np.arange(3.0), "one": np.float32(0.5),
+                                                              "pair": (np.int64(2), "x")})
+    ck = load_checkpoint(p, kind="seds")  # weights_only load: fails if anything non-plain were stored
+    assert ck["config"] == {"cfg": {"q": [1.0, 2.0], "n": 3}, "arr": [0.0, 1.0, 2.0], "one": 0.5, "pair": [2, "x"]}
+    assert type(ck["config"]["one"]) is float and type(ck["config"]["pair"][0]) is int
