@@ -246,3 +246,14 @@ def test_finetuning_lowers_the_rollout_error(tiny):
     assert len(curve) == 6 and curve[-1] < curve[0]
     for b in (tuned.eye, tuned.arm, tuned.hand):
         assert stability_certificate(b)["stable"]  # stable by construction, whatever the training did
+
+
+def test_split_validation_holds_out_the_last_demos_and_refuses_an_empty_training_set():
+    from vmtorch.models.cds_training import split_validation
+
+    demos = ["d0", "d1", "d2"]
+    assert split_validation(demos, 1) == (["d0", "d1"], ["d2"])
+    assert split_validation(demos, 0) == (demos, [])
+    for bad in (3, -1):
+        with pytest.raises(ValueError, match="n_val"):
+            split_validation(demos, bad)

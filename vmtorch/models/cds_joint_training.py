@@ -153,7 +153,7 @@ def train_cds_joint(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     reproduction errors on the training and held-out demonstrations (rad)."""
     from hydra.utils import to_absolute_path
 
-    from vmtorch.models.cds_training import fit_cds, plot_states, reproduction_errors
+    from vmtorch.models.cds_training import fit_cds, plot_states, reproduction_errors, split_validation
     from vmtorch.models.training import checkpoint_path, output_dir
 
     t = cfg.task
@@ -161,10 +161,7 @@ def train_cds_joint(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     src = to_absolute_path(str(data if data else t.demos))
     hand_attractor = str(t.get("hand_attractor", "grasp"))
     demos = joint_space_demos(load_demos(src), float(t.neck_roll_jitter), int(cfg.seed), hand_attractor)
-    n_val = int(t.get("n_val", 0))
-    if not 0 <= n_val < len(demos):
-        raise ValueError(f"task.n_val={n_val} must leave at least one training demonstration (have {len(demos)})")
-    train_d, val_d = demos[: len(demos) - n_val], demos[len(demos) - n_val:]
+    train_d, val_d = split_validation(demos, int(t.get("n_val", 0)))
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -202,6 +202,14 @@ def plot_states(model: CDS, demos: Sequence[Demo], path: Path, n_show: int = 4,
     plt.close(fig)
 
 
+def split_validation(demos: Sequence[Demo], n_val: int) -> tuple[list[Demo], list[Demo]]:
+    """The last ``n_val`` demonstrations held out for validation: ``(train, val)``; at least one must train."""
+    if not 0 <= int(n_val) < len(demos):
+        raise ValueError(f"task.n_val={n_val} must leave at least one training demonstration (have {len(demos)})")
+    n_train = len(demos) - int(n_val)
+    return list(demos[:n_train]), list(demos[n_train:])
+
+
 def train_cds(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """Task ``cds`` (``configs/task/cds.yaml``): train the five blocks, checkpoint ``<ckpt_dir>/cds.pt``, report
     the reproduction errors, the coupling-function comparison and (optionally) the model-selection grid."""
@@ -213,10 +221,7 @@ def train_cds(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     data = None if OmegaConf.is_missing(cfg, "data") else cfg.get("data")
     src = to_absolute_path(str(data if data else t.demos))
     demos = load_demos(src)
-    n_val = int(t.get("n_val", 0))
-    if not 0 <= n_val < len(demos):
-        raise ValueError(f"task.n_val={n_val} must leave at least one training demonstration (have {len(demos)})")
-    train_d, val_d = demos[: len(demos) - n_val], demos[len(demos) - n_val:]
+    train_d, val_d = split_validation(demos, int(t.get("n_val", 0)))
     out = output_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
