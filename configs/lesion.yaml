@@ -9,9 +9,18 @@ kinematic:
   dt: 0.04                       # control period [s] ...
   substeps: 4                    # ... integrated in substeps (as the controllers do)
   duration_s: 3.0
-  transport_frac: 0.05           # end of the transport: |xi_a| below this fraction of its start
+  time_base: palm_speed          # the normalised time of mga_time_* (both are always reported, keys *_<base>):
+                                 #  palm_speed: movement onset .. offset where the palm's tangential speed (forward
+                                 #    kinematics) crosses palm_speed_frac of its peak -- the wrist-speed convention
+                                 #    of the human reach-to-grasp studies (Rand et al. 2000, Jeannerod)
+                                 #  arm_error: 0 .. |xi_a| (joint-space arm error) below transport_frac of its start
+                                 #    (the definition before 2026-12-13)
+  palm_speed_frac: 0.05          # onset/offset threshold: this fraction of the peak palm speed ...
+  palm_speed_abs_m_s: null       # ... or this fixed speed [m/s] when set (e.g. 0.01)
+  q_torso_deg: [15.0, 0.0, 0.0]  # torso of the forward kinematics (the demonstrations')
+  transport_frac: 0.05           # arm_error time base: end of the transport at |xi_a| below this fraction of its start
   mga_threshold: 0.05            # MGA time = first time the aperture is within 5 % of its maximum opening
-                                 # (mga_time_argmax_*: the argmax itself, also reported)
+                                 # (mga_time_argmax_*: the argmax itself, the human studies' definition, also reported)
 grasp:                           # closed-loop trials on pybullet (vmtorch.experiments.joint_eval.lesion_grasp_trials)
   n_trials: 5                    # per condition (0: kinematic profiles only)
   mode: feedback                 # JointCDSController mode (open_loop | feedback)

@@ -82,9 +82,23 @@ from vmtorch.control.cds_controller import CDSController, ControllerConfig, Segm
 from vmtorch.data.demos import _rz
 from vmtorch.sim import joints as J
 
-__all__ = ["JointCDSController", "JointControllerConfig", "MODES"]
+__all__ = ["JointCDSController", "JointControllerConfig", "MODES", "thumb_index_aperture"]
 
 MODES = ("open_loop", "feedback")
+
+
+def thumb_index_aperture(robot) -> float:
+    """Grip aperture [m]: the distance between the tips of the thumb and the index finger of the simulated hand in
+    its current (measured) posture (the kinematic lesion profiles and the closed-loop log ``grip_aperture_m``)."""
+    import pybullet as pb
+
+    def tip(link: str) -> np.ndarray:
+        s = pb.getLinkState(robot.id, robot.link_index(link), computeForwardKinematics=True,
+                            physicsClientId=robot.client)
+        # the distal segment is a box from its link origin to its tip with the centre of mass in the middle
+        return 2.0 * np.asarray(s[0]) - np.asarray(s[4])
+
+    return float(np.linalg.norm(tip("r_thumb_3") - tip("r_index_3")))
 
 
 @dataclass
@@ -306,7 +320,7 @@ class JointCDSController(CDSController):
         for k in ("gaze_map", "arm_map"):
             st.timings[k] = []
         for k in ("q_head", "q_t", "x_c", "x_t", "xi_e_q", "xi_a_q", "xi_h_des_model", "reach_err_m",
-                  "gaze_target_err_m", "efference", "q_torso"):
+                  "gaze_target_err_m", "efference", "q_torso", "grip_aperture_m"):
             st.log[k] = []
         st.log["events"] = []
         self._pending = "first_pass"
@@ -465,6 +479,7 @@ class JointCDSController(CDSController):
                        ("reach_err_m", float(np.linalg.norm(self.palm_of(self._x_map) - state.est))),
                        ("gaze_target_err_m", self._fixation_error(q_t, state.est, q_torso)),
                        ("q_torso", q_torso),
+                       ("grip_aperture_m", thumb_index_aperture(robot)),  # measured fingers (before this step)
                        ("efference", pulse is not None)):
             state.log[key].append(v)
         if state.record_images and k % 5 == 0:

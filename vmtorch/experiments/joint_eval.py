@@ -125,7 +125,8 @@ def _joint_summary(r, dt: float) -> dict:
 
 
 def _worker(args) -> list[dict]:
-    suite, indices, seed, perturb, keep_logs, lesion = args
+    suite, indices, seed, perturb, keep_logs, lesion = args[:6]
+    images = bool(args[6]) if len(args) > 6 else True  # external-view frames of the first trial with the logs
     torch.set_num_threads(1)
     from vmtorch.experiments.reach_eval import _reopen, _sample_scenario
 
@@ -137,7 +138,7 @@ def _worker(args) -> list[dict]:
             sc = _sample_scenario(rng, suite["chapter3"], perturb)
             c, start_ok = _set_up(ctl, robot, scene, sc, suite["chapter3"], perturb)
             try:
-                r = ctl.run_trial(record_images=keep_logs and i == indices[0])
+                r = ctl.run_trial(record_images=keep_logs and images and i == indices[0])
             except ValueError as err:
                 out.append({"trial": int(i), "outcome": "error", "success": False, "error": str(err),
                             "target": c.tolist(), "time_to_grasp_s": float("nan"),
@@ -160,8 +161,11 @@ def _worker(args) -> list[dict]:
 
 
 def run_joint_trials(suite: Mapping[str, Any], n_trials: int, seed: int, perturb: bool, n_workers: int = 1,
-                     keep_logs: bool = False, progress: bool = True, lesion: bool = False) -> list[dict]:
-    """``n_trials`` trials of the joint-space controller (``n_workers`` processes); per-trial summaries by trial."""
+                     keep_logs: bool = False, progress: bool = True, lesion: bool = False,
+                     record_images: bool = True) -> list[dict]:
+    """``n_trials`` trials of the joint-space controller (``n_workers`` processes); per-trial summaries by trial
+    (with ``keep_logs`` their per-cycle logs, and external-view frames of each worker's first trial unless
+    ``record_images`` is False)."""
     from tqdm.auto import tqdm
 
     suite = to_container(suite)
@@ -169,11 +173,12 @@ def run_joint_trials(suite: Mapping[str, Any], n_trials: int, seed: int, perturb
     if n_workers == 1:
         res = []
         for i in tqdm(range(n_trials), desc="joint-space trials", disable=not progress):
-            res += _worker((suite, [i], seed, perturb, keep_logs, lesion))
+            res += _worker((suite, [i], seed, perturb, keep_logs, lesion, record_images))
     else:
         import multiprocessing as mp
 
-        jobs = [(suite, list(range(k, n_trials, n_workers)), seed, perturb, keep_logs, lesion) for k in range(n_workers)]
+        jobs = [(suite, list(range(k, n_trials, n_workers)), seed, perturb, keep_logs, lesion, record_images)
+                for k in range(n_workers)]
         with mp.get_context("spawn").Pool(n_workers) as pool:
             res = [r for part in tqdm(pool.imap_unordered(_worker, jobs), total=len(jobs), desc="workers",
                                       disable=not progress) for r in part]
@@ -321,7 +326,7 @@ def lesion_grasp_trials(cfg: DictConfig, model=None) -> dict:
     res = {}
     for cond, les in (("coupled", False), ("lesioned", True)):
         rows = run_joint_trials(s, n, int(cfg.seed), False, int(cfg.grasp.get("n_workers", 1)), progress=False,
-                                lesion=les)
+                                lesion=les, keep_logs=True, record_images=False)  # logs: the closed-loop grip timing
         res[cond] = rows
     metrics = {f"success_rate_{c}": float(np.mean([r["success"] for r in rows])) for c, rows in res.items()}
     for c, rows in res.items():
