@@ -141,7 +141,7 @@ def test_pregrasp_target_sits_back_along_the_approach_axis_on_the_grasp_branch(r
         for est, yaw, up in ((np.array([-0.36, 0.10, 0.0]), 0.0, 0.0),
                              (np.array([-0.30, 0.16, 0.03]), np.radians(-20.0), 0.015)):
             cfg.grasp_up_m = up
-            st = SimpleNamespace(est=est, yaw=yaw, q_torso_cmd=np.radians([15.0, 0.0, 0.0]))
+            st = SimpleNamespace(est=est, yaw=yaw, q_torso_cmd=np.radians([15.0, 0.0, 0.0]), k=0, log={"events": []})
             x_c = robot.joints("arm")
             ctl._set_arm_targets(ctl.arm_target(ctl.gaze_target(est, robot.joints("head"))), st, x_c, pregrasp=True)
             assert ctl._stage == "pregrasp"
@@ -255,3 +255,68 @@ def test_feedback_mode_grasps_a_near_raised_glass_leaning_the_torso(rig):
     assert abs(torso[-1] - torso0) > np.radians(3)  # the torso moved (leaning back from the near glass)
     ik = np.asarray(r.timings_ms["arm_ik"]) > 0
     assert 1 <= ik.sum() <= 0.3 * len(ik)  # refinements at target changes only, not every cycle
+
+
+def test_pregrasp_falls_back_to_shorter_or_inexact_pregrasp_postures_before_the_direct_approach(rig):
+    """perturb_target_joint trials 17, 31, 43, 46 (seed 0) timed out / dropped because the pre-grasp IK 8 cm back
+    did not converge for a far jumped glass (residuals 2-5 mm, 0.04-0.1 rad) and the controller silently took the
+    direct approach. Here the arm IK is made to fail beyond 7 cm: with pregrasp_fallback_m the first shorter
+    distance is taken (forward kinematics of the result), with pregrasp_accept_* the inexact 8 cm posture, and with
+    neither the direct approach, logged as pregrasp_failed."""
+    import dataclasses
+    import torch
+    from types import SimpleNamespace
+
+    from vmtorch.data.demos import _rz, grasp_frame
+
+    suite, robot, scene, ctl = rig
+    cfg = ctl.cfg
+    est, yaw = np.array([-0.34, 0.10, 0.0]), np.radians(10.0)
+    g0, _ = grasp_frame(est, yaw)
+    real = ctl.arm.solve
+
+    def solve(position, rotation, q_torso, q0, **kw):
+        r = real(position, rotation, q_torso, q0, **kw)
+        if (np.asarray(position) - g0) @ _rz(yaw) @ [0.0, 1.0, 0.0] > 0.07:  # "out of reach" beyond 7 cm back
+            return dataclasses.replace(r, success=False, position_error_m=0.002, rotation_error_rad=0.04)
+        return r
+
+    saved = (cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed, cfg.grasp_up_m, cfg.pregrasp_fallback_m,
+             cfg.pregrasp_accept_m, cfg.pregrasp_accept_rad)
+    ctl.arm.solve = solve
+    try:
+        cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed, cfg.grasp_up_m = 0.08, 0.0, "map", 0.0
+        x_map = ctl.arm_target(ctl.gaze_target(est, robot.joints("head")))
+        for fallback, acc_m, acc_rad, stage, back, event in (((0.06, 0.04), 0.0, 0.0, "pregrasp", 0.06, "pregrasp_6cm"),
+                                                             ((0.06,), 0.005, 0.1, "pregrasp", 0.08, "pregrasp_8cm"),
+                                                             ((), 0.001, 0.1, "grasp", None, "pregrasp_failed")):
+            cfg.pregrasp_fallback_m, cfg.pregrasp_accept_m, cfg.pregrasp_accept_rad = fallback, acc_m, acc_rad
+            st = SimpleNamespace(est=est, yaw=yaw, q_torso_cmd=np.radians([15.0, 0.0, 0.0]), k=7, log={"events": []})
+            ctl._set_arm_targets(x_map, st, robot.joints("arm"), pregrasp=True)
+            assert ctl._stage == stage and st.log["events"] == [(7, event)]
+            if back is None:
+                assert np.array_equal(ctl._x_t, ctl._x_grasp)
+                continue
+            with torch.no_grad():
+                T = ctl.kin.palm(torch.as_tensor(np.asarray(ctl._torso_t, float)[None]),
+                                 torch.as_tensor(np.asarray(ctl._x_t, float)[None]))[0].numpy()
+            np.testing.assert_allclose((T[:3, 3] - g0) @ _rz(yaw), [0.0, back, 0.0], atol=0.006)
+    finally:
+        ctl.arm.solve = real
+        (cfg.pregrasp_m, cfg.pregrasp_up_m, cfg.refine_seed, cfg.grasp_up_m, cfg.pregrasp_fallback_m,
+         cfg.pregrasp_accept_m, cfg.pregrasp_accept_rad) = saved
+
+
+@pytest.mark.slow
+def test_perturb_target_joint_trial_46_succeeds_with_the_pregrasp_fallback():
+    """The replayed failing trial (perturb_target_joint, seed 0, trial 46 = seed 46 alone): a timeout with the
+    previous pre-grasp rule (no fallback, converged IK only), a grasp with the suite's settings."""
+    from vmtorch.experiments.joint_eval import run_joint_trials
+
+    s = load_suite("perturb_target_joint")
+    assert list(s["controller"]["pregrasp_fallback_m"]) and s["controller"]["pregrasp_accept_m"] > 0
+    new = run_joint_trials(s, 1, 46, True, 1, progress=False)[0]
+    s["controller"].update(pregrasp_fallback_m=[], pregrasp_accept_m=0.0, pregrasp_accept_rad=0.0)
+    old = run_joint_trials(s, 1, 46, True, 1, progress=False)[0]
+    assert new["perturbation_fired"] and old["perturbation_fired"]
+    assert new["outcome"] == "success" and old["outcome"] != "success", (new["outcome"], old["outcome"])

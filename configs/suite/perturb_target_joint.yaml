@@ -33,6 +33,9 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   pregrasp_m: 0.08             # axis, then the grasp (direct: straight to the grasp posture, whose joint-space path
   pregrasp_up_m: 0.0           # swept the open fingertips into the jumped glass, docs/chapter4.md)
   pregrasp_tol_rad: 0.12       # |x_c - x_pre| at which the arm target becomes the grasp posture
+  pregrasp_fallback_m: [0.06, 0.04]  # no acceptable pre-grasp posture 8 cm back (a far glass): try these
+  pregrasp_accept_m: 0.005          # a non-converged pre-grasp IK result within 5 mm / 0.1 rad is taken
+  pregrasp_accept_rad: 0.1          # (before: the direct approach, fingers into the glass: trials 17, 31, 43, 46)
   table_touch_up_m: 0.0        # forearm touches the table on the way to the grasp posture: that posture re-solved
                                # this much higher (0.02: trial 12 freed, trial 18 lost, 17/20 again; docs/chapter4.md)
   coupling_deadband_rad: 0.01   # = fixation_tol_rad: at a fixation the eye-arm coupling reads a gaze state of 0

@@ -33,6 +33,9 @@ controller:            # vmtorch.control.joint_controller.JointControllerConfig
   pregrasp_m: 0.08
   pregrasp_up_m: 0.0
   pregrasp_tol_rad: 0.12
+  pregrasp_fallback_m: [0.06, 0.04]  # no acceptable pre-grasp posture 8 cm back (a far glass): try these
+  pregrasp_accept_m: 0.005          # a non-converged pre-grasp IK result within 5 mm / 0.1 rad is taken
+  pregrasp_accept_rad: 0.1          # (before: the direct approach, fingers into the glass: trials 17, 31, 43, 46)
   coupling_deadband_rad: 0.01   # = fixation_tol_rad: at a fixation the eye-arm coupling reads a gaze state of 0
                                # (its GMR is hypersensitive near the attractor: converged arms were pulled away)
   hand_clip: demos             # hand commands inside the demonstrated hand postures (the full-state arm-hand

@@ -122,6 +122,13 @@ class JointControllerConfig(ControllerConfig):
     pregrasp_m: float = 0.08  # pre-grasp palm position: this far back along the approach axis from the grasp
     pregrasp_up_m: float = 0.0  # ... and this far above it
     pregrasp_tol_rad: float = 0.12  # |x_c - x_pre| (joint error) at which the arm target switches to the grasp
+    pregrasp_fallback_m: Sequence[float] = field(default_factory=tuple)  # shorter pre-grasp distances tried in order
+    # when no acceptable pre-grasp posture exists at pregrasp_m (a far glass: the palm 8 cm back in the grasp
+    # orientation is out of reach); () = none
+    pregrasp_accept_m: float = 0.0  # a pre-grasp IK result that did not converge is still taken when its palm is
+    pregrasp_accept_rad: float = 0.0  # within these of the pre-grasp pose (a via posture need not be exact); 0: only
+    # converged solutions. Without any acceptable pre-grasp posture the arm goes straight to the grasp posture
+    # (event "pregrasp_failed"), the direct approach that swept the open fingers into jumped glasses (docs/chapter4.md)
     table_touch_up_m: float = 0.0  # feedback mode: a touch of the table by the forearm (its skin) while the arm moves
     # to the grasp posture re-solves the grasp posture this far higher, once per arm target (0: off)
     grasp_up_m: float = 0.0  # feedback mode: the joint-space grasp target's palm this far above the glass centre (the
@@ -270,11 +277,17 @@ class JointCDSController(CDSController):
         if pregrasp:
             from vmtorch.data.demos import grasp_frame
 
-            g, R = grasp_frame(state.est, state.yaw)
-            g = g + _rz(state.yaw) @ np.array([0.0, cfg.pregrasp_m, cfg.pregrasp_up_m + cfg.grasp_up_m])
-            r = self.arm.solve(g, R, self._torso_grasp, self._x_grasp, max_iter=60, q_torso_rest=self.q_torso)
-            if r.success:
-                x_t, torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
+            g0, R = grasp_frame(state.est, state.yaw)
+            for d in (cfg.pregrasp_m, *cfg.pregrasp_fallback_m):  # the longest acceptable back-off first
+                g = g0 + _rz(state.yaw) @ np.array([0.0, float(d), cfg.pregrasp_up_m + cfg.grasp_up_m])
+                r = self.arm.solve(g, R, self._torso_grasp, self._x_grasp, max_iter=60, q_torso_rest=self.q_torso)
+                if r.success or (r.position_error_m <= cfg.pregrasp_accept_m
+                                 and r.rotation_error_rad <= cfg.pregrasp_accept_rad):
+                    x_t, torso_t, self._stage = r.q_arm, np.asarray(r.q_torso, float), "pregrasp"
+                    state.log["events"].append((state.k, f"pregrasp_{100 * float(d):.0f}cm"))
+                    break
+            else:
+                state.log["events"].append((state.k, "pregrasp_failed"))
         self._aim(x_t, torso_t, state, x_c)
 
     def _aim(self, x_t: np.ndarray, torso_t: np.ndarray, state: TrialState, x_c: np.ndarray) -> None:

@@ -9,20 +9,36 @@ ones, each listed), the coupled and the lesioned CDS are rolled out (kinematic p
 hand motors ``h_t + xi_h`` (``h_t`` each demo's own hand attractor, of the kind the checkpoint was trained with:
 the pre-grasp aperture of the shipped model, :func:`vmtorch.models.cds_joint_training.load_joint_cds`) are set on
 the simulated hand (pybullet, no physics) and the **grip aperture** is the distance between the tips of the thumb
-and the index finger (the demonstrations: their recorded hand, opening and closing). Time is normalised by the
-arm's transport time (the same arm trajectory in both conditions: the arm is the hand's master): ``t_norm = t / T``
-with ``T`` the time at which ``|xi_a|`` falls below ``transport_frac`` of its start. The aperture is normalised per
-trial to 0 (start posture) .. 100 % (maximum grip aperture), as thesis Fig. 4.4. ``mga_time_*`` are the medians
-over trials of the normalised time at which the aperture FIRST comes within ``mga_threshold`` (5 %) of its maximum
-opening over the transport; ``mga_time_argmax_*`` those of the maximum itself (the definition before 2026-12-13:
-ill-posed for a DS that converges exponentially to an open attractor, whose aperture creeps up to the end of the
-window). ``mga_shift_fraction = mga_time_coupled - mga_time_lesioned`` (in units of the movement time: Rand et al.
+and the index finger (the demonstrations: their recorded hand, opening and closing). The arm trajectory is the same
+in both conditions (the arm is the hand's master). **Normalised time**, two time bases (``kinematic.time_base``
+picks the one of the unsuffixed keys; both are always reported, keys ``*_palm_speed`` / ``*_arm_error``):
+
+* ``palm_speed`` (default): movement onset .. offset where the palm's tangential speed crosses
+  ``palm_speed_frac`` (5 %) of its peak (or the fixed ``palm_speed_abs_m_s``), the palm by the forward kinematics
+  of the arm joints (:class:`PalmFK`, torso ``q_torso_deg``; :func:`movement_window`). This is the convention of the
+  human reach-to-grasp kinematics the thesis compares with (Rand et al. 2000 and Jeannerod's tradition: a wrist
+  marker, movement onset/offset by a wrist-speed threshold, MGA time in % of that movement time); it is the
+  default for that reason (the exact threshold of Rand et al. 2000 is not in the sources available here).
+* ``arm_error``: ``t / T`` with ``T`` the time at which ``|xi_a|`` (the joint-space arm error) falls below
+  ``transport_frac`` of its start (the definition before 2026-12-13; on a DS that converges exponentially its slow
+  tail and t = 0 before the arm starts both stretch the window).
+
+The aperture is normalised per trial to 0 (start posture) .. 100 % (maximum grip aperture in the movement), as
+thesis Fig. 4.4. ``mga_time_*`` are the medians over trials of the normalised time at which the aperture FIRST
+comes within ``mga_threshold`` (5 %) of its maximum opening over the movement; ``mga_time_argmax_*`` those of the
+maximum itself (the human studies' definition, and the one here before 2026-12-13: ill-posed for a DS that
+converges exponentially to an open attractor, whose aperture creeps up to the end of the window).
+``mga_shift_fraction = mga_time_coupled - mga_time_lesioned`` (in units of the movement time: Rand et al.
 report ~0.2 earlier in cerebellar patients), ``mga_shift_fraction_argmax`` the same for the argmax times;
-``mga_shift_relative`` divides the shift by the coupled time.
+``mga_shift_relative`` divides the shift by the coupled time. ``mga_time_desired*``: the same for the aperture of
+the arm-hand coupling's desired hand state in the coupled rollout (what the coupled hand DS tracks), ``mga_time_demo*``
+for the demonstrations themselves (their own palm speed / arm error).
 
 **Grasps** (``grasp`` section, optional): closed-loop reach-and-grasp trials on pybullet with the joint-space
 controller (:mod:`vmtorch.control.joint_controller`), coupled and lesioned on the same targets:
-``success_rate_coupled``, ``success_rate_lesioned``.
+``success_rate_coupled``, ``success_rate_lesioned``; and their grip timing over the CDS phase of each trial (start ..
+the grasp declaration, :func:`closed_loop_profiles`) in both time bases, from the measured palm: ``closed_loop_*``
+on the aperture of the commanded hand posture, ``closed_loop_measured_*`` on the measured fingertips.
 """
 
 from __future__ import annotations
@@ -176,6 +192,9 @@ def grip_profiles(model, demos: Sequence, q_grasp: np.ndarray | None, aperture: 
                                "palm_peak_speed_m_s": win["_speed"]["peak_m_s"]}
         h_t = np.asarray(d.extra["h_t"] if q_grasp is None else q_grasp, float)
         aps = {c: aperture(h_t + r.xi_h[i].numpy()) for c, r in rolls.items()}
+        # the arm-hand coupling's DESIRED hand of the coupled model (what the hand DS tracks, one step ahead of it)
+        xd = rolls["coupled"].xi_h_des[i].numpy()
+        aps["desired"] = aperture(h_t + np.concatenate([xd[:1], xd]))
         # the demonstration itself, measured the same way (reference for the coupled model)
         ad = np.linalg.norm(d.xi_a, axis=1)
         palm_d = fk(d.extra["q_arm"]) if "q_arm" in d.extra else fk(d.extra["x_t"] + d.xi_a)
@@ -255,6 +274,9 @@ def mga_statistics(rows: Sequence[dict], base: str | None = None) -> dict[str, f
         if f"opened_{k}{x}" in rows[0]:
             out[f"opening_rate_{k}"] = float(np.mean([r[f"opened_{k}{x}"] for r in rows]))
             out[f"max_opening_m_{k}_median"] = float(np.median([r[f"max_opening_m_{k}{x}"] for r in rows]))
+    if f"mga_time_desired{x}" in rows[0]:
+        out["mga_time_desired"] = float(np.median([r[f"mga_time_desired{x}"] for r in rows]))
+        out["mga_time_argmax_desired"] = float(np.median([r[f"mga_time_argmax_desired{x}"] for r in rows]))
     if f"mga_time_demo{x}" in rows[0]:
         out["mga_time_demo"] = float(np.median([r[f"mga_time_demo{x}"] for r in rows]))
         if f"mga_time_argmax_demo{x}" in rows[0]:
@@ -347,14 +369,17 @@ def _plot(path: Path, rows: Sequence[dict], stats: dict) -> None:
               "arm_error": f"|xi_a| below {100 * stats.get('transport_frac', 0.05):.0f} % of its start"}
     thr = 100 * stats.get("mga_threshold", 0.0)
     for ax, base in zip(axes[:2], ("palm_speed", "arm_error")):
-        for c, col, lab in (("demo", "0.5", "demonstrations"), ("coupled", "C0", "coupled arm-hand"),
-                            ("lesioned", "C3", "lesioned (no arm-hand coupling)")):
+        for c, col, lab, ls in (("demo", "0.5", "demonstrations", "-"), ("coupled", "C0", "coupled arm-hand", "-"),
+                                ("desired", "C0", "coupled: the coupling's desired hand", ":"),
+                                ("lesioned", "C3", "lesioned (no arm-hand coupling)", "-")):
             tn = f"t_norm_demo_{base}" if c == "demo" else f"t_norm_{base}"
             prof = np.stack([np.interp(grid, r[tn], r[f"aperture_pct_{c}_{base}"]) for r in rows])
-            for p_ in prof:
-                ax.plot(100 * grid, p_, color=col, lw=0.5, alpha=0.25)
-            ax.plot(100 * grid, np.median(prof, 0), color=col, lw=2.5, label=lab)
-            ax.axvline(100 * np.median([r[f"mga_time_{c}_{base}"] for r in rows]), color=col, ls="--", lw=1)
+            if ls == "-":
+                for p_ in prof:
+                    ax.plot(100 * grid, p_, color=col, lw=0.5, alpha=0.25)
+            ax.plot(100 * grid, np.median(prof, 0), color=col, lw=2.5 if ls == "-" else 1.8, ls=ls, label=lab)
+            if ls == "-":
+                ax.axvline(100 * np.median([r[f"mga_time_{c}_{base}"] for r in rows]), color=col, ls="--", lw=1)
         ax.set_xlabel(f"normalised time [% of the movement]\n(time base: {labels[base]})", fontsize=8)
         ax.set_ylabel("grip aperture [% of maximum opening]")
         ax.set_ylim(-60, 110)
@@ -474,6 +499,11 @@ def run_lesion(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
                         tr["log"]["grip_aperture_cmd_m"] = ap(tr["log"]["q_hand_cmd"])
         finally:
             ap.close()
+        for c in ("coupled", "lesioned"):  # how far the simulated fingers are from their commands (finger dynamics)
+            d = [np.sqrt(np.mean((tr["log"]["grip_aperture_m"] - tr["log"]["grip_aperture_cmd_m"]) ** 2))
+                 for tr in res["trials"][c] if tr.get("log") and "grip_aperture_cmd_m" in tr["log"]]
+            if d:
+                metrics[f"closed_loop_measured_minus_commanded_rms_m_{c}_median"] = float(np.median(d))
         cl = {}
         for kind, key, prefix in (("commanded", "grip_aperture_cmd_m", "closed_loop"),
                                   ("measured", "grip_aperture_m", "closed_loop_measured")):
