@@ -97,6 +97,33 @@ def test_multi_keypoint_detector_restricted_to_the_mask_bounding_box():
         kp.detect(img, np.ones((10, 10), bool))
 
 
+def test_keypoint_region_crop_keeps_the_keypoints_of_the_whole_box():
+    """region='crop': every keypoint of the mask's bounding box (the scale space is built there anyway), still none
+    outside it; region='mask': only the mask's. crop_box is the box grown by the margin, clipped."""
+    img, red, green = _scene()
+    mask = np.zeros((H, W), bool)
+    mask[40:85, 30:75] = True
+    mask[40:55, 30:45] = False  # a hole in the box's corner, on the red square
+    hole = np.zeros((H, W), bool)
+    hole[40:55, 30:45] = True
+    box = np.zeros((H, W), bool)
+    box[40:85, 30:75] = True
+    by_mask = MultiKeypointDetector({"target": red}, min_matches=3, margin=8)
+    by_crop = MultiKeypointDetector({"target": red}, min_matches=3, margin=8, region="crop")
+    pm, _ = by_mask.features(img, mask)
+    pc, _ = by_crop.features(img, mask)
+    at = lambda p, m: m[p[:, 1].astype(int), p[:, 0].astype(int)]  # noqa: E731
+    assert at(pm, mask).all() and at(pc, box).all()
+    assert at(pc, hole).any() and not at(pm, hole).any()  # the hole's keypoints come back
+    assert len(pc) > len(pm)
+    assert by_crop.crop_box(mask) == ((32, 93, 22, 83), (40, 85, 30, 75))
+    assert MultiKeypointDetector({"target": red}, crop=False).crop_box(mask)[0] == (0, H, 0, W)
+    with pytest.raises(ValueError, match="region"):
+        MultiKeypointDetector({"target": red}, region="box")
+    with pytest.raises(ValueError, match="crop=True"):
+        MultiKeypointDetector({"target": red}, crop=False, region="crop")
+
+
 # ------------------------------------------------------------------------------------------------ pipeline
 
 
@@ -149,6 +176,39 @@ def test_pipeline_attended_passes_time_every_stage_and_find_the_target():
                 assert min(pipe.n_pixels, support) <= r.masks[0].sum() < H * W
     full = pipe.run(imgs, q, "full", "histogram")
     assert full.times_s["infer"] == 0 and full.times_s["process"] > 0 and full.landscapes is None
+
+
+def test_pipeline_crop_budget_counts_the_processed_crop():
+    """budget_on='crop': the crop the detector processes (box + margin) fits the pixel budget, and StereoPass.crop_px
+    reports it; the default counts the mask, whose box is larger than the budget."""
+    img, red, green = _scene()
+    hist, _ = _detectors(red, green)
+    kp = MultiKeypointDetector({"target": red, "obstacle": green}, min_matches=3, margin=4, region="crop")
+    for on in ("mask", "crop"):
+        s = AttentionSettings(pixel_fraction=0.3, budget_on=on)
+        pipe = AttentionPipeline(_Att(sd=30.0), _Proj(), hist, kp, s, seed=0, image_shape=(H, W))
+        r = pipe.run(np.stack([img, img]), np.zeros(9), "peripersonal", "keypoints")
+        assert all(c is not None for c in r.crop_px)
+        if on == "crop":
+            assert max(r.crop_px) <= pipe.n_pixels < H * W
+        else:
+            assert r.masks[0].sum() >= pipe.n_pixels and r.crop_px[0] > pipe.n_pixels
+    full = pipe.run(np.stack([img, img]), np.zeros(9), "full", "keypoints")
+    assert full.crop_px == [H * W, H * W]
+    # motor plans with budget to spare: budget_fill spends it around the plan's support, still within the budget
+    path = np.array([[0.0, 0.0, 0.0], [0.005, 0.002, 0.0]])
+    s = AttentionSettings(pixel_fraction=0.5, budget_on="crop", bandwidth=(10.0, 10.0))
+    plain = AttentionPipeline(_Att(), _Proj(), hist, kp, s, seed=0, image_shape=(H, W))
+    filled = AttentionPipeline(_Att(), _Proj(), hist, kp, AttentionSettings(**{**s.__dict__, "budget_fill": True}),
+                               seed=0, image_shape=(H, W))  # fmt: skip
+    rp = plain.run(np.stack([img, img]), np.zeros(9), "motor", "keypoints", path)
+    rf = filled.run(np.stack([img, img]), np.zeros(9), "motor", "keypoints", path)
+    assert (rf.masks[0] >= rp.masks[0]).all() and rf.masks[0].sum() > rp.masks[0].sum()
+    assert rp.crop_px[0] < rf.crop_px[0] <= filled.n_pixels
+    with pytest.raises(ValueError, match="budget_on"):
+        AttentionSettings(budget_on="box")
+    with pytest.raises(ValueError, match="budget_fill"):
+        AttentionSettings(budget_fill=True)
 
 
 def test_motor_mix_adds_the_peripersonal_gaussian_off_the_path():

@@ -8,7 +8,8 @@ import torch
 from scipy import stats
 
 from vmtorch.models.attention import gaussian_landscape, kernel_landscape
-from vmtorch.vision.attention import EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget
+from vmtorch.vision.attention import (EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget,
+                                     threshold_by_crop_budget)
 
 
 def _two_blobs(H=48, W=64):
@@ -92,6 +93,66 @@ def _chi2_pvalue(samples: np.ndarray, lam: np.ndarray, block: int = 4, min_expec
     o = np.append(o, obs[~keep].sum())  # pool the sparse cells
     e = np.append(e, exp[~keep].sum())
     return float(stats.chisquare(o, e * o.sum() / e.sum()).pvalue)
+
+
+def _grown_box_area(mask, g):
+    """Independent reference: the area of the mask's bounding box grown by g px, clipped to the image."""
+    H, W = mask.shape
+    vs, us = np.nonzero(mask)
+    return (min(H, vs.max() + 1 + g) - max(0, vs.min() - g)) * (min(W, us.max() + 1 + g) - max(0, us.min() - g))
+
+
+@pytest.mark.parametrize("margin", [0, 6])
+def test_crop_budget_takes_the_largest_mask_whose_grown_box_fits(margin):
+    """Against brute force over every distinct value: the selected threshold is the lowest whose mask's grown box fits
+    the budget (a tilted Gaussian, partly outside the image, and a motor-plans landscape with two separate parts)."""
+    tilted = gaussian_landscape(torch.tensor([30.0, 50.0]), torch.tensor([[25.0, 0.0], [15.0, 10.0]]), (80, 100)).numpy()
+    plans = kernel_landscape(torch.tensor([[20.0, 20.0], [25.0, 22.0], [80.0, 60.0]]), (80, 100), (8.0, 8.0)).numpy()
+    for lam in (tilted, plans):
+        vals = np.unique(lam[lam > 0])[::-1]  # descending
+        for n in (300, 1500, 4000):
+            r = threshold_by_crop_budget(lam, n, margin)
+            assert _grown_box_area(r.mask, margin) <= n
+            np.testing.assert_array_equal(r.mask, lam >= r.threshold)
+            fits = [d for d in vals if _grown_box_area(lam >= d, margin) <= n]
+            assert r.threshold == pytest.approx(min(fits))  # no lower threshold's box fits (brute force)
+            assert r.mask.sum() >= threshold_by_budget(lam, 1).mask.sum()
+    # the whole support fits: all of it, flagged
+    r = threshold_by_crop_budget(plans, 80 * 100, margin)
+    assert r.limited_by_support and r.n_selected == int((plans > 0).sum())
+
+
+@pytest.mark.parametrize("margin", [0, 5])
+def test_crop_budget_fill_spends_the_spare_budget_around_the_support(margin):
+    """fill: a compact support whose box fits gets the largest grown box that still fits (brute force over growths);
+    a landscape whose support does not fit is unchanged."""
+    plans = kernel_landscape(torch.tensor([[20.0, 20.0], [30.0, 25.0]]), (80, 100), (6.0, 6.0)).numpy()
+    for n in (1200, 3000, 8000):
+        r = threshold_by_crop_budget(plans, n, margin, fill=True)
+        assert r.limited_by_support and (r.mask >= (plans > 0)).all()  # the support and more
+        vs, us = np.nonzero(r.mask)
+        assert r.mask[vs.min() : vs.max() + 1, us.min() : us.max() + 1].all()  # one rectangle
+        assert _grown_box_area(r.mask, margin) <= n
+        grow = np.zeros_like(r.mask)
+        sv, su = np.nonzero(plans > 0)
+        e = max(vs.max() - sv.max(), sv.min() - vs.min(), us.max() - su.max(), su.min() - us.min())
+        grow[max(0, sv.min() - e - 1) : sv.max() + e + 2, max(0, su.min() - e - 1) : su.max() + e + 2] = True
+        assert _grown_box_area(grow, margin) > n or grow.all()  # one more pixel of growth would not fit
+    tilted = gaussian_landscape(torch.tensor([30.0, 50.0]), torch.tensor([[25.0, 0.0], [15.0, 10.0]]), (80, 100)).numpy()
+    np.testing.assert_array_equal(threshold_by_crop_budget(tilted, 1500, margin, fill=True).mask,
+                                  threshold_by_crop_budget(tilted, 1500, margin).mask)
+
+
+def test_crop_budget_bad_input_gives_clear_errors():
+    lam = kernel_landscape(torch.tensor([[20.0, 20.0]]), (40, 50), (5.0, 5.0)).numpy()
+    with pytest.raises(EmptyAttentionError, match="admits nothing"):
+        threshold_by_crop_budget(lam, 0)
+    with pytest.raises(EmptyAttentionError, match="smaller than"):
+        threshold_by_crop_budget(lam, 20, margin=4)  # one pixel's box grown by 4 px: 81 px
+    with pytest.raises(ValueError, match="margin"):
+        threshold_by_crop_budget(lam, 100, margin=-1)
+    with pytest.raises(EmptyAttentionError, match="zero everywhere"):
+        threshold_by_crop_budget(np.zeros((40, 50)), 100)
 
 
 def test_gibbs_anchors_follow_the_landscape_chi_square():

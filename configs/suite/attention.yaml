@@ -27,6 +27,9 @@ detectors:
     method: sift
     ratio: 0.75
     min_matches: 4
+    region: crop         # keypoints of the whole crop (the mask's bounding box, where the scale space is built anyway),
+                         # not only of the mask (mask: the thesis); beyond the thesis (docs/results/attention.md, run 10)
+    margin: 0            # context pixels around the crop (keypoints stay in the box); counted by budget_on: crop
     options: {}
 attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   n_windows: 50          # scanning windows per image (thesis: 50)
@@ -36,7 +39,12 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
   sigma: 3.0
   bandwidth: [40.0, 40.0] # kernel half-widths [px]: the glass is ~50-60 px wide in these close views
   kernel: triangular
-  pixel_fraction: 0.3    # keypoint time budget = 30 % of the measured full-image time (thesis: 30 % of the pixels)
+  pixel_fraction: 0.4    # keypoint time budget = 40 % of the measured full-image time (thesis: 30 % of the pixels,
+                         # which took its SURF 54 % of the full-image time; ours: see budget_on and run 10)
+  budget_on: crop        # the budget counts the pixels SIFT processes (the crop: the mask's bounding box + margin), not
+                         # the mask's (mask: the thesis; then 30 % of the pixels took 38-40 % of the time); beyond the thesis
+  budget_fill: true      # a landscape whose support's crop fits with budget to spare (motor plans) gets the spare
+                         # budget around that box (the obstacle taller than its one-point plan's kernel); beyond the thesis
   threshold_subsample: 1
   n_chains: 1
   range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback
@@ -61,7 +69,7 @@ plans:                   # the motor plans of the motor plans-primed landscape (
 curve:                   # recall vs speed-up over the budget (budget_curve.json, fig_budget_curve.png); null: off
   every: 3               # every 3rd frame, one timing run per pass
   n_windows: [25, 50, 100, 150, 200]            # histogram windows per image
-  pixel_fraction: [0.1, 0.2, 0.3, 0.45, 0.6]    # SIFT budget: fraction of the measured full-image time
+  pixel_fraction: [0.1, 0.2, 0.3, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65]    # SIFT budget: fraction of the full-image time
 random:                  # the thesis' peripersonal detection protocol (5.4, Fig. 5.6(a-b)): a random posture and the
                          # glass and the obstacle at random positions in the reachable space (no reach, peripersonal
                          # only), next to the reach frames; keys random_*, fig_random.png (null: off)

@@ -84,6 +84,7 @@ def build_detectors(frames, d: Mapping[str, Any], template_frame: int = 0):
                                                     stride=int(h["full_stride"]), threshold=float(h["threshold"]))
         tpl[obj] = crop
     kpd = MultiKeypointDetector(tpl, method=kp["method"], ratio=float(kp["ratio"]), min_matches=int(kp["min_matches"]),
+                                margin=int(kp.get("margin", 0)), region=str(kp.get("region", "mask")),
                                 **dict(kp.get("options") or {}))  # fmt: skip
     return MultiHistogramDetector(hist), kpd
 
@@ -174,6 +175,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
             times[c], totals[c], err[c], fallback[c] = {st: [] for st in STAGES}, [], [], 0
             hits[c] = {r: [0, 0] for r in ("target", "obstacle", "distractor")}
     per_frame = {c: [] for c in combos}  # per frame: role -> (hits, visible), for the budget curve
+    area = {c: [] for c in combos}  # keypoint passes: (crop pixels, mask pixels), both cameras
     for i in tqdm(range(n), desc="attention frames", disable=not s.get("progress", True)):
         imgs, q = frames["rgb"][i], frames["q_proj"][i]
         for c in combos:
@@ -187,6 +189,9 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
                 times[c][st].append(best_t[st])
             totals[c].append(sum(best_t.values()))
             fallback[c] += int(any(best.fallback))
+            if c[1] == "keypoints":  # what the SIFT pass processed (both cameras), for the cost-model check
+                area[c].append((sum(best.crop_px), sum(int(m.sum()) if m is not None else int(im.shape[0] * im.shape[1])
+                                                       for m, im in zip(best.masks, imgs))))  # fmt: skip
             if c == ("peripersonal", "histogram"):
                 n_oor += int(best.out_of_range)
             fh = _frame_hits(frames, i, best, roles, like, float(tol[c[1]]), min_pts[c[1]], min_area, err[c])
@@ -225,6 +230,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     metrics["n_visible_obstacle"] = hits[combos[0]]["obstacle"][1]
     metrics["n_visible_distractor"] = hits[combos[0]]["distractor"][1]
     metrics["total_ms_full_histogram_stride_window"] = med(stride20)
+    metrics.update(_cost_model(area, times, combos, pipe, frames["rgb"].shape[2] * frames["rgb"].shape[3]))
     for m in ("peripersonal", "motor", "motor_tracked"):
         for d in DETS:
             if (m, d) not in combos:
@@ -254,6 +260,34 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
         if curve is not None:
             _curve_figure(curve, out_dir / "fig_budget_curve.png")
     return metrics, {"tables": tables, "frames": n}
+
+
+def _cost_model(area, times, combos, pipe, hw: int) -> dict[str, float]:
+    """Does the start-up cost model predict the keypoint passes' time (thesis 5.3.1: "estimate cost per pixel")?
+
+    Per attended keypoint pass, the prediction is ``unit_cost x pixels`` (the per-pixel cost measured at start-up on a
+    full image, ``AttentionPipeline.measure_budget``), once with the mask's pixels (what the thesis' budget counts) and
+    once with the crop's pixels (what the cropping detector processes: the mask's bounding box, grown by its margin).
+    Keys per mode: ``keypoint_cost_ratio_{mask,crop}_<mode>`` = median over frames of predicted / measured
+    ``process`` time (1 = exact), ``keypoint_{mask,crop}_fraction_<mode>`` = median share of the image pixels
+    (both cameras), ``keypoint_process_fraction_<mode>`` = median process time / the full image's median."""
+    out: dict[str, float] = {}
+    if pipe.budget is None:
+        return out
+    unit = pipe.budget.unit_cost_s
+    full = float(np.median(times[("full", "keypoints")]["process"]))
+    for c in combos:
+        if c[1] != "keypoints" or not area[c]:
+            continue
+        a = np.asarray(area[c], float)  # (n, 2): crop, mask pixels
+        t = np.asarray(times[c]["process"], float)
+        ok = t > 0
+        out[f"keypoint_cost_ratio_crop_{c[0]}"] = float(np.median(unit * a[ok, 0] / t[ok]))
+        out[f"keypoint_cost_ratio_mask_{c[0]}"] = float(np.median(unit * a[ok, 1] / t[ok]))
+        out[f"keypoint_crop_fraction_{c[0]}"] = float(np.median(a[:, 0])) / (2 * hw)
+        out[f"keypoint_mask_fraction_{c[0]}"] = float(np.median(a[:, 1])) / (2 * hw)
+        out[f"keypoint_process_fraction_{c[0]}"] = float(np.median(t)) / full if full > 0 else float("nan")
+    return out
 
 
 def _frame_hits(frames, i, res, roles, like, tol: float, min_points: int, min_area: float, err: list | None = None
@@ -302,6 +336,8 @@ def _random_protocol(s, att, pipe, tol, min_pts, min_area, reps: int, out_dir: P
     like, roles = _like(fr, s), [str(r) for r in fr["roles"]]
     combos = [(m, d) for d in DETS for m in ("full", "peripersonal")]
     tot = {c: [] for c in combos}
+    proc = {c: {"process": []} for c in combos}
+    area = {c: [] for c in combos}  # keypoint passes: (crop, mask) pixels, both cameras
     hits = {c: {r: [0, 0] for r in ("target", "obstacle", "distractor")} for c in combos}
     keep = {}
     shown = set(np.linspace(0, n - 1, min(4, n)).round().astype(int).tolist())
@@ -313,6 +349,10 @@ def _random_protocol(s, att, pipe, tol, min_pts, min_area, reps: int, out_dir: P
                 r = pipe.run(fr["rgb"][i], fr["q_proj"][i], c[0], c[1])
                 best = r if best is None or r.total_s < best.total_s else best
             tot[c].append(best.total_s)
+            proc[c]["process"].append(best.times_s["process"])
+            if c[1] == "keypoints":
+                area[c].append((sum(best.crop_px), sum(int(m.sum()) if m is not None else int(im.shape[0] * im.shape[1])
+                                                       for m, im in zip(best.masks, fr["rgb"][i]))))  # fmt: skip
             n_oor += int(c == ("peripersonal", "histogram") and best.out_of_range)
             for key, (h, m_) in _frame_hits(fr, i, best, roles, like, float(tol[c[1]]), min_pts[c[1]], min_area).items():
                 hits[c][key][0] += h
@@ -331,6 +371,8 @@ def _random_protocol(s, att, pipe, tol, min_pts, min_area, reps: int, out_dir: P
         m[f"random_false_positive_rate_{tag}"] = h / v if v else float("nan")
     for r in ("target", "obstacle", "distractor"):
         m[f"random_n_visible_{r}"] = hits[combos[0]][r][1]
+    hw = fr["rgb"].shape[2] * fr["rgb"].shape[3]
+    m.update({f"random_{k}": v for k, v in _cost_model(area, proc, combos, pipe, hw).items()})
     for d in DETS:
         m[f"random_speedup_peripersonal_{d}"] = m[f"random_total_ms_full_{d}"] / m[f"random_total_ms_peripersonal_{d}"]
         for r in ("target", "obstacle"):

@@ -5,6 +5,8 @@ scanning-window anchors from an attentional landscape.
   timing a detector on a full image (or on a set of windows); converts a time budget into a number of units.
 * :func:`threshold_by_budget` -- the threshold ``d_i`` on the landscape that admits the ``n_pixels`` most salient
   pixels, found by *selection* (``np.partition``, O(N)) instead of a full sort, and the mask ``Lambda >= d_i``.
+* :func:`threshold_by_crop_budget` -- the same, but the budget counts the pixels a cropping detector processes (the
+  bounding box of the mask, grown by a context margin) instead of the mask's pixels (beyond the thesis).
 * :func:`gibbs_sample` -- ``M`` anchors ``(u, v)`` from the landscape seen as a bivariate pmf, by Gibbs sampling
   with inverse-transform sampling of the two conditionals ``Lambda(u | v)``, ``Lambda(v | u)`` (5.3.1 steps 1-6).
   Chains advance together (vectorised); only the rows / columns they visit are cumulated.
@@ -27,6 +29,7 @@ __all__ = [
     "ProcessingBudget",
     "ThresholdResult",
     "threshold_by_budget",
+    "threshold_by_crop_budget",
     "gibbs_sample",
     "check_landscape",
     "benchmark_attention",
@@ -148,6 +151,80 @@ def threshold_by_budget(landscape: Any, n_pixels: int, subsample: int = 1) -> Th
         d = float(np.partition(flat, flat.size - k)[flat.size - k])  # k-th largest value, O(N) selection
     mask = a >= d
     return ThresholdResult(threshold=d, mask=mask, n_selected=int(mask.sum()), limited_by_support=limited)
+
+
+def threshold_by_crop_budget(landscape: Any, n_pixels: int, margin: int = 0, fill: bool = False) -> ThresholdResult:
+    """The lowest threshold ``d_i`` whose mask ``Lambda >= d_i`` has a bounding box, grown by ``margin`` px and clipped
+    to the image, of at most ``n_pixels`` pixels (an option beyond the thesis' :func:`threshold_by_budget`).
+
+    A keypoint detector that runs on the mask's bounding box (``MultiKeypointDetector(crop=True)``) builds its scale
+    space on the whole box, so its cost grows with the box's area, not with the mask's pixel count; this budget counts
+    what is processed. The box of ``Lambda >= d`` is the rows whose maximum is ``>= d`` by the columns whose maximum is
+    ``>= d``, so its area only changes at those maxima: a binary search over them (no sort of the image). Pixels of
+    zero saliency are never selected; if the support's box fits, the whole support is (``limited_by_support``).
+
+    ``fill`` (beyond the thesis): when the support's box fits with budget to spare (a motor-plans landscape, whose
+    kernels have compact support), the box is grown on all sides (clipped to the image) by the most pixels that still
+    fit, and the mask is that whole box: the unused budget goes to the pixels nearest the support (the zero-saliency
+    pixels all tie; the thesis leaves them out). An object the plan's kernels cut, e.g. an obstacle taller than the
+    kernel around its one-point plan, is then seen whole.
+
+    Raises:
+        EmptyAttentionError: ``n_pixels < 1``, a landscape that is zero everywhere, or a budget smaller than the
+            grown box of the single most salient pixel.
+        ValueError: bad landscape or ``margin < 0``.
+    """
+    a = check_landscape(landscape)
+    n, g = int(n_pixels), int(margin)
+    if n < 1:
+        raise EmptyAttentionError(f"a budget of {n_pixels} pixels admits nothing (use full-image processing)")
+    if g < 0:
+        raise ValueError(f"margin must be >= 0 px, got {margin}")
+    H, W = a.shape
+    rmax, cmax = a.max(1), a.max(0)
+    cand = np.unique(np.concatenate([rmax[rmax > 0], cmax[cmax > 0]]))  # ascending: where the box changes
+
+    def area(d: float) -> int:
+        rows, cols = np.flatnonzero(rmax >= d), np.flatnonzero(cmax >= d)
+        return (min(H, rows[-1] + 1 + g) - max(0, rows[0] - g)) * (min(W, cols[-1] + 1 + g) - max(0, cols[0] - g))
+
+    if area(cand[-1]) > n:
+        raise EmptyAttentionError(f"a crop budget of {n} px is smaller than the {area(cand[-1])} px box of the most "
+                                  f"salient pixel grown by {g} px (use full-image processing)")  # fmt: skip
+    lo, hi = 0, len(cand) - 1  # area(cand[hi]) <= n; the smallest such index
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if area(cand[mid]) <= n:
+            hi = mid
+        else:
+            lo = mid + 1
+    limited = lo == 0
+    # every pixel above the next lower box-changing value lies in the box of cand[lo] (its row and column maxima
+    # are >= cand[lo]): the largest mask with that box
+    mask = a > 0 if limited else a > cand[lo - 1]
+    if limited and fill:
+        rows, cols = np.flatnonzero(rmax > 0), np.flatnonzero(cmax > 0)
+
+        def grown(e: int) -> tuple[int, int, int, int]:
+            return (max(0, rows[0] - e), min(H, rows[-1] + 1 + e), max(0, cols[0] - e), min(W, cols[-1] + 1 + e))
+
+        def grown_area(e: int) -> int:
+            v0, v1, u0, u1 = grown(e + g)
+            return (v1 - v0) * (u1 - u0)
+
+        lo_e, hi_e = 0, max(H, W)  # grown_area(0) <= n: the largest e that still fits
+        while lo_e < hi_e:
+            mid = (lo_e + hi_e + 1) // 2
+            if grown_area(mid) <= n:
+                lo_e = mid
+            else:
+                hi_e = mid - 1
+        v0, v1, u0, u1 = grown(lo_e)
+        mask = np.zeros_like(mask)
+        mask[v0:v1, u0:u1] = True
+        return ThresholdResult(threshold=0.0, mask=mask, n_selected=int(mask.sum()), limited_by_support=True)
+    return ThresholdResult(threshold=float(a[mask].min()), mask=mask, n_selected=int(mask.sum()),
+                           limited_by_support=limited)
 
 
 def _inverse_cdf(rows: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -33,7 +33,8 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from vmtorch.vision.attention import EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget
+from vmtorch.vision.attention import (EmptyAttentionError, ProcessingBudget, gibbs_sample, threshold_by_budget,
+                                     threshold_by_crop_budget)
 from vmtorch.vision.detectors import Detection, MultiHistogramDetector, MultiKeypointDetector, check_image
 
 __all__ = ["AttentionSettings", "AttentionPipeline", "AttentionTracker", "StereoPass", "clusters", "hand_plan",
@@ -57,7 +58,12 @@ class AttentionSettings:
     thesis; both parts normalised to unit mass first; attends objects off the planned path); lost_after: tracker cycles without the target before it returns to peripersonal;
     max_overlap: None (the thesis' Gibbs sampler) or the largest fraction of a window's area that two histogram windows
     of a pass may share (inhibition of return within the pass, beyond the thesis:
-    :func:`vmtorch.vision.attention.gibbs_sample`)."""
+    :func:`vmtorch.vision.attention.gibbs_sample`); budget_on: what the keypoint pixel budget counts -- ``mask`` (the
+    thesis: the thresholded mask's pixels) or ``crop`` (the pixels the cropping detector processes: the mask's bounding
+    box grown by the detector's ``margin``, :func:`vmtorch.vision.attention.threshold_by_crop_budget`; beyond the
+    thesis); budget_fill: with ``budget_on="crop"``, a landscape whose support's box fits with budget to spare (motor
+    plans) gets the spare budget as the pixels around that box (``threshold_by_crop_budget(fill=True)``; beyond the
+    thesis)."""
 
     n_windows: int = 50
     mix: float | None = 0.2
@@ -72,8 +78,15 @@ class AttentionSettings:
     motor_mix: float | None = None
     lost_after: int = 5
     max_overlap: float | None = None
+    budget_on: str = "mask"
+    budget_fill: bool = False
 
     def __post_init__(self):
+        if self.budget_on not in ("mask", "crop"):
+            raise ValueError(f"budget_on must be 'mask' (the mask's pixels) or 'crop' (the processed crop's), "
+                             f"got {self.budget_on!r}")
+        if self.budget_fill and self.budget_on != "crop":
+            raise ValueError("budget_fill needs budget_on='crop' (the spare budget is counted in crop pixels)")
         if self.max_overlap is not None and not 0.0 <= float(self.max_overlap) < 1.0:
             raise ValueError(f"max_overlap must be in [0, 1) or None, got {self.max_overlap}")
         if self.motor_mix is not None and not 0.0 <= float(self.motor_mix) <= 1.0:
@@ -93,7 +106,9 @@ class StereoPass:
     """detections: per camera (left, right) name -> :class:`Detection`; times_s: stage -> seconds (both cameras);
     anchors / masks: per camera (None where not used); landscapes: (2, H, W) or None; fallback: per camera, True
     where full-image processing was used instead; out_of_range: the torso + head configuration was outside the training
-    range; path_uv: (2, T, 2) projected path (motor: the first plan) or None; plans_uv: every plan's (2, T_k, 2)."""
+    range; path_uv: (2, T, 2) projected path (motor: the first plan) or None; plans_uv: every plan's (2, T_k, 2);
+    crop_px: per camera, the pixels the keypoint detector processed (its crop's area; the whole image in full-image
+    mode)."""
 
     kind: str
     detector: str
@@ -106,6 +121,7 @@ class StereoPass:
     out_of_range: bool = False
     path_uv: np.ndarray | None = None
     plans_uv: list[np.ndarray] | None = None
+    crop_px: list[int | None] = field(default_factory=lambda: [None, None])
 
     @property
     def total_s(self) -> float:
@@ -205,6 +221,8 @@ class AttentionPipeline:
             out.detections[j] = self._detect(detector, images[j])
             times["process"] += self.clock() - t0
             out.fallback[j] = kind != "full"
+            if detector == "keypoints":
+                out.crop_px[j] = int(images[j].shape[0] * images[j].shape[1])
         return out
 
     @torch.no_grad()
@@ -277,6 +295,11 @@ class AttentionPipeline:
                     a = gibbs_sample(lams[j], M, self.rng, n_chains=self.s.n_chains, max_overlap=self.s.max_overlap,
                                      window=self._window())  # fmt: skip
                     out.anchors[j] = a
+                elif self.s.budget_on == "crop":
+                    if not getattr(self.kp, "crop", False):
+                        raise ValueError("budget_on='crop' needs a keypoint detector that crops (crop=True)")
+                    out.masks[j] = threshold_by_crop_budget(lams[j], self.n_pixels, int(self.kp.margin),
+                                                            bool(self.s.budget_fill)).mask
                 else:
                     m = threshold_by_budget(lams[j], self.n_pixels, self.s.threshold_subsample).mask
                     out.masks[j] = m
@@ -289,6 +312,9 @@ class AttentionPipeline:
             t2 = self.clock()
             out.times_s["select"] += t1 - t0
             out.times_s["process"] += t2 - t1
+            if out.masks[j] is not None and hasattr(self.kp, "crop_box"):  # bookkeeping, outside the timed stages
+                (v0, v1, u0, u1), _ = self.kp.crop_box(out.masks[j])
+                out.crop_px[j] = int((v1 - v0) * (u1 - u0))
         return todo
 
 

@@ -250,13 +250,22 @@ class MultiKeypointDetector:
 
     Args:
         templates: name -> RGB template patch of the object; margin: pixels of context added around the mask's
-            bounding box in cropped mode (keypoints stay restricted to the mask); the rest as :class:`KeypointDetector`.
+            bounding box in cropped mode (keypoints stay inside the box); region: which keypoints of the crop get
+            descriptors -- ``mask`` (the thesis: only the mask's pixels) or ``crop`` (every keypoint of the mask's
+            bounding box: the scale space and the extrema are computed there anyway, so the box's corners cost only
+            their descriptors; beyond the thesis); the rest as :class:`KeypointDetector`.
     """
 
     def __init__(self, templates: dict[str, np.ndarray], method: str = "sift", ratio: float = 0.75,
-                 min_matches: int = 4, crop: bool = True, margin: int = 0, **detector_kw: Any):  # fmt: skip
+                 min_matches: int = 4, crop: bool = True, margin: int = 0, region: str = "mask",
+                 **detector_kw: Any):  # fmt: skip
         if not templates:
             raise ValueError("need at least one object template")
+        if region not in ("mask", "crop"):
+            raise ValueError(f"region must be 'mask' (keypoints of the mask) or 'crop' (of its bounding box), got {region!r}")
+        if region == "crop" and not crop:
+            raise ValueError("region='crop' needs crop=True (the crop is the mask's bounding box)")
+        self.region = region
         self.dets = {n: KeypointDetector(t, method, ratio, min_matches, crop, **detector_kw)
                      for n, t in templates.items()}  # fmt: skip
         ref = next(iter(self.dets.values()))
@@ -266,10 +275,24 @@ class MultiKeypointDetector:
             raise ValueError(f"margin must be >= 0 px, got {margin}")
         self.margin = int(margin)
 
+    def crop_box(self, mask: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]]:
+        """The region the detector processes for ``mask`` (H, W) bool: ``(v0, v1, u0, u1)`` of the crop (the mask's
+        bounding box grown by ``margin``, clipped to the image; the whole image without ``crop``) and of the bounding
+        box itself. The crop's area is what the scale space is built on (the cost, see ``AttentionSettings.budget_on``)."""
+        H, W = mask.shape
+        rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+        if not len(rows):
+            raise ValueError("the mask selects no pixel (zero budget): use full-image processing")
+        box = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1)
+        if not self.crop:
+            return (0, H, 0, W), box
+        g = self.margin  # context around the box: whole descriptors at its border
+        return (max(0, box[0] - g), min(H, box[1] + g), max(0, box[2] - g), min(W, box[3] + g)), box
+
     def features(self, image_rgb: np.ndarray, mask: np.ndarray | None = None):
         """Keypoints (as an (K, 2) array of image pixels) and descriptors of the image, or of the ``mask`` pixels only
         (the detector runs on the mask's bounding box grown by ``margin``: the scale space is not built for the rest
-        of the image)."""
+        of the image; with ``region="crop"`` every keypoint of the bounding box is kept)."""
         image_rgb = check_image(image_rgb)
         gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY) if mask is None else None
         off, m8 = np.zeros(2), None
@@ -281,12 +304,14 @@ class MultiKeypointDetector:
                 raise ValueError("the mask selects no pixel (zero budget): use full-image processing")
             m8 = mask.view(np.uint8) if mask.dtype == bool else (mask != 0).view(np.uint8)
             if self.crop:
-                rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-                g, (H, W) = self.margin, mask.shape  # context around the box: whole descriptors at its border
-                v0, v1 = max(0, rows[0] - g), min(H, rows[-1] + 1 + g)
-                u0, u1 = max(0, cols[0] - g), min(W, cols[-1] + 1 + g)
+                (v0, v1, u0, u1), (b0, b1, c0, c1) = self.crop_box(mask)
                 gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[v0:v1, u0:u1]), cv2.COLOR_RGB2GRAY)
-                m8, off = np.ascontiguousarray(m8[v0:v1, u0:u1]), np.array([u0, v0], dtype=float)
+                if self.region == "crop":  # every keypoint of the bounding box (the margin is context only)
+                    m8 = np.zeros((v1 - v0, u1 - u0), np.uint8)
+                    m8[b0 - v0 : b1 - v0, c0 - u0 : c1 - u0] = 1
+                else:
+                    m8 = np.ascontiguousarray(m8[v0:v1, u0:u1])
+                off = np.array([u0, v0], dtype=float)
             else:
                 gray = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
             m8 = m8 * np.uint8(255)
