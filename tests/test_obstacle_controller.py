@@ -200,8 +200,9 @@ def test_clearance_choice_beats_the_thesis_via_point_and_is_the_best_candidate(w
 
 
 def test_perturbation_falls_back_to_a_jump_target_outside_the_robot(world):
-    from vmtorch.experiments.obstacle_eval import _retry_jump_targets
-
+    """perturb_obstacle's jump (Scene.add_perturbation alternatives): a first target inside the hand at firing time
+    falls back to the next valid alternative (alternative_used counts from 1); without a valid one the scene's
+    error stands (the suite writes an error row)."""
     robot, scene = world
     robot.reset_home()
     robot.reset_joints("torso", np.radians([15.0, 0.0, 0.0]))
@@ -217,20 +218,19 @@ def test_perturbation_falls_back_to_a_jump_target_outside_the_robot(world):
     inside, free = palm[:2], np.array([-0.45, -0.12])
     try:
         scene.perturbations.clear()
-        pert = scene.add_perturbation("obstacle", 1.0, inside)  # fires at once; its target is in the hand
-        _retry_jump_targets(scene, pert, [inside + [0.001, 0.0], free])
+        # fires at once; its target is in the hand
+        pert = scene.add_perturbation("obstacle", 1.0, inside, alternatives=[inside + [0.001, 0.0], free])
         assert scene.check_perturbations() == ["obstacle"]
         assert pert.fired and pert.alternative_used == 2
         np.testing.assert_allclose(scene.object_position("obstacle")[:2], free, atol=1e-9)
+        np.testing.assert_allclose(pert.new_position[:2], free, atol=1e-9)
         # without a free alternative the scene's error stands
-        scene.__dict__.pop("move_object")
-        pert2 = scene.add_perturbation("obstacle", 1.0, inside)
-        _retry_jump_targets(scene, pert2, [inside + [0.001, 0.0]])
+        scene.perturbations.clear()
+        scene.add_perturbation("obstacle", 1.0, inside, alternatives=[inside + [0.001, 0.0]])
         with pytest.raises(ValueError, match="inside the robot"):
             scene.check_perturbations()
     finally:
         scene.perturbations.clear()
-        scene.__dict__.pop("move_object", None)
 
 
 def test_clearance_options_bad_input(world):
@@ -450,12 +450,11 @@ def test_straight_descent_keeps_the_palm_on_the_vertical_line(world):
 
 
 def test_horizontal_trigger_fires_for_a_hand_passing_over_the_obstacle(world):
-    """perturb_obstacle's trigger (horizontal_fraction): the horizontal palm - axis distance. A palm well above
-    the obstacle's centre is farther than 5 cm from it in 3D (the scene's rule with a 5 cm trigger would not
-    fire) but 0 cm horizontally: it fires."""
+    """perturb_obstacle's trigger (horizontal_fraction -> Scene.add_perturbation(trigger="horizontal")): the
+    horizontal palm - axis distance. A palm well above the obstacle's centre is farther than 5 cm from it in 3D
+    (the scene's default rule with a 5 cm trigger does not fire) but 0 cm horizontally: it fires."""
     from vmtorch.control.arm_ik import ArmIK
     from vmtorch.data.demos import grasp_frame
-    from vmtorch.experiments.obstacle_eval import _horizontal_trigger
 
     robot, scene = world
     robot.reset_home()
@@ -467,27 +466,26 @@ def test_horizontal_trigger_fires_for_a_hand_passing_over_the_obstacle(world):
     robot.reset_joints("arm", q)
     palm = robot.palm_pose()[0]
     try:
+        with pytest.raises(ValueError, match="trigger"):
+            scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15], trigger="vertical")
         scene.perturbations.clear()
         scene.move_object("obstacle", palm[:2] + [0.0, 0.06])  # 6 cm beside the palm: neither fires
-        for horizontal in (False, True):
+        for trigger in ("distance", "horizontal"):
             scene.perturbations.clear()
-            pert = scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15])
-            if horizontal:
-                _horizontal_trigger(scene, pert)
+            pert = scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15], trigger=trigger)
             assert scene.check_perturbations() == [] and not pert.fired
-            scene.__dict__.pop("check_perturbations", None)
         scene.perturbations.clear()
         scene.move_object("obstacle", palm[:2])  # right below the palm
         o = scene.object_position("obstacle")
         assert np.linalg.norm(palm - o) > 0.05
         pert = scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15])
         assert scene.check_perturbations() == []  # the 3D rule does not fire
-        _horizontal_trigger(scene, pert)
+        scene.perturbations.clear()
+        pert = scene.add_perturbation("obstacle", 0.05, [-0.45, -0.15], trigger="horizontal")
         assert scene.check_perturbations() == ["obstacle"] and pert.fired
         np.testing.assert_allclose(scene.object_position("obstacle")[:2], [-0.45, -0.15], atol=1e-9)
     finally:
         scene.perturbations.clear()
-        scene.__dict__.pop("check_perturbations", None)
 
 
 def test_prediction_posture_near_takes_the_nearest_point_of_the_segment():
@@ -591,3 +589,93 @@ def test_success_by_distance_bins():
             for d, ok in [(0.05, True), (0.069, False), (0.07, True), (0.09, True), (0.09, False), (0.2, True)]]
     rows.append({"outcome": "error", "success": False})  # no scene: not counted
     assert success_by_distance(rows, (0.07, 0.085, 0.10)) == [(1, 2), (1, 1), (1, 2), (1, 1)]
+
+
+def test_a_plan_predicted_inside_the_obstacle_is_not_executed(world):
+    """min_clearance_m: when every accepted yaw's grasp / descent is predicted closer to the obstacle than that
+    (here 1 m: always), the trial ends as target_blocked before the robot moves (a foreseen contact is never
+    executed); without the threshold the same scene is not refused."""
+    robot, scene = world
+    for lim, refused in ((1.0, True), (None, False)):
+        oc = _controller(robot, scene, min_clearance_m=lim)
+        try:
+            st, tag, cyls = _tagged_obstacle_on_the_path(oc, robot, scene)
+            oc.choose_yaw_for_clearance(st, cyls)
+            assert oc.yaw_predicted_contact is refused
+            assert any(isinstance(v, float) for v in oc.yaw_scores.values())
+            if refused:
+                q0 = robot.joints("arm")
+                r = oc.run_trial()
+                assert r.outcome == "target_blocked" and not r.result.success and not r.contact
+                np.testing.assert_allclose(robot.joints("arm"), q0, atol=1e-3)  # the robot has not moved
+        finally:
+            oc.close()
+
+
+def test_reyaw_for_blocked_takes_an_accepted_yaw_that_is_not_blocked(world):
+    """reyaw_blocked: an obstacle where the open fingers would be at the grasp with yaw 0 (they reach 9.5 cm
+    beyond the palm) blocks yaw 0; the yaw is chosen again among the accepted yaws and is one that is not blocked;
+    with the obstacle on the glass itself every yaw is blocked: None (target_blocked)."""
+    robot, scene = world
+    oc = _controller(robot, scene)
+    try:
+        _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.45, -0.15])  # the obstacle out of the way for the start
+        st = oc.ctl.begin_trial()
+        st.yaw = 0.0
+        cyls = {"obstacle": oc.cylinder("obstacle", np.array([-0.40, 0.085, 0.0]))}
+        assert oc.target_blocked(st.est, 0.0, cyls) == "obstacle"
+        yaw = oc.reyaw_for_blocked(st, cyls)
+        assert yaw is not None and oc.target_blocked(st.est, yaw, cyls) is None
+        assert isinstance(oc.yaw_scores[round(float(np.degrees(yaw)))], float)  # accepted by the controller
+        on_glass = {"obstacle": oc.cylinder("obstacle", st.est + np.array([0.0, 0.03, 0.0]))}
+        assert oc.reyaw_for_blocked(st, on_glass) is None
+    finally:
+        oc.close()
+
+
+def test_orient_turn_is_gradual_and_keeps_the_palm_in_place(world):
+    """orient_at_via: the commanded palm rotation turns from the palm's orientation to the grasp orientation at
+    orient_rate_deg_s (no step larger than rate x dt, the goal reached at n_turn); executed with the palm held at
+    the via-point the palm stays within 1 cm of it, while the instant switch (the previous behaviour) lets the
+    lagging wrist swing the palm farther away (docs/obstacle.md, session 6: 3-4 cm in obstacle trial 23)."""
+    from scipy.spatial.transform import Rotation
+
+    from vmtorch.control.obstacle_controller import ViaSegment
+    from vmtorch.data.demos import grasp_frame
+
+    robot, scene = world
+    drift = {}
+    for gradual in (True, False):
+        oc = _controller(robot, scene)
+        try:
+            _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.45, -0.15], offset=(0.0, 0.12, 0.15))
+            st = oc.ctl.begin_trial()
+            # a free-orientation posture at the via-point: position-only IK with the passing rest posture
+            palm0 = robot.palm_pose()[0]
+            q = oc.ctl.arm.solve(palm0, None, st.q_torso_cmd, robot.joints("arm"), max_iter=200,
+                                 q_rest=oc._rest(palm0)).q_arm
+            robot.reset_joints("arm", q)
+            st.q_arm_cmd = q.copy()
+            turn = oc._orient_turn()
+            Rg = grasp_frame(st.est, st.yaw)[1]
+            n = turn["n_turn"](Rg)
+            if gradual:
+                Rs = [turn["turn"](Rg, k) for k in range(n)]
+                steps = [np.degrees((Rotation.from_matrix(a).inv() * Rotation.from_matrix(b)).magnitude())
+                         for a, b in zip(Rs[:-1], Rs[1:])]
+                assert max(steps) <= oc.ocfg.orient_rate_deg_s * oc.ctl.cfg.dt + 1e-6
+                np.testing.assert_allclose(Rs[-1], Rg, atol=1e-9)
+                assert n >= 3  # the free posture is far from the grasp orientation: a real turn
+            far = 0.0
+            for k in range(n + 25):
+                R = turn["turn"](Rg, k) if gradual else Rg
+                # the gaze held where it is (no eye-arm coupling), as in run_trial's orient segment
+                oc.ctl.cycle(st, ViaSegment(gaze_point=oc._fixation_point, palm_position=turn["palm"],
+                                            palm_rotation=R, q_rest=oc._rest(turn["palm"]), grasp=False, tol_m=0.0,
+                                            free_rotation=False, fixed_rotation=True))
+                far = max(far, float(np.linalg.norm(robot.palm_pose()[0] - turn["palm"])))
+            drift[gradual] = far
+        finally:
+            oc.close()
+    assert drift[True] < 0.01
+    assert drift[True] < drift[False]

@@ -68,8 +68,10 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   check_iters: 15
   clearance_yaw: true
   yaw_gain_m: 0.003
-  clearance_yaw_candidates_deg: [0, -15, 15, -30, 30, -45, 45, -60]   # each checked by the controller (grasp, lift,
-                               # fixation; beyond -45..30 none passes in the obstacle scenes) and by target_blocked
+  clearance_yaw_candidates_deg: [0, -15, 15, -30, 30, -45, 45, -60, 5, -5, 10, -10, 20, -20, 25]   # each checked
+                               # by the controller (grasp, lift, fixation; beyond -45..30 none passes in the obstacle
+                               # scenes) and by target_blocked; the 5-deg steps last (session 6: a later candidate
+                               # must be yaw_gain_m better, so they change a choice only where they clear more)
   yaw_score: descent           # score = min(grasp posture, predicted descent) clearance
   estimate: axis               # obstacle (x, y): vertical axis fitted to the two blobs (centroids: 3-7 mm bias)
   axis_max_shift_m: 0.015      # an axis fit farther than this from the centroid estimate is not taken (occlusion)
@@ -79,7 +81,9 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   stall_s: 1.0
   stall_progress_m: 0.002
   stall_pass_m: 0.04
-  min_clearance_m: null
+  min_clearance_m: 0.0          # session 6: a plan predicted inside the obstacle is not executed: every accepted
+                               # yaw's grasp / descent predicted in contact -> target_blocked before moving; the
+                               # best via-point of the (wider) search in contact -> blocked (never a foreseen contact)
   # session 5 (docs/obstacle.md, "Session 5"):
   follow_prediction: true      # via and pre-grasp segments: the arm IK's rest posture is the checker's predicted
                                # posture (arm + torso) at the nearest predicted palm point, so the executed posture
@@ -90,6 +94,13 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   replan_yaw: true             # the controller accepted at the start (descent scored); the clearest is taken
   occluded_jump_cycles: 10     # a jump of the obstacle estimate seen while the arm overlaps its blob (projected
   occlusion_margin_px: 12.0    # arm links, bounding box + margin) needs 10 consecutive agreeing detections
+  # session 6 (docs/obstacle.md, "Session 6"):
+  orient_at_via: true          # at the via-point the palm turns to the grasp orientation in place (slerp at
+  orient_rate_deg_s: 40.0      # 40 deg/s) before the pre-grasp segment starts, which waits until the arm and torso
+  orient_lag_deg: 4.0          # joints are within 4 deg of their commands (or 1.5 s): the instant switch let the
+  orient_timeout_s: 1.5        # wrist lag its command by 25 deg and the palm come down 3-4 cm below the predicted path
+  reyaw_blocked: true          # an obstacle seen where it blocks the grasp at the trial's yaw (after a jump): the yaw
+                               # is chosen again as at the start; target_blocked only if every accepted yaw is
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]

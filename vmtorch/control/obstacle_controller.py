@@ -148,6 +148,20 @@ class ObstacleConfig:
     # segment, not the GMR rest: with the GMR rest the arm drifted in its null space while the palm waited at the
     # via-point (wrist 40 deg, elbow 11 deg, torso 14 deg off the prediction) and the forearm swung into the
     # obstacle when the grasp orientation was imposed; the clearance the checker predicted is then the executed one
+    orient_at_via: bool = False  # with pregrasp_height_m: when the via-point is reached the palm first turns to the
+    # grasp orientation there (the palm held where it is), and the pre-grasp segment starts only when the executed
+    # arm and torso joints are within orient_lag_deg of the commanded ones (or after orient_timeout_s). Without it
+    # the orientation switched at once at the start of the pre-grasp segment: the wrist lagged its command by up to
+    # 25 deg (arm speed limit), the palm ended ~5 mm below every command, and since the arm DS restarts from the
+    # measured palm each cycle the palm came down 3-4 cm below the predicted path onto the obstacle's top
+    orient_lag_deg: float = 4.0
+    orient_rate_deg_s: float = 30.0  # the commanded palm orientation turns at this rate (slerp from the palm's
+    # orientation when the via-point is reached): an instant switch made the joints swing the palm by ~5 cm
+    orient_timeout_s: float = 1.5  # after the turn has been commanded
+    reyaw_blocked: bool = False  # with clearance_check and clearance_yaw: an obstacle seen (e.g. after it moved)
+    # where it blocks the grasp at the trial's yaw (target_blocked) makes the controller choose the approach yaw
+    # again as at the start (choose_yaw_for_clearance, from the current posture); only if every accepted yaw is
+    # blocked too does the trial end as target_blocked (False: at once)
 
 
 @dataclass
@@ -173,6 +187,7 @@ class ObstacleTrial:
     yaw_scores: dict = field(default_factory=dict)  # clearance choice: yaw [deg] -> predicted clearance [m] (None:
     # rejected by the controller)
     occluded_jumps_rejected: int = 0  # detections of an estimate jump not taken (occluded view, not confirmed)
+    reyawed: list = field(default_factory=list)  # reyaw_blocked: (cycle, new approach yaw [deg]) of each re-choice
 
 
 @dataclass
@@ -598,7 +613,19 @@ class ObstacleController:
                     best_yaw, best_d = yaw, d
         finally:
             ctl.cfg.yaw_candidates_deg = cands
+        # the best accepted yaw still predicted in contact (grasp or descent): no approach clears the obstacle
+        lim = self.ocfg.min_clearance_m
+        self.yaw_predicted_contact = bool(lim is not None and np.isfinite(best_d) and best_d < lim)
         return float(best_yaw)
+
+    def reyaw_for_blocked(self, st, cyls: dict) -> float | None:
+        """``reyaw_blocked``: the approach yaw chosen again (:meth:`choose_yaw_for_clearance`, from the current
+        posture) for obstacles that block the grasp at the trial's yaw; None when every accepted yaw is blocked
+        too, or (``min_clearance_m``) predicted in contact."""
+        yaw = self.choose_yaw_for_clearance(st, cyls)
+        if self.target_blocked(st.est, yaw, cyls) is not None or self.yaw_predicted_contact:
+            return None
+        return float(yaw)
 
     def descent_path(self, est: np.ndarray, yaw: float) -> np.ndarray:
         """Predicted palm points (N, 3) of the descent from the pre-grasp point to the grasp of ``est`` (every
@@ -654,6 +681,8 @@ class ObstacleController:
         for a, b, rot, hand, name in segs:
             down = pre is not None and a is pre
             P = self.descent_path(st.est, st.yaw) if down else self._segment_path(a, b, st.yaw)
+            if name == "pre" and self.ocfg.orient_at_via:  # the turn to the grasp orientation at the via-point
+                P = np.vstack([np.asarray(a, float)[None], P])
             pts += list(P)
             rots += [rot] * len(P)
             hands += [hand] * len(P)
@@ -759,6 +788,25 @@ class ObstacleController:
                                            np.asarray(names))}
         return best
 
+    def _orient_turn(self) -> dict:
+        """The turn of ``orient_at_via`` from the palm's pose now: ``{"palm": (3,), "n_turn": f(R_goal) -> cycles of
+        the turn, "turn": f(R_goal, n) -> the palm rotation (3, 3) commanded at cycle n}`` (slerp at
+        ``orient_rate_deg_s``)."""
+        from scipy.spatial.transform import Rotation, Slerp
+
+        pos, quat = self.robot.palm_pose()
+        R0 = Rotation.from_quat(quat)
+        step = np.radians(self.ocfg.orient_rate_deg_s) * self.ctl.cfg.dt
+
+        def n_turn(Rg) -> int:
+            return max(1, int(np.ceil((R0.inv() * Rotation.from_matrix(Rg)).magnitude() / step)))
+
+        def turn(Rg, n: int) -> np.ndarray:
+            t = min(1.0, (n + 1) / n_turn(Rg))
+            return Slerp([0.0, 1.0], Rotation.concatenate([R0, Rotation.from_matrix(Rg)]))([t]).as_matrix()[0]
+
+        return {"palm": np.asarray(pos, float).copy(), "n_turn": n_turn, "turn": turn}
+
     def _hand(self, name: str) -> np.ndarray:
         """A via-segment hand posture by name (``ObstacleConfig.via_hands``)."""
         from vmtorch.sim.hand import hand_posture
@@ -807,6 +855,7 @@ class ObstacleController:
         self._last_side = {}  # obstacle name -> side of its last via-point (kept on re-tags, see choose_via)
         self._obs_gates = {}  # obstacle name -> OcclusionGate (fresh each trial)
         self.yaw_scores = {}
+        self.yaw_predicted_contact = False
         if isinstance(st, TrialResult):
             return self._finish(st, st.outcome, [], [], [], {}, {}, start_pos, perturbed)
         est_obs: dict[str, np.ndarray] = {}
@@ -819,10 +868,15 @@ class ObstacleController:
             if seen:
                 st.yaw = self.choose_yaw_for_clearance(st, {n: self.cylinder(n, c) for n, c in seen.items()})
             check_ms.append(1000 * (time.perf_counter() - t_check))
+        # min_clearance_m: every accepted yaw's grasp / descent is predicted closer than that: target_blocked
+        # before moving (a foreseen contact is not executed)
+        start_blocked = bool(getattr(self, "yaw_predicted_contact", False))
         first_contact: dict = {}  # cycle -> (segment mode, links) of the cycles with contact
         pass_hand = self.passing_hand
         prev_stall: list = [None, []]  # segment mode, |xi_a| history (stall detection of via / pre-grasp segments)
-        approach = None  # after a via-point: "pre" (-> pre-grasp point), "descent" (-> grasp), None (direct)
+        approach = None  # after a via-point: "orient" (turn at the via-point, orient_at_via), "pre" (-> pre-grasp
+        # point), "descent" (-> grasp), None (direct)
+        orient_at, n_orient = None, 0  # the palm held while turning (orient_at_via), cycles spent turning
         fixated = {n: False for n in self.specs}
         first_tag: dict = {}
         contact_links: set = set()
@@ -835,6 +889,7 @@ class ObstacleController:
         pred = None  # the checker's prediction of the chosen plan (Prediction), for follow_prediction
         occ_jumps: dict = {}  # obstacle name -> consecutive occluded detections of a jump (occluded_jump_cycles)
         n_occ_rejected = 0
+        n_reyaw, reyawed = 0, []  # reyaw_blocked: yaw choices after the start, (cycle, new yaw [deg])
         while st.k < n_max:
             # 1. obstacle perception (images of the last target perception)
             for n, new in self.perceive_obstacles().items():
@@ -861,7 +916,18 @@ class ObstacleController:
                     est_obs[n] = old + ocfg.smoothing * (new - old)
             cyls = {n: self.cylinder(n, c) for n, c in est_obs.items()}
             blocked_by = self.target_blocked(st.est, st.yaw, cyls)
-            if blocked_by is not None:
+            if blocked_by is not None and ocfg.reyaw_blocked and self.checker is not None and ocfg.clearance_yaw \
+                    and n_reyaw < 2:
+                n_reyaw += 1  # choose the yaw again for the obstacle where it is now (at most twice a trial)
+                t_check = time.perf_counter()
+                yaw = self.reyaw_for_blocked(st, cyls)
+                check_ms.append(1000 * (time.perf_counter() - t_check))
+                if yaw is not None:
+                    blocked_by, st.yaw, active, pred = None, float(yaw), None, None
+                    reyawed.append((st.k, float(np.degrees(yaw))))
+                    if approach in ("orient", "descent"):
+                        approach = "pre"  # to the pre-grasp point of the new yaw first
+            if blocked_by is not None or start_blocked:
                 outcome = "target_blocked"
                 break
             # 2. forward planning + tagging (every cycle)
@@ -906,7 +972,7 @@ class ObstacleController:
             q_rest = self._rest(palm)
             if active is not None and active.get("pred") is not None:
                 pred = active["pred"]  # kept for the pre-grasp segment after the via-point
-            stage = "via" if active is not None else approach
+            stage = "via" if active is not None else ("pre" if approach == "orient" else approach)
             follow = pred.posture_near(palm, stage) if (ocfg.follow_prediction and pred is not None and
                                                         stage in ("via", "pre")) else None
             if follow is not None:  # the checker's predicted posture as the IK's rest (ObstacleConfig)
@@ -924,7 +990,13 @@ class ObstacleController:
                                  free_rotation=ocfg.free_rotation, torso_rest=torso_rest,
                                  hold_hand=pass_hand if ocfg.hold_passing_hand else None)
             gz_above = None if ocfg.eye_arm_above else self._fixation_point
-            if approach == "pre" and active is None:  # via-point -> pre-grasp point above the grasp
+            if approach == "orient" and active is None:  # turn to the grasp orientation at the via-point
+                seg = ViaSegment(gaze_point=gz_above, palm_position=orient_at["palm"],
+                                 palm_rotation=orient_at["turn"](grasp_frame(st.est, st.yaw)[1], n_orient),
+                                 q_rest=q_rest,
+                                 grasp=False, tol_m=0.0, free_rotation=False, fixed_rotation=True,
+                                 torso_rest=torso_rest, hold_hand=pass_hand if ocfg.hold_passing_hand else None)
+            elif approach == "pre" and active is None:  # via-point -> pre-grasp point above the grasp
                 seg = ViaSegment(gaze_point=gz_above, palm_position=lambda c, s: self.pregrasp_point(s),
                                  palm_rotation=lambda c, s: grasp_frame(s.est, s.yaw)[1], q_rest=q_rest,
                                  grasp=False, tol_m=ocfg.pregrasp_tol_m, free_rotation=False, fixed_rotation=True,
@@ -939,7 +1011,7 @@ class ObstacleController:
             if mode != prev_mode:  # segments are numbered in the order they run (log["segment"])
                 seg_index, prev_mode = seg_index + (prev_mode is not None), mode
             st.segment_index = seg_index
-            ctl.freeze_target = bool(ocfg.freeze_target_above and approach in ("pre", "descent"))
+            ctl.freeze_target = bool(ocfg.freeze_target_above and approach in ("orient", "pre", "descent"))
             info = ctl.cycle(st, seg)
             # 4. bookkeeping: contacts, distances, fixation
             d_min = np.inf
@@ -975,12 +1047,23 @@ class ObstacleController:
                     info["reached"] = True
             else:
                 prev_stall[:] = [mode, [float(np.linalg.norm(info["xi_a"]))]]
+            if approach == "orient" and active is None:  # turned when the joints caught up with the command
+                n_orient += 1
+                lag = max(np.max(np.abs(robot.joints("arm") - st.q_arm_cmd)),
+                          np.max(np.abs(robot.joints("torso") - st.q_torso_cmd)))
+                n_turn = orient_at["n_turn"](grasp_frame(st.est, st.yaw)[1])
+                info["reached"] = (n_orient > n_turn and lag < np.radians(ocfg.orient_lag_deg)) or \
+                    (n_orient - n_turn) * cfg.dt >= ocfg.orient_timeout_s
             if info["reached"]:
                 prev_stall[:] = [None, []]
                 if active is not None:
                     passed.add(active["name"])
                     active = None
                     approach = "pre" if ocfg.pregrasp_height_m is not None else None
+                    if approach == "pre" and ocfg.orient_at_via:
+                        approach, orient_at, n_orient = "orient", self._orient_turn(), 0
+                elif approach == "orient":
+                    approach = "pre"
                 elif approach == "pre":
                     approach = "descent"
                 else:
@@ -1006,6 +1089,7 @@ class ObstacleController:
         trial.yaw_deg = float(np.degrees(st.yaw))
         trial.yaw_scores = dict(getattr(self, "yaw_scores", {}))
         trial.occluded_jumps_rejected = n_occ_rejected
+        trial.reyawed = reyawed
         return trial
 
     def _finish(self, res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,

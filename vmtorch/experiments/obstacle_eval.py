@@ -111,51 +111,6 @@ def sample_scenario(rng: np.random.Generator, s: Mapping[str, Any], kind: str, i
     return out
 
 
-def _retry_jump_targets(scene, pert, alternatives) -> None:
-    """Make the scripted jump of ``pert`` fall back to the next of ``alternatives`` (x, y) when its target lies
-    inside the robot at firing time (``Scene.move_object`` refuses it); the one used is ``pert.new_position``, its
-    index (1 = the first alternative) ``pert.alternative_used``. Without a free alternative the error stands."""
-    if not alternatives:
-        return
-    real = scene.move_object
-
-    def move_object(name, position):
-        if name != pert.obj or pert.fired or not np.allclose(np.asarray(position, float)[:2], pert.new_position[:2]):
-            return real(name, position)
-        try:
-            return real(name, position)
-        except ValueError as err:
-            if "inside the robot" not in str(err):
-                raise
-            for i, alt in enumerate(alternatives, start=1):
-                try:
-                    pos = real(name, alt)
-                except ValueError:
-                    continue
-                pert.new_position, pert.alternative_used = np.asarray(pos, float), i
-                return pos
-            raise
-
-    scene.move_object = move_object
-
-
-def _horizontal_trigger(scene, pert) -> None:
-    """Make ``pert`` fire on the *horizontal* distance palm centre - obstacle axis (``pert.trigger_distance_m``)
-    instead of the scene's 3D distance to the object's centre: a hand passing over the obstacle reaches it too."""
-    real = scene.check_perturbations
-
-    def check_perturbations():
-        if not pert.fired:
-            palm = scene.robot.palm_pose()[0]
-            if np.hypot(*(palm[:2] - scene.object_position(pert.obj)[:2])) <= pert.trigger_distance_m:
-                scene.move_object(pert.obj, pert.new_position)
-                pert.fired, pert.fired_at_step = True, scene.n_steps
-                return [pert.obj] + real()
-        return real()
-
-    scene.check_perturbations = check_perturbations
-
-
 def _worker(args) -> list[dict]:
     """Run trials ``indices`` in one process (own robot, scene, controller)."""
     suite, ckpts, indices, seed, kind, keep_logs = args
@@ -186,8 +141,6 @@ def _worker(args) -> list[dict]:
             for attempt in range(int(suite.get("max_resample", 20))):
                 sc = sample_scenario(rng, suite, kind, index=int(i))
                 scene.perturbations.clear()
-                scene.__dict__.pop("move_object", None)  # a previous trial's jump fall-back (_retry_jump_targets)
-                scene.__dict__.pop("check_perturbations", None)  # and its horizontal trigger
                 robot.reset_home()
                 robot.reset_joints("torso", ctl.q_torso)
                 try:
@@ -215,14 +168,18 @@ def _worker(args) -> list[dict]:
             robot.reset_joints("head", gz.q_head)
             perturbed = ()
             if kind == "perturb":
-                if "trigger_fraction" in sc:  # a fraction of the palm's horizontal start distance from the axis
+                trigger = "distance"
+                if "trigger_fraction" in sc:  # a fraction of the palm's HORIZONTAL start distance from the axis
                     d0 = float(np.hypot(*(robot.palm_pose()[0][:2] - scene.object_position("obstacle")[:2])))
-                    sc["trigger_m"] = sc["trigger_fraction"] * d0
-                    pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
-                    _horizontal_trigger(scene, pert)
-                else:
-                    pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"])
-                _retry_jump_targets(scene, pert, sc.get("new_obstacle_alternatives", []))
+                    sc["trigger_m"], trigger = sc["trigger_fraction"] * d0, "horizontal"
+                # fall-back jump targets for a first one that lies inside the robot when the jump fires (the scene
+                # takes the next valid one, Perturbation.alternative_used); those off the table are left out
+                lo, hi = scene.table_bounds
+                r_o = scene._get("obstacle").footprint_radius
+                alts = [a for a in sc.get("new_obstacle_alternatives", [])
+                        if np.all(np.asarray(a)[:2] - r_o >= lo[:2]) and np.all(np.asarray(a)[:2] + r_o <= hi[:2])]
+                pert = scene.add_perturbation("obstacle", sc["trigger_m"], sc["new_obstacle"], alternatives=alts,
+                                              trigger=trigger)
                 perturbed = ("obstacle",)
             n_steps0 = scene.n_steps
             try:
@@ -234,7 +191,11 @@ def _worker(args) -> list[dict]:
                 continue
             row.update(trial_summary(r, sc, scene.object_position("obstacle")))
             row.update({"target": c.tolist(), "obstacle_start": np.asarray(sc["obstacle"]).tolist(),
-                        "start_ok": bool(ik.success)})
+                        "start_ok": bool(ik.success),  # the start pose within the arm IK's tolerance (1 mm,
+                        # 1.1 deg); the protocol's start, 18 cm right of the glass, is at the edge of the side grasp's
+                        # reach: 3-6 mm and 4-8 deg off, the trial starts from the IK's closest posture
+                        "start_error_m": float(ik.position_error_m),
+                        "start_error_deg": float(np.degrees(ik.rotation_error_rad))})
             if "position" in sc:
                 row["position"], row["line_offset_m"] = sc["position"], sc["line_offset_m"]
             if kind == "perturb":
@@ -290,6 +251,7 @@ def trial_summary(r, sc: dict, obstacle_end: np.ndarray) -> dict:
          "via_replanned": [bool(p.get("replanned", False)) for p in r.plans if p.get("via") is not None],
          "via_yaw_deg": [p.get("yaw_deg") for p in r.plans if p.get("via") is not None],
          "occluded_jumps_rejected": int(getattr(r, "occluded_jumps_rejected", 0)),
+         "reyawed": [list(x) for x in getattr(r, "reyawed", [])],
          "clearance_check_ms": [float(x) for x in r.clearance_check_ms],
          "yaw_deg": r.yaw_deg, "yaw_scores": {f"{k:g}": v for k, v in r.yaw_scores.items()},
          "first_contact": (lambda k: None if k is None else [int(k), r.contact_cycles[k][0], r.contact_cycles[k][1]])(

@@ -78,6 +78,7 @@ class Perturbation:
     # skipped; "pre_jump": nearer than the object was just before the jump (the jump must not bring it closer)
     alternative_used: int = 0  # 0: new_position itself, k: alternatives[k - 1]
     clear: bool = True  # False: no candidate kept clearance_m, the first valid one was used
+    trigger: str = "distance"  # "distance": 3D palm - object centre; "horizontal": palm - object axis in (x, y)
 
 
 class Scene:
@@ -321,7 +322,8 @@ class Scene:
 
     # ---------------------------------------------------------------------------------------------- dynamics
     def add_perturbation(self, obj: str, trigger_distance_m: float, new_position: Sequence[float],
-                         alternatives: Sequence[Sequence[float]] = (), clearance_m: float | None = None) -> Perturbation:
+                         alternatives: Sequence[Sequence[float]] = (), clearance_m: float | None = None,
+                         trigger: str = "distance") -> Perturbation:
         """Move ``obj`` to ``new_position`` ((3,) or (x, y) on the table) once the palm comes within
         ``trigger_distance_m`` of its centre. Fires once; checked on every ``step`` (and ``check_perturbations``).
         The new position is validated now against the table (and against the robot when it fires).
@@ -329,8 +331,13 @@ class Scene:
         ``clearance_m``: at firing time a position closer than this to any robot link (the approaching fingers) is
         skipped for the next of ``alternatives`` (same validation); without one that keeps the clearance, the first
         valid candidate is used and ``Perturbation.clear`` is False. A position inside the robot is always skipped
-        when alternatives are given (without them it raises, as before)."""
+        when alternatives are given (without them it raises, as before).
+
+        ``trigger``: ``"distance"`` (default) the 3D distance palm - object centre, ``"horizontal"`` the distance
+        palm - object axis in the table plane (a hand passing over a tall object reaches it too)."""
         o = self._get(obj)
+        if trigger not in ("distance", "horizontal"):
+            raise ValueError(f"trigger must be 'distance' or 'horizontal', got {trigger!r}")
         if not np.isfinite(trigger_distance_m) or trigger_distance_m <= 0:
             raise ValueError(f"trigger_distance_m must be positive, got {trigger_distance_m}")
         if clearance_m is not None and clearance_m != "pre_jump" and not (
@@ -344,7 +351,8 @@ class Scene:
                 raise ValueError(f"{what} {np.round(pos, 4).tolist()} of {obj!r} is outside the table")
             cands.append(pos)
         pert = Perturbation(obj, float(trigger_distance_m), cands[0], alternatives=cands[1:],
-                            clearance_m=clearance_m if clearance_m in (None, "pre_jump") else float(clearance_m))
+                            clearance_m=clearance_m if clearance_m in (None, "pre_jump") else float(clearance_m),
+                            trigger=trigger)
         self.perturbations.append(pert)
         return pert
 
@@ -384,7 +392,8 @@ class Scene:
             return fired
         palm, _ = self.robot.palm_pose()
         for q in pending:
-            if np.linalg.norm(palm - self.object_position(q.obj)) <= q.trigger_distance_m:
+            d = palm - self.object_position(q.obj)
+            if np.linalg.norm(d[:2] if q.trigger == "horizontal" else d) <= q.trigger_distance_m:
                 self._fire(q)
                 q.fired, q.fired_at_step = True, self.n_steps
                 fired.append(q.obj)
