@@ -124,6 +124,19 @@ def test_keypoint_region_crop_keeps_the_keypoints_of_the_whole_box():
         MultiKeypointDetector({"target": red}, crop=False, region="crop")
 
 
+def test_sift_cost_breakdown_splits_the_full_pass():
+    """The shares (flat-image scale space, keypoint extrema, descriptors) add up to the full pass; a textured scene
+    has keypoints and descriptors cost something per keypoint."""
+    from vmtorch.experiments.attention_eval import sift_cost_breakdown
+
+    img, red, green = _scene()
+    _, kp = _detectors(red, green)
+    b = sift_cost_breakdown(np.stack([img, img]), kp.detector, repeats=2)
+    assert b["keypoint_n_keypoints"] > 5 and b["keypoint_full_ms"] > 0
+    assert b["keypoint_area_share"] + b["keypoint_extrema_share"] + b["keypoint_descriptor_share"] == pytest.approx(1.0)
+    assert 0 < b["keypoint_area_share"] < 1 and b["keypoint_descriptor_us_per_keypoint"] > 0
+
+
 # ------------------------------------------------------------------------------------------------ pipeline
 
 

@@ -67,7 +67,8 @@ plans:                   # the motor plans of the motor plans-primed landscape (
   bootstrap_cycles: 3    # tracker: at most this many peripersonal cycles waiting for the obstacles' estimates
   history: 7             # tracker: an obstacle estimate is the median of its last 7 accepted triangulations
 curve:                   # recall vs speed-up over the budget (budget_curve.json, fig_budget_curve.png); null: off
-  every: 3               # every 3rd frame, one timing run per pass
+  every: 3               # every 3rd frame
+  repeats: 3             # timing runs per pass: the fastest is kept (1: noisy under load, runs 7-9)
   n_windows: [25, 50, 100, 150, 200]            # histogram windows per image
   pixel_fraction: [0.1, 0.2, 0.3, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65]    # SIFT budget: fraction of the full-image time
 random:                  # the thesis' peripersonal detection protocol (5.4, Fig. 5.6(a-b)): a random posture and the

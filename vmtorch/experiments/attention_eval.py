@@ -33,7 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
 
 __all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames",
-           "get_random_frames", "reach_plans"]
+           "get_random_frames", "reach_plans", "sift_cost_breakdown"]
 
 MODES = ("full", "peripersonal", "motor")
 DETS = ("histogram", "keypoints")
@@ -231,6 +231,8 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     metrics["n_visible_distractor"] = hits[combos[0]]["distractor"][1]
     metrics["total_ms_full_histogram_stride_window"] = med(stride20)
     metrics.update(_cost_model(area, times, combos, pipe, frames["rgb"].shape[2] * frames["rgb"].shape[3]))
+    if s.get("cost_breakdown", True):
+        metrics.update(sift_cost_breakdown(frames["rgb"][:n:3, 0], kp.detector, reps))
     for m in ("peripersonal", "motor", "motor_tracked"):
         for d in DETS:
             if (m, d) not in combos:
@@ -260,6 +262,40 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
         if curve is not None:
             _curve_figure(curve, out_dir / "fig_budget_curve.png")
     return metrics, {"tables": tables, "frames": n}
+
+
+def sift_cost_breakdown(images: np.ndarray, detector, repeats: int = 3) -> dict[str, float]:
+    """Where a full-image keypoint pass spends its time, over ``images`` (N, H, W, 3) RGB: ``detectAndCompute`` on the
+    image, ``detect`` only (no descriptors), and ``detect`` on a flat grey image of the same size (the scale space and
+    the extrema scan with no keypoint: the part that scales with the area alone). Keys (medians over the images, ms
+    per image, thread CPU time, fastest of ``repeats``): ``keypoint_full_ms``, ``keypoint_detect_ms``,
+    ``keypoint_flat_ms``, ``keypoint_n_keypoints``; the shares of ``keypoint_full_ms``: ``keypoint_area_share`` (flat),
+    ``keypoint_extrema_share`` (detect - flat: refinement and orientation of the keypoints), ``keypoint_descriptor_share``
+    (full - detect) and ``keypoint_descriptor_us_per_keypoint``."""
+    import cv2
+
+    def fastest(f) -> float:
+        ts = []
+        for _ in range(max(1, int(repeats))):
+            t0 = _now()
+            f()
+            ts.append(_now() - t0)
+        return min(ts)
+
+    rows = []
+    for img in images:
+        g = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+        flat = np.full_like(g, int(np.median(g)))
+        n_kp = len(detector.detect(g, None))
+        rows.append((fastest(lambda: detector.detectAndCompute(g, None)), fastest(lambda: detector.detect(g, None)),
+                     fastest(lambda: detector.detect(flat, None)), n_kp))  # fmt: skip
+    full, det, flat, nk = (np.asarray(c, float) for c in zip(*rows))
+    return {"keypoint_full_ms": float(np.median(full)) * 1e3, "keypoint_detect_ms": float(np.median(det)) * 1e3,
+            "keypoint_flat_ms": float(np.median(flat)) * 1e3, "keypoint_n_keypoints": float(np.median(nk)),
+            "keypoint_area_share": float(np.median(flat / full)),
+            "keypoint_extrema_share": float(np.median((det - flat) / full)),
+            "keypoint_descriptor_share": float(np.median((full - det) / full)),
+            "keypoint_descriptor_us_per_keypoint": float(np.median((full - det) / np.maximum(nk, 1))) * 1e6}
 
 
 def _cost_model(area, times, combos, pipe, hw: int) -> dict[str, float]:
@@ -425,9 +461,11 @@ def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, 
 
     cv = dict(s["curve"])
     idx = list(range(0, n, max(1, int(cv.get("every", 3)))))
+    reps = max(1, int(cv.get("repeats", 1)))
+    out_reps = {"repeats": reps}
     sweeps = {"histogram": ("n_windows", [int(v) for v in cv["n_windows"]]),
               "keypoints": ("pixel_fraction", [float(v) for v in cv["pixel_fraction"]])}  # fmt: skip
-    out: dict[str, Any] = {"frames": len(idx), "every": int(cv.get("every", 3))}
+    out: dict[str, Any] = {"frames": len(idx), "every": int(cv.get("every", 3)), **out_reps}
     for det, (key, values) in sweeps.items():
         full_ms = float(np.median([totals[("full", det)][i] for i in idx])) * 1e3
         full = {r: sum(per_frame[("full", det)][i][r][0] for i in idx) for r in ("target", "obstacle", "distractor")}
@@ -441,7 +479,8 @@ def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, 
                 hit = {r: 0 for r in full}
                 ms, used = [], []
                 for i in idx:
-                    r = cp.run(frames["rgb"][i], frames["q_proj"][i], kind, det, plans_of[i])
+                    r = min((cp.run(frames["rgb"][i], frames["q_proj"][i], kind, det, plans_of[i]) for _ in range(reps)),
+                            key=lambda p: p.total_s)  # the fastest of ``curve.repeats`` runs (its detections are scored)
                     ms.append(r.total_s * 1e3)
                     used += [len(a) for a in r.anchors if a is not None]  # fewer when distinct windows fill the support
                     for role, (h, _) in _frame_hits(frames, i, r, roles, like, float(tol[det]), min_pts[det],
