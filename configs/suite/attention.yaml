@@ -3,7 +3,9 @@
 #   python scripts/evaluate.py suite=attention              (records the frames once into suite.frames, then reuses them)
 #   python scripts/attention_timing.py                      (the same, as its own Hydra app: configs/attention_timing.yaml)
 # Keys: speedup_{peripersonal,motor}_{histogram,keypoints}, recall_rate_{target,obstacle}_<attention>_<detector>,
-# false_positive_rate_<attention>_<detector> (attention in full, peripersonal, motor), stage medians *_ms.
+# false_positive_rate_<attention>_<detector> (attention in full, peripersonal, motor), stage medians *_ms; SIFT cost
+# model: keypoint_cost_ratio_{mask,crop}_<attention>, keypoint_{area,extrema,descriptor}_share (set cost_breakdown: false
+# to skip the breakdown).
 run:
   _target_: vmtorch.experiments.attention_eval.evaluate_attention
   _partial_: true

@@ -19,6 +19,11 @@ pixels): an object is *detected* when the detector of its colour reports a detec
 ``false_positive_rate_<mode>_<detector>`` = detected / visible distractor instances (same-colour objects the arm
 cannot reach: a detection there is a false positive for the reach). ``target_error_px_median_<mode>_<detector>``:
 distance of the detector's target estimate (weighted mean of its positives) from the centre of the target's box.
+
+Where the keypoint time goes: ``keypoint_{full,detect,flat}_ms`` and ``keypoint_{area,extrema,descriptor}_share``
+(:func:`sift_cost_breakdown`); whether the start-up per-pixel cost predicts each attended pass when applied to the
+mask's or to the processed crop's pixels: ``keypoint_cost_ratio_{mask,crop}_<mode>``, with
+``keypoint_{mask,crop,process}_fraction_<mode>`` (:func:`_cost_model`; ``random_`` prefix for the random postures).
 """
 
 from __future__ import annotations
