@@ -264,6 +264,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     (out_dir / "attention_tables.md").write_text(tables)
     if s.get("plot", True):
         _figures(frames, keep, fig_frames, out_dir, pipe)
+        _cost_figure(area, times, combos, pipe, out_dir / "fig_keypoint_cost.png")
         if curve is not None:
             _curve_figure(curve, out_dir / "fig_budget_curve.png")
     return metrics, {"tables": tables, "frames": n}
@@ -329,6 +330,38 @@ def _cost_model(area, times, combos, pipe, hw: int) -> dict[str, float]:
         out[f"keypoint_mask_fraction_{c[0]}"] = float(np.median(a[:, 1])) / (2 * hw)
         out[f"keypoint_process_fraction_{c[0]}"] = float(np.median(t)) / full if full > 0 else float("nan")
     return out
+
+
+def _cost_figure(area, times, combos, pipe, path: Path) -> None:
+    """Measured SIFT process time per pass (both cameras) against the start-up cost model's prediction from the mask's
+    pixels (left) and from the processed crop's pixels (right); the diagonal is an exact model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if pipe.budget is None:
+        return
+    unit = pipe.budget.unit_cost_s * 1e3
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True)
+    for a, k, name in zip(ax, (1, 0), ("mask pixels (the thesis' budget)", "crop pixels (what SIFT processes)")):
+        top = 0.0
+        for c, col in zip([c for c in combos if c[1] == "keypoints"], ("k", "tab:blue", "tab:red", "tab:orange")):
+            xy = np.asarray(area[c], float)
+            if not len(xy):
+                continue
+            x, y = unit * xy[:, k], np.asarray(times[c]["process"]) * 1e3
+            a.scatter(x, y, s=6, color=col, alpha=0.5, label=c[0])
+            top = max(top, x.max(), y.max())
+        a.plot([0, top], [0, top], "k:", lw=0.8)
+        a.set_xlabel("predicted [ms] = start-up cost per pixel x pixels")
+        a.set_title(name, fontsize=9)
+        a.legend(fontsize=8, loc="upper left")
+    ax[0].set_ylabel("measured SIFT time per stereo pass [ms]")
+    fig.suptitle("Keypoint budget: does the per-pixel cost model predict the attended pass?", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _frame_hits(frames, i, res, roles, like, tol: float, min_points: int, min_area: float, err: list | None = None
