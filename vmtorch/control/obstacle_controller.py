@@ -30,6 +30,12 @@ yaw likewise at the start. With ``pregrasp_height_m`` the via-point is followed 
 and the descent to it (three attractors of the same CDS); in those two segments the target estimate is kept and the
 eye-arm coupling is off (gaze attractor = the current fixation point).
 
+With ``orient_at_via`` the palm turns to the grasp orientation at the via-point (in place, at a limited rate) before
+the pre-grasp segment starts; with ``min_clearance_m`` a plan the checker predicts closer than that to an obstacle
+is not executed (``target_blocked`` before moving when every accepted yaw's grasp / descent is, ``blocked`` when the
+best via-point of the search is); with ``reyaw_blocked`` a target blocked at the trial's yaw (after the obstacle
+moved) gets the approach yaw chosen again.
+
 An obstacle whose enlarged cylinder contains the grasp position of the palm, or that overlaps the target, makes the
 grasp impossible without touching it: the trial ends as ``"target_blocked"`` before moving (or as soon as it is
 seen there). Contacts: every cycle pybullet's closest points between the robot (any link) and every obstacle;
