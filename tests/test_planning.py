@@ -127,12 +127,22 @@ def test_mental_simulation_matches_frozen_cds_step(model):
         e, a, h = out["xi_e"], out["xi_a"], out["xi_h"]
         np.testing.assert_allclose(A[k], a[0].numpy(), atol=1e-12)
         np.testing.assert_allclose(E[k], e[0].numpy(), atol=1e-9)
+    assert len(A) == 41 > 2 * planner.chunk_steps  # across chunk boundaries of the batched coupling
+
+
+def test_batched_gmr_plan_equals_single_queries(model):
+    from vmtorch.control.planning import _Plan
+
+    plan = _Plan(model.frozen().plans["arm"])
+    X = np.random.default_rng(0).normal(0, 0.1, (7, plan.din))
+    np.testing.assert_allclose(plan.batch(X), np.stack([plan(x) for x in X]), atol=1e-14)
 
 
 def test_mental_simulation_converges_and_stops(model):
     planner = EyeArmPlanner(model, PlannerConfig(converge_m=0.003))
-    A, _ = planner.rollout([30.0, 10.0], [0.04, 0.12, 0.03])
+    A, E = planner.rollout([30.0, 10.0], [0.04, 0.12, 0.03])
     assert len(A) < planner.cfg.max_steps
+    assert len(E) == len(A)  # the eye states integrated ahead (in chunks) are cut at the arm's convergence
     assert np.linalg.norm(A[-1]) < 0.003
     with pytest.raises(ValueError, match="finite"):
         planner.rollout([np.nan, 0.0], [0.0, 0.0, 0.0])

@@ -239,18 +239,31 @@ class _Plan:
     """numpy copy of a :class:`~vmtorch.models.gmm.GMRPlan` for one query (same maths as ``GMRPlan.__call__``)."""
 
     def __init__(self, plan):
-        self.Wz, self.cz = plan.Wz.numpy().astype(float), plan.cz.numpy()[:, 0].astype(float)
-        self.Wm, self.cm = plan.Wm.numpy().astype(float), plan.cm.numpy()[:, 0].astype(float)
+        Wz, cz = plan.Wz.numpy().astype(float), plan.cz.numpy()[:, 0].astype(float)
+        Wm, cm = plan.Wm.numpy().astype(float), plan.cm.numpy()[:, 0].astype(float)
         self.lc = plan.log_const.numpy()[:, 0].astype(float)
         self.K = len(self.lc)
         self.din, self.dout = len(plan.in_idx), len(plan.out_idx)
+        # the whitened inputs and the regression means of all components in one product (a call is a handful of
+        # tiny numpy operations, so their count is what costs: ~30 % faster than two products)
+        self.nz = self.K * self.din
+        self.W, self.c = np.vstack([Wz, Wm]), np.concatenate([cz, cm])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        z = (self.Wz @ x + self.cz).reshape(self.K, self.din)
+        y = self.W.dot(x) + self.c
+        z = y[: self.nz].reshape(self.K, self.din)
         a = self.lc - 0.5 * (z * z).sum(1)
         h = np.exp(a - a.max())
-        h /= h.sum()
-        return h @ (self.Wm @ x + self.cm).reshape(self.K, self.dout)
+        return h.dot(y[self.nz:].reshape(self.K, self.dout)) / h.sum()
+
+    def batch(self, X: np.ndarray) -> np.ndarray:
+        """The same for (N, din) queries at once: (N, dout)."""
+        Y = X @ self.W.T + self.c
+        z = Y[:, : self.nz].reshape(len(X), self.K, self.din)
+        a = self.lc - 0.5 * (z * z).sum(2)
+        h = np.exp(a - a.max(1, keepdims=True))
+        h /= h.sum(1, keepdims=True)
+        return np.einsum("nk,nkd->nd", h, Y[:, self.nz:].reshape(len(X), self.K, self.dout))
 
 
 class EyeArmPlanner:
@@ -272,15 +285,17 @@ class EyeArmPlanner:
             raise ValueError(f"planner needs dt > 0 and max_steps >= 1, got {self.cfg.dt}, {self.cfg.max_steps}")
         self.eye, self.eye_arm, self.arm = (_Plan(fz.plans[k]) for k in ("eye", "eye_arm", "arm"))
         self.psi_e = fz.psi_e
+        self.chunk_steps = 16  # eye states integrated ahead per batch (at most this many unused at convergence)
         self.alpha_a, self.beta_a = fz.alpha_a, fz.beta_a
 
     def _psi(self, xi_e: np.ndarray) -> np.ndarray:
+        """The coupling's input from eye states (..., 2): (..., 1) or (..., 2)."""
         if self.psi_e == "norm":
-            return np.array([np.sqrt(xi_e @ xi_e + 1e-24)])
+            return np.sqrt((xi_e * xi_e).sum(-1, keepdims=True) + 1e-24)
         if self.psi_e == "horizontal":
-            return xi_e[0:1]
+            return xi_e[..., 0:1]
         if self.psi_e == "vertical":
-            return xi_e[1:2]
+            return xi_e[..., 1:2]
         return xi_e
 
     def rollout(self, xi_e0, xi_a0) -> tuple[np.ndarray, np.ndarray]:
@@ -292,15 +307,24 @@ class EyeArmPlanner:
         if not (np.all(np.isfinite(e)) and np.all(np.isfinite(a))):
             raise ValueError(f"planner start states must be finite, got xi_e {e}, xi_a {a}")
         dt, tol = self.cfg.dt, self.cfg.converge_m
+        # The eye DS does not depend on the arm: its states are integrated first, in chunks, and the eye-arm
+        # coupling is evaluated for a whole chunk in one batched call; only the arm DS is stepped one by one.
+        # Same states as the interleaved loop of FrozenCDS.step (tests/test_planning.py), a third fewer calls.
         A, E = [a.copy()], [e.copy()]
-        for _ in range(self.cfg.max_steps):
-            e = e + self.eye(e) * dt
-            a_des = self.beta_a * self.eye_arm(self._psi(e))
+        a_des_chunk, base = np.zeros((0, 3)), 0
+        for k in range(self.cfg.max_steps):
+            if k - base == len(a_des_chunk):  # the next chunk of eye states and their desired arm states
+                n = min(self.chunk_steps, self.cfg.max_steps - k)
+                for _ in range(n):
+                    e = e + self.eye(e) * dt
+                    E.append(e)
+                a_des_chunk, base = self.beta_a * self.eye_arm.batch(self._psi(np.array(E[k + 1:]))), k
+            a_des = a_des_chunk[k - base]
             a = a + self.alpha_a * self.arm(a - a_des) * dt
-            A.append(a.copy()), E.append(e.copy())
+            A.append(a)  # a new array every step
             if a @ a < tol * tol and a_des @ a_des < tol * tol:
                 break
-        return np.array(A), np.array(E)
+        return np.array(A), np.array(E[: len(A)])
 
 
 def benchmark_planning(model, n_obstacles: int = 1, n_calls: int = 200, seed: int = 0, config=None) -> dict:
