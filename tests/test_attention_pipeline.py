@@ -218,6 +218,15 @@ def test_pipeline_crop_budget_counts_the_processed_crop():
     rf = filled.run(np.stack([img, img]), np.zeros(9), "motor", "keypoints", path)
     assert (rf.masks[0] >= rp.masks[0]).all() and rf.masks[0].sum() > rp.masks[0].sum()
     assert rp.crop_px[0] < rf.crop_px[0] <= filled.n_pixels
+    # motor_pixel_fraction: the motor plans' own (smaller) budget; the peripersonal one is unchanged
+    s2 = AttentionSettings(**{**s.__dict__, "budget_fill": True, "motor_pixel_fraction": 0.1})
+    own = AttentionPipeline(_Att(), _Proj(), hist, kp, s2, seed=0, image_shape=(H, W))
+    ro = own.run(np.stack([img, img]), np.zeros(9), "motor", "keypoints", path)
+    assert own.n_pixels == pytest.approx(filled.n_pixels, rel=0.01)  # (each pipeline measures its own cost)
+    assert own.n_pixels_motor == pytest.approx(0.2 * own.n_pixels, rel=0.01)  # 0.1 vs pixel_fraction 0.5
+    assert max(ro.crop_px) <= own.n_pixels_motor < rf.crop_px[0]
+    with pytest.raises(ValueError, match="motor_pixel_fraction"):
+        AttentionSettings(motor_pixel_fraction=0.0)
     with pytest.raises(ValueError, match="budget_on"):
         AttentionSettings(budget_on="box")
     with pytest.raises(ValueError, match="budget_fill"):

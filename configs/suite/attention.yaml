@@ -47,6 +47,9 @@ attention:               # vmtorch.vision.attention_tracker.AttentionSettings
                          # the mask's (mask: the thesis; then 30 % of the pixels took 38-40 % of the time); beyond the thesis
   budget_fill: true      # a landscape whose support's crop fits with budget to spare (motor plans) gets the spare
                          # budget around that box (the obstacle taller than its one-point plan's kernel); beyond the thesis
+  motor_pixel_fraction: 0.2  # the motor plans' keypoint budget (null: pixel_fraction, the thesis' one budget): the
+                         # plans' compact landscape keeps recall 0.99 / 0.99 of full-image at 0.2 in run 10's budget
+                         # curve (chosen there, on these frames), 0.4 costs it half its speed-up; beyond the thesis
   threshold_subsample: 1
   n_chains: 1
   range_tol_rad: 0.02    # head joints further outside the attention net's training range: full-image fallback

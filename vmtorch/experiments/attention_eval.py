@@ -510,9 +510,11 @@ def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, 
         vis = {r: sum(per_frame[("full", det)][i][r][1] for i in idx) for r in ("target", "obstacle", "distractor")}
         rows = []
         for v in tqdm(values, desc=f"budget curve {det}", disable=not s.get("progress", True)):
-            cp = AttentionPipeline(att, proj, hist, kp, {**dict(s["attention"]), key: v}, seed=seed)
+            # one budget for both kinds along the sweep (motor_pixel_fraction off)
+            cp = AttentionPipeline(att, proj, hist, kp, {**dict(s["attention"]), key: v, "motor_pixel_fraction": None},
+                                   seed=seed)
             cp.budget = pipe.budget
-            cp.n_pixels = pipe.budget.units(float(cp.s.pixel_fraction) * pipe.budget.measured_s)
+            cp.set_budget_fractions(float(cp.s.pixel_fraction))
             for kind in ("peripersonal", "motor"):
                 hit = {r: 0 for r in full}
                 ms, used = [], []

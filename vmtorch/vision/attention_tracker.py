@@ -63,7 +63,9 @@ class AttentionSettings:
     box grown by the detector's ``margin``, :func:`vmtorch.vision.attention.threshold_by_crop_budget`; beyond the
     thesis); budget_fill: with ``budget_on="crop"``, a landscape whose support's box fits with budget to spare (motor
     plans) gets the spare budget as the pixels around that box (``threshold_by_crop_budget(fill=True)``; beyond the
-    thesis)."""
+    thesis); motor_pixel_fraction: the keypoint budget of the motor plans landscapes, a fraction of the full-image
+    time like ``pixel_fraction`` (None: ``pixel_fraction``, the thesis' one budget for both kinds; the plans' compact
+    landscape needs less than the peripersonal Gaussian, beyond the thesis)."""
 
     n_windows: int = 50
     mix: float | None = 0.2
@@ -80,6 +82,7 @@ class AttentionSettings:
     max_overlap: float | None = None
     budget_on: str = "mask"
     budget_fill: bool = False
+    motor_pixel_fraction: float | None = None
 
     def __post_init__(self):
         if self.budget_on not in ("mask", "crop"):
@@ -98,6 +101,8 @@ class AttentionSettings:
             raise ValueError(f"n_windows must be >= 1, got {self.n_windows}")
         if not 0.0 < float(self.pixel_fraction) <= 1.0:
             raise ValueError(f"pixel_fraction must be in (0, 1], got {self.pixel_fraction}")
+        if self.motor_pixel_fraction is not None and not 0.0 < float(self.motor_pixel_fraction) <= 1.0:
+            raise ValueError(f"motor_pixel_fraction must be in (0, 1] or None, got {self.motor_pixel_fraction}")
         self.bandwidth = tuple(float(b) for b in self.bandwidth)
 
 
@@ -151,7 +156,8 @@ class AttentionPipeline:
         self.rng = np.random.default_rng(int(seed))
         self.shape = (int(image_shape[0]), int(image_shape[1]))
         self.budget: ProcessingBudget | None = None
-        self.n_pixels: int | None = None
+        self.n_pixels: int | None = None  # keypoint budget [px] of the peripersonal landscapes ...
+        self.n_pixels_motor: int | None = None  # ... and of the motor plans landscapes (motor_pixel_fraction)
         if clock not in CLOCKS:
             raise ValueError(f"clock must be one of {tuple(CLOCKS)}, got {clock!r}")
         self.clock = CLOCKS[clock]
@@ -159,14 +165,23 @@ class AttentionPipeline:
     # ------------------------------------------------------------------ start-up
     def measure_budget(self, image_rgb: np.ndarray, repeats: int = 5) -> int:
         """Cost per pixel of the keypoint detector on a full image (thesis 5.3.1, measured at start-up) and the
-        pixel budget: ``pixel_fraction`` of the full-image time."""
+        pixel budgets: ``pixel_fraction`` (peripersonal; returned) and ``motor_pixel_fraction`` (motor plans) of the
+        full-image time."""
         if self.kp is None:
             raise ValueError("no keypoint detector to measure")
         image_rgb = check_image(image_rgb, self.shape)
         self.budget = ProcessingBudget.measure(self.kp.features, image_rgb, n_units=image_rgb.shape[0] * image_rgb.shape[1],
                                                repeats=repeats, clock=self.clock)  # fmt: skip
-        self.n_pixels = self.budget.units(self.s.pixel_fraction * self.budget.measured_s)
+        self.set_budget_fractions(self.s.pixel_fraction, self.s.motor_pixel_fraction)
         return self.n_pixels
+
+    def set_budget_fractions(self, peripersonal: float, motor: float | None = None) -> None:
+        """The keypoint pixel budgets from the measured cost (``measure_budget`` first): ``peripersonal`` and
+        ``motor`` (None: the same) fractions of the full-image time."""
+        if self.budget is None:
+            raise ValueError("measure_budget first: no measured cost per pixel")
+        self.n_pixels = self.budget.units(float(peripersonal) * self.budget.measured_s)
+        self.n_pixels_motor = self.n_pixels if motor is None else self.budget.units(float(motor) * self.budget.measured_s)
 
     def _window(self) -> int:
         """The histogram windows' side [px] (what the sampler's overlap option keeps apart)."""
@@ -212,10 +227,11 @@ class AttentionPipeline:
             q_in = q[None]  # torso + head: the attention network's input
             out.out_of_range = bool(self.att.out_of_range(q_in, self.s.range_tol_rad)[0])
             if not out.out_of_range or self.s.out_of_range == "flag":
-                todo = self._attended(out, images, self._peripersonal(q_in, detector, times), detector, n_windows)
+                todo = self._attended(out, images, self._peripersonal(q_in, detector, times), detector, n_windows,
+                                      self.n_pixels)
         elif kind == "motor" and path is not None:
             lams = self._motor(_plans(path), q, times, out)
-            todo = self._attended(out, images, lams, detector, n_windows)
+            todo = self._attended(out, images, lams, detector, n_windows, self.n_pixels_motor)
         for j in todo:  # baseline or fallback
             t0 = self.clock()
             out.detections[j] = self._detect(detector, images[j])
@@ -282,8 +298,9 @@ class AttentionPipeline:
         return lams
 
     def _attended(self, out: StereoPass, images: np.ndarray, lams: list[np.ndarray], detector: str,
-                  n_windows: int | None = None) -> list[int]:  # fmt: skip
+                  n_windows: int | None = None, n_pixels: int | None = None) -> list[int]:  # fmt: skip
         M = self.s.n_windows if n_windows is None else int(n_windows)
+        n_pixels = self.n_pixels if n_pixels is None else int(n_pixels)  # the keypoint budget of this landscape
         if M < 1:
             raise ValueError(f"n_windows must be >= 1, got {n_windows}")
         out.landscapes = np.stack(lams)
@@ -298,10 +315,10 @@ class AttentionPipeline:
                 elif self.s.budget_on == "crop":
                     if not getattr(self.kp, "crop", False):
                         raise ValueError("budget_on='crop' needs a keypoint detector that crops (crop=True)")
-                    out.masks[j] = threshold_by_crop_budget(lams[j], self.n_pixels, int(self.kp.margin),
+                    out.masks[j] = threshold_by_crop_budget(lams[j], n_pixels, int(self.kp.margin),
                                                             bool(self.s.budget_fill)).mask
                 else:
-                    m = threshold_by_budget(lams[j], self.n_pixels, self.s.threshold_subsample).mask
+                    m = threshold_by_budget(lams[j], n_pixels, self.s.threshold_subsample).mask
                     out.masks[j] = m
             except EmptyAttentionError:
                 out.times_s["select"] += self.clock() - t0
