@@ -80,7 +80,15 @@ def test_vision_dropouts_keep_the_last_estimate(world):
     robot, scene, ctl = world
     _start(robot, scene, ctl, (-0.30, 0.07))
     drop = list(range(3, 12))
-    r = ctl.run_trial(dropout_cycles=drop)
+    # with the suites' tactile completion of the approach (configs/suite/reach.yaml): without it the grasp at this
+    # placement is marginal -- the palm 0.7 mm off at the grasp start decides between a lift and a glass pushed
+    # away (seen in session 7 with and without these drop-outs; the drop-outs themselves change the estimate by < 1 mm)
+    touch = ctl.cfg.touch_approach_m
+    ctl.cfg.touch_approach_m = 0.015
+    try:
+        r = ctl.run_trial(dropout_cycles=drop)
+    finally:
+        ctl.cfg.touch_approach_m = touch
     assert not r.log["vision_ok"][drop].any()
     np.testing.assert_array_equal(r.log["target_est"][3], r.log["target_est"][11])
     assert r.outcome == "success", r.outcome
