@@ -64,3 +64,16 @@ def test_group_option_composes(primary, group, option):
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
         cfg = compose(config_name=primary, overrides=[f"{group}={option}"])
     _check_targets(OmegaConf.to_container(cfg, resolve=False))
+
+
+@pytest.mark.parametrize("suite", ["reach", "reach_joint", "obstacle"])
+def test_trial_suites_refuse_zero_trials_before_writing(suite, tmp_path):
+    """suite.n_trials < 1 is a clear error of the shared trial_suite_setup, raised before the output folder exists."""
+    from vmtorch.experiments.evaluate import evaluate
+
+    out = tmp_path / "run"
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = compose(config_name="evaluate", overrides=[f"suite={suite}", "suite.n_trials=0", f"out_dir={out}"])
+    with pytest.raises(ValueError, match="n_trials must be >= 1"):
+        evaluate(cfg)
+    assert not out.exists()

@@ -8,12 +8,23 @@ from omegaconf import DictConfig
 
 from vmtorch.utils.runs import dispatch, run_output_dir
 
-__all__ = ["evaluate", "output_dir"]
+__all__ = ["evaluate", "output_dir", "trial_suite_setup"]
 
 
 def output_dir(cfg: DictConfig) -> Path:
     """``cfg.out_dir`` if set, else the Hydra run dir, else ``outputs/evaluate``."""
     return run_output_dir(cfg, "evaluate")
+
+
+def trial_suite_setup(cfg: DictConfig) -> tuple[Path, int]:
+    """The output folder (created) and the number of trials ``cfg.suite.n_trials`` of a trial suite (reach, joint,
+    obstacle); raises ValueError for fewer than one trial."""
+    n = int(cfg.suite.n_trials)
+    if n < 1:
+        raise ValueError(f"suite.n_trials must be >= 1, got {n}")
+    out = output_dir(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    return out, n
 
 
 def evaluate(cfg: DictConfig) -> tuple[dict, dict]:

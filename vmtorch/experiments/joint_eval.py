@@ -227,18 +227,14 @@ def _metrics(rows, perturb: bool, joint: bool) -> dict:
 def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
     from hydra.utils import to_absolute_path
 
-    from vmtorch.experiments.evaluate import output_dir
+    from vmtorch.experiments.evaluate import trial_suite_setup
 
     s = to_container(cfg.suite)
     for key in ("ckpt", "gaze_map", "gaze_arm_map"):
         s[key] = to_absolute_path(str(s[key]))
     if not OmegaConf.is_missing(cfg, "ckpt") and cfg.get("ckpt"):
         s["ckpt"] = to_absolute_path(str(cfg.ckpt))
-    n = int(s["n_trials"])
-    if n < 1:
-        raise ValueError(f"suite.n_trials must be >= 1, got {n}")
-    out = output_dir(cfg)
-    out.mkdir(parents=True, exist_ok=True)
+    out, n = trial_suite_setup(cfg)
     t0 = time.perf_counter()
     rows = run_joint_trials(s, n, int(cfg.seed), perturb, int(s["n_workers"]), keep_logs=bool(s["plot"]),
                             progress=bool(s.get("progress", True)))

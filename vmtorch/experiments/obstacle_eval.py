@@ -337,7 +337,7 @@ def _metrics(rows: list[dict], n: int) -> dict:
 
 def _evaluate(cfg: DictConfig, kind: str) -> tuple[dict, dict]:
     from vmtorch.control.planning import benchmark_planning
-    from vmtorch.experiments.evaluate import output_dir
+    from vmtorch.experiments.evaluate import trial_suite_setup
     from vmtorch.models.cds import load_cds
 
     s = cfg.suite
@@ -347,11 +347,7 @@ def _evaluate(cfg: DictConfig, kind: str) -> tuple[dict, dict]:
         from vmtorch.models.rest_posture import load_rest_posture
 
         load_rest_posture(ckpts["rest_posture"])
-    out = output_dir(cfg)
-    out.mkdir(parents=True, exist_ok=True)
-    n = int(s.n_trials)
-    if n < 1:
-        raise ValueError(f"suite.n_trials must be >= 1, got {n}")
+    out, n = trial_suite_setup(cfg)
     t0 = time.perf_counter()
     rows = run_obstacle_trials(s, ckpts, n, int(cfg.seed), kind, n_workers=int(s.n_workers), keep_logs=bool(s.plot),
                                progress=bool(s.get("progress", True)))

@@ -277,17 +277,13 @@ def _median(rows, key):
 
 
 def _evaluate(cfg: DictConfig, perturb: bool) -> tuple[dict, dict]:
-    from vmtorch.experiments.evaluate import output_dir
+    from vmtorch.experiments.evaluate import trial_suite_setup
     from vmtorch.models.cds import load_cds
 
     s = cfg.suite
     ckpt = _ckpt_path(cfg)
     model = load_cds(ckpt)  # fails early with a clear message for a wrong checkpoint
-    out = output_dir(cfg)
-    out.mkdir(parents=True, exist_ok=True)
-    n = int(s.n_trials)
-    if n < 1:
-        raise ValueError(f"suite.n_trials must be >= 1, got {n}")
+    out, n = trial_suite_setup(cfg)
     t0 = time.perf_counter()
     rows = run_trials(s, ckpt, n, int(cfg.seed), perturb, n_workers=int(s.n_workers), keep_logs=bool(s.plot),
                       progress=bool(s.get("progress", True)))
