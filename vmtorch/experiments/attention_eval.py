@@ -514,7 +514,7 @@ def _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, 
             cp = AttentionPipeline(att, proj, hist, kp, {**dict(s["attention"]), key: v, "motor_pixel_fraction": None},
                                    seed=seed)
             cp.budget = pipe.budget
-            cp.set_budget_fractions(float(cp.s.pixel_fraction))
+            cp.set_budget_fractions(cp.s.pixel_fraction, cp.s.motor_pixel_fraction)  # as measure_budget does
             for kind in ("peripersonal", "motor"):
                 hit = {r: 0 for r in full}
                 ms, used = [], []

@@ -298,9 +298,9 @@ class AttentionPipeline:
         return lams
 
     def _attended(self, out: StereoPass, images: np.ndarray, lams: list[np.ndarray], detector: str,
-                  n_windows: int | None = None, n_pixels: int | None = None) -> list[int]:  # fmt: skip
+                  n_windows: int | None, n_pixels: int | None) -> list[int]:  # fmt: skip
+        # n_pixels: the keypoint budget of this kind of landscape (self.n_pixels or self.n_pixels_motor)
         M = self.s.n_windows if n_windows is None else int(n_windows)
-        n_pixels = self.n_pixels if n_pixels is None else int(n_pixels)  # the keypoint budget of this landscape
         if M < 1:
             raise ValueError(f"n_windows must be >= 1, got {n_windows}")
         out.landscapes = np.stack(lams)
