@@ -16,6 +16,8 @@ frames: data/attention/reach_frames.npz   # cache of the recorded trials (not co
 rerecord: false
 max_frames: null         # null: all recorded frames (>= 200 needed for the thesis' 200 passes)
 timing_repeats: 3        # each stage is timed this many times per frame; the per-frame minimum, then the median
+fix_allocator: true      # fix glibc's mmap threshold (64 MiB) first: large buffers stay on the heap, no page faults per
+                         # pass (vmtorch.utils.timing; full-image SIFT took 8 or 24 ms per frame by the allocator's state)
 template_frame: 0        # the detectors' object templates are cropped from this frame (left camera, ground-truth box)
 min_area_px: 30          # an object counts as visible in an image with at least this many pixels
 tol_px: {histogram: 10, keypoints: 3}   # a positive within the object's box grown by this counts as a hit

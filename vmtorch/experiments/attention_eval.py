@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
+from vmtorch.utils.timing import fix_heap_allocator
 
 __all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames",
            "get_random_frames", "reach_plans", "sift_cost_breakdown"]
@@ -136,6 +137,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     seed = int(cfg.seed)
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
+    fixed_heap = bool(s.get("fix_allocator", True)) and fix_heap_allocator()  # vmtorch.utils.timing: no page faults
     out_dir = run_output_dir(cfg, "attention")
     out_dir.mkdir(parents=True, exist_ok=True)
     frames = get_frames(s, seed, bool(s.get("progress", True)))
@@ -216,7 +218,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     metrics: dict[str, Any] = {"n_frames": n, "n_frames_recorded": n_all,
                                "n_trials": int(len(np.unique(frames["trial"][:n]))),
                                "trial_outcomes": ",".join(str(o) for o in frames["outcomes"]),
-                               "keypoint_pixel_budget": int(n_pix),
+                               "keypoint_pixel_budget": int(n_pix), "heap_allocator_fixed": fixed_heap,
                                "head_out_of_range_rate": n_oor / n}  # fmt: skip
     med = lambda a: float(np.median(a)) * 1e3  # noqa: E731  ms
     for c in combos:

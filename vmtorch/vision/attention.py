@@ -413,7 +413,10 @@ def benchmark_attention(attention_ckpt: str = "checkpoints/attention.pt",
     from vmtorch.models.attention import gaussian_landscape, kernel_landscape, load_attention
     from vmtorch.models.projection import load_projection
 
+    from vmtorch.utils.timing import fix_heap_allocator
+
     torch.set_num_threads(1)
+    fix_heap_allocator()  # as the attention suite: no page faults from the allocator's history in the timings
     att, proj = load_attention(attention_ckpt), load_projection(projection_ckpt)
     rng = np.random.default_rng(int(seed))
     lo, hi = att.q_min.numpy(), att.q_max.numpy()
