@@ -190,10 +190,9 @@ def _window_hists(image_rgb: np.ndarray, corners: np.ndarray, window: int, bins:
     own (attended mode: no pixel outside the windows is touched)."""
     w = window
     if hsv is None:  # gather the windows' pixels (M, w, w, 3) and convert them in one call, as an (M w, w) image
-        r = np.arange(w)
-        vv = corners[:, 1, None, None] + r[None, :, None]  # (M, w, 1)
-        uu = corners[:, 0, None, None] + r[None, None, :]  # (M, 1, w)
-        stack = image_rgb[vv, uu].reshape(-1, w, 3)  # (M w, w, 3)
+        # indexing a strided view of every window copies M blocks (an index array per pixel took 25x as long)
+        view = np.lib.stride_tricks.sliding_window_view(image_rgb, (w, w), axis=(0, 1))  # (H-w+1, W-w+1, 3, w, w)
+        stack = np.ascontiguousarray(view[corners[:, 1], corners[:, 0]].transpose(0, 2, 3, 1)).reshape(-1, w, 3)
         conv = cv2.cvtColor(stack, cv2.COLOR_RGB2HSV).reshape(-1, w, w, 3)
         return [cv2.calcHist([conv[i]], [0, 1], None, bins, HistogramDetector.ranges) for i in range(len(corners))]
     return [cv2.calcHist([hsv[v : v + w, u : u + w]], [0, 1], None, bins, HistogramDetector.ranges)
