@@ -679,3 +679,85 @@ def test_orient_turn_is_gradual_and_keeps_the_palm_in_place(world):
             oc.close()
     assert drift[True] < 0.01
     assert drift[True] < drift[False]
+
+
+def _see(oc, robot):
+    """Render both eyes into the controller's image cache (as the target perception of a cycle does)."""
+    oc.ctl.images = {s: (robot.render(s), robot.camera_pose(s)) for s in ("left", "right")}
+    return oc.perceive_obstacles()
+
+
+def test_model_area_gate_takes_a_blob_shrunk_by_the_camera_and_rejects_a_hidden_one(world):
+    """gate_model_area (perturb_obstacle trial 12, session 8): the cameras moving back (torso pitch 15 -> 0 deg)
+    shrink the obstacle's blob by more than 20 %: the area gate alone rejects that unoccluded detection, the gate on
+    blob area / model area takes it (the model's projection shrinks with it; ratio 1.0-1.15 unoccluded); a blob
+    with its lower half hidden, the cameras unchanged, is still rejected."""
+    robot, scene = world
+    areas = {}
+    for flag in (False, True):
+        oc = _controller(robot, scene, gate_model_area=flag)
+        try:
+            _start(oc.ctl, robot, scene, [-0.30, 0.05], [-0.30, -0.06])  # the obstacle left of the glass, arm away
+            obst = scene.object_position("obstacle")
+            gaze = lambda: robot.reset_joints("head", oc.ctl.gaze.solve(  # noqa: E731
+                obst, robot.joints("torso"), robot.joints("head"), max_iter=30).q_head)
+            gaze()
+            first = _see(oc, robot)
+            assert "obstacle" in first
+            spec = oc.specs["obstacle"]
+            a0 = [oc.ctl.segmenter.segment(oc.ctl.images[s][0], spec).area_px for s in ("left", "right")]
+            for s in ("left", "right"):
+                m = oc.model_area_px("obstacle", first["obstacle"], oc.ctl.images[s][1], robot.intrinsics[s])
+                assert 1.0 <= a0[("left", "right").index(s)] / m <= 1.15
+            robot.reset_joints("torso", np.zeros(3))
+            gaze()
+            seen = _see(oc, robot)
+            a1 = [oc.ctl.segmenter.segment(oc.ctl.images[s][0], spec).area_px for s in ("left", "right")]
+            assert min(a1[0] / a0[0], a1[1] / a0[1]) < 0.8  # shrunk below the gate's occlusion_frac
+            areas[flag] = seen
+            if flag:
+                np.testing.assert_allclose(seen["obstacle"][:2], obst[:2], atol=0.01)
+                # hide the lower half of the blob in both images (the cameras unchanged): still occluded
+                for s in ("left", "right"):
+                    img = oc.ctl.images[s][0].copy()
+                    mask = oc.ctl.segmenter.segment(img, spec).mask
+                    vs = np.nonzero(mask)[0]
+                    cut = mask & (np.arange(mask.shape[0])[:, None] > 0.5 * (vs.min() + vs.max()))
+                    img[cut] = (128, 116, 104)
+                    oc.ctl.images[s] = (img, oc.ctl.images[s][1])
+                assert oc.perceive_obstacles() == {}
+        finally:
+            robot.reset_joints("torso", np.radians([15.0, 0.0, 0.0]))
+            oc.close()
+    assert areas[False] == {} and "obstacle" in areas[True]
+
+
+def test_retreat_withdraws_the_palm_from_an_obstacle_that_jumped_against_the_hand(world):
+    """retreat_m (perturb_obstacle trial 12, session 8): in the first cycle the obstacle jumps to 4.5 cm left of
+    the palm centre, between the hand and the glass (the thumb ~1 cm from it); with the reflex the palm withdraws
+    (retreats logged from the first cycle that sees the jump, the robot's distance from the obstacle grows by
+    > 1.5 cm over the withdrawal, no via-point is chosen during it); without it there is no withdrawal
+    and the reach goes on towards the glass, i.e. towards the obstacle."""
+    robot, scene = world
+    gain = {}
+    for lim in (0.025, None):
+        oc = _controller(robot, scene, retreat_m=lim, timeout_s=0.4, clearance_yaw=False)
+        try:
+            _start(oc.ctl, robot, scene, [-0.30, 0.04], [-0.30, -0.07])  # the obstacle seen, left of the glass
+            palm = robot.palm_pose()[0]
+            scene.perturbations.clear()
+            scene.add_perturbation("obstacle", 10.0, [palm[0], palm[1] - 0.045])  # fires at the first step
+            r = oc.run_trial(perturbed=("obstacle",))
+            d = r.log["robot_obstacle_m"]  # (cycles,) closest robot-obstacle surface distance after each cycle
+            if lim is None:
+                assert r.retreats == []
+            else:
+                assert [c for c, _, _ in r.retreats] == [2, 3, 4]  # the jump is seen in cycle 2 (last cycle's images)
+                assert r.retreats[0][1] < lim
+            gain[lim] = d[4] - d[1]  # over the three cycles of the withdrawal
+            if lim is not None:
+                assert all(p["cycle"] > r.retreats[-1][0] for p in r.plans if p.get("via") is not None)
+        finally:
+            scene.perturbations.clear()
+            oc.close()
+    assert gain[0.025] > 0.015 and gain[0.025] > gain[None] + 0.01

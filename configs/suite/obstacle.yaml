@@ -101,6 +101,14 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   orient_timeout_s: 1.5        # wrist lag its command by 25 deg and the palm come down 3-4 cm below the predicted path
   reyaw_blocked: true          # an obstacle seen where it blocks the grasp at the trial's yaw (after a jump): the yaw
                                # is chosen again as at the start; target_blocked only if every accepted yaw is
+  # session 8 (docs/obstacle.md, "Session 8"):
+  gate_model_area: true        # the obstacles' occlusion gate compares blob area / area of the obstacle model
+                               # projected at the estimate (a gaze shift shrank the blob by 20 %, the old gate then
+                               # rejected 12 unoccluded detections in a row, the jump in between went unseen)
+  retreat_m: 0.025             # a jump (also an occluded one not yet taken) that puts the obstacle closer than the
+  retreat_cycles: 3            # margin to the robot in its current posture: for 3 cycles the palm withdraws 2 cm
+  retreat_step_m: 0.02         # per cycle away from the obstacle axis and 1 cm up (orientation and hand held),
+  retreat_up_m: 0.01           # before the re-plan
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]

@@ -168,6 +168,23 @@ class ObstacleConfig:
     # where it blocks the grasp at the trial's yaw (target_blocked) makes the controller choose the approach yaw
     # again as at the start (choose_yaw_for_clearance, from the current posture); only if every accepted yaw is
     # blocked too does the trial end as target_blocked (False: at once)
+    # --- session 8 ---
+    gate_model_area: bool = False  # the obstacles' occlusion gate (a blob shrunk below occlusion_frac of its area at
+    # the last accepted detection is skipped, up to occlusion_max_cycles in a row) compares the blob area divided by
+    # the area of the obstacle's model (known radius and height, standing on the table) projected into that camera
+    # at the detection's estimate and clipped to the image (model_area_px): the eyes moving (distance, vergence,
+    # the border of the image) change the blob's size but not this ratio (measured 1.05-1.08 unoccluded), a hand in
+    # front of the obstacle does. Without it a shrink caused by the gaze alone blinded the controller for 12
+    # cycles, during which the obstacle jumped against the hand (perturb_obstacle trial 12: contact)
+    retreat_m: float | None = None  # with clearance_check: a jump of an obstacle estimate (taken, or an occluded one
+    # held back by occluded_jump_cycles) that puts the obstacle (true size, at the new estimate) closer than this to
+    # any robot link in the current posture starts a withdrawal reflex before any re-plan: for retreat_cycles
+    # cycles the arm IK's palm command is the palm moved retreat_step_m away from the obstacle axis (horizontally,
+    # from the axis to the closest robot point, measured again with every detection) and retreat_up_m up, the palm
+    # orientation and the hand held; once per jump (None: off)
+    retreat_cycles: int = 3
+    retreat_step_m: float = 0.02
+    retreat_up_m: float = 0.01
 
 
 @dataclass
@@ -194,6 +211,8 @@ class ObstacleTrial:
     # rejected by the controller)
     occluded_jumps_rejected: int = 0  # detections of an estimate jump not taken (occluded view, not confirmed)
     reyawed: list = field(default_factory=list)  # reyaw_blocked: (cycle, new approach yaw [deg]) of each re-choice
+    retreats: list = field(default_factory=list)  # retreat_m: (cycle, robot-obstacle distance [m], link) of each
+    # withdrawal cycle
 
 
 @dataclass
@@ -228,6 +247,8 @@ class ViaSegment(Segment):
     # output keeps its height; its horizontal transient is removed): the straight descent (ObstacleConfig.descent)
     torso_rest: Any = None  # (3,) rest posture of the torso for the arm IK in this segment (None: the controller's
     # q_torso), or a callable f(ctl, state) -> (3,)
+    command_position: Any = None  # (3,) palm position given to the arm IK this cycle instead of the arm DS output
+    # (the withdrawal reflex, ObstacleConfig.retreat_m); the gaze and the logging run as in any cycle
 
 
 class _CachingController(CDSController):
@@ -240,14 +261,15 @@ class _CachingController(CDSController):
     def cycle(self, state, segment=None):
         straight = getattr(segment, "straight", False)
         torso_rest = getattr(segment, "torso_rest", None)
-        if not straight and torso_rest is None:
+        command = getattr(segment, "command_position", None)
+        if not straight and torso_rest is None and command is None:
             return self._cycle_hold(state, segment)
         real_solve = self.arm.solve
         line = grasp_frame(state.est, state.yaw)[0] if straight and segment.palm_position is None else None
         qt_rest = torso_rest(self, state) if callable(torso_rest) else torso_rest
 
         def solve(position, *a, **k):  # the arm command of this cycle (onto the vertical line; its torso rest)
-            p = np.array(position, float)
+            p = np.array(position if command is None else command, float)
             if straight:
                 xy = line if line is not None else np.asarray(
                     segment.palm_position(self, state) if callable(segment.palm_position) else segment.palm_position)
@@ -384,6 +406,22 @@ class ClearanceChecker:
         out["q_arm"], out["q_torso"] = q, qt
         return out
 
+    def closest(self, q_arm, q_torso, q_hand) -> tuple[float, str, np.ndarray]:
+        """Smallest signed distance [m] between the copy (set to the posture) and the obstacles, the link and the
+        closest point on the robot (3,). The posture may be a measured one: it is clipped to the joint limits."""
+        import pybullet as p
+
+        from vmtorch.sim.joints import limits
+
+        for group, q in (("arm", q_arm), ("torso", q_torso), ("hand", q_hand)):
+            self.copy.reset_joints(group, np.clip(np.asarray(q, float), *limits(group)))
+        best, link, pt_r = self.max_d, "-", np.full(3, np.nan)
+        for bid, _ in self.bodies.values():
+            for pt in p.getClosestPoints(self.copy.id, bid, self.max_d, physicsClientId=self.copy.client):
+                if pt[8] < best:
+                    best, link, pt_r = float(pt[8]), self.names.get(pt[3], str(pt[3])), np.asarray(pt[5], float)
+        return best, link, pt_r
+
     def close(self) -> None:
         self.copy.close()
 
@@ -476,7 +514,8 @@ class ObstacleController:
             # its area at the last accepted detection is skipped (for at most occlusion_max_cycles in a row)
             gate = self._obs_gates.setdefault(name, OcclusionGate(self.ctl.cfg.occlusion_frac,
                                                                   self.ctl.cfg.occlusion_max_cycles))
-            if not gate.accept([b["left"].area_px, b["right"].area_px]):
+            areas = [b["left"].area_px, b["right"].area_px]
+            if not self.ocfg.gate_model_area and not gate.accept(areas):
                 continue
             try:
                 est = triangulate(b["left"].uv, b["right"].uv, imgs["left"][1], imgs["right"][1],
@@ -484,6 +523,10 @@ class ObstacleController:
                                   min_ray_angle_rad=self.ctl.min_ray_angle)
             except DegenerateStereoError:
                 continue
+            if self.ocfg.gate_model_area and not gate.accept(
+                    [a / max(self.model_area_px(name, est.point_root, imgs[sd][1], self.robot.intrinsics[sd]), 1.0)
+                     for a, sd in zip(areas, ("left", "right"))]):
+                continue  # smaller than the model's projection there, relative to the last accepted: occluded
             out[name] = np.asarray(est.point_root, float)
             self.occluded[name] = any(self.arm_overlaps(b[sd].mask, imgs[sd][1], self.robot.intrinsics[sd],
                                                         out[name]) for sd in ("left", "right"))
@@ -509,6 +552,32 @@ class ObstacleController:
         t = np.linspace(0.0, 1.0, 5)[:, None]
         seg = [P["r_elbow_1"] + t * (P["r_wrist_1"] - P["r_elbow_1"]), P["r_wrist_1"] + t * (P["r_palm"] - P["r_wrist_1"])]
         return np.vstack(seg + [np.stack([P[n] for n in self.ARM_LINKS[3:]])])
+
+    def model_area_px(self, name: str, center: np.ndarray, cam_pose, K) -> float:
+        """Area [px] of the obstacle model (its cylinder, known radius and height, standing on the table at the
+        (x, y) of ``center``) projected into the camera (pose (4, 4), intrinsics ``K``), clipped to the image: the
+        convex hull of the projected top and bottom circles, counted on the pixel grid (0 where it is behind the
+        camera or outside the image)."""
+        from matplotlib.path import Path as MplPath
+        from scipy.spatial import ConvexHull
+
+        r, h = (float(v) for v in self.scene._get(name).size[:2])
+        z0 = self.scene.table_top_z if self.ocfg.on_table else float(center[2]) - h / 2
+        a = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
+        ring = np.stack([center[0] + r * np.cos(a), center[1] + r * np.sin(a)], 1)
+        P = np.vstack([np.c_[ring, np.full(len(a), z)] for z in (z0, z0 + h)])  # (64, 3)
+        T = np.asarray(cam_pose, float)
+        pc = (P - T[:3, 3]) @ T[:3, :3]  # camera frame (z forward)
+        if np.any(pc[:, 2] < 1e-3):
+            return 0.0
+        uv = np.stack([K.fx * pc[:, 0] / pc[:, 2] + K.cx, K.fy * pc[:, 1] / pc[:, 2] + K.cy], 1)
+        hull = uv[ConvexHull(uv).vertices]
+        u0, v0 = np.maximum(np.floor(hull.min(0)), 0).astype(int)
+        u1, v1 = np.minimum(np.ceil(hull.max(0)), [K.width - 1, K.height - 1]).astype(int)
+        if u1 < u0 or v1 < v0:
+            return 0.0
+        U, V = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
+        return float(MplPath(hull).contains_points(np.c_[U.ravel(), V.ravel()]).sum())
 
     def arm_overlaps(self, mask, cam_pose, K, center) -> bool:
         """True when a point of the arm (:meth:`arm_points`), projected into the camera, falls inside the blob's
@@ -896,12 +965,30 @@ class ObstacleController:
         occ_jumps: dict = {}  # obstacle name -> consecutive occluded detections of a jump (occluded_jump_cycles)
         n_occ_rejected = 0
         n_reyaw, reyawed = 0, []  # reyaw_blocked: yaw choices after the start, (cycle, new yaw [deg])
+        retreat_from: dict = {}  # retreat_m: obstacle name -> (cylinder, distance, link, robot point) of a jump
+        retreat_spent: set = set()  # obstacles whose current (not yet taken) jump has had its withdrawal
+        retreat_left, retreats = 0, []  # cycles of withdrawal left, (cycle, distance [m], link) of each
         while st.k < n_max:
             # 1. obstacle perception (images of the last target perception)
             for n, new in self.perceive_obstacles().items():
                 old = est_obs.get(n)
                 jump = ocfg.jump_passed_m if (n in passed and ocfg.jump_passed_m is not None) else ocfg.jump_m
                 is_jump = old is not None and np.linalg.norm((new - old)[:2]) > jump
+                if ocfg.retreat_m is not None and self.checker is not None and (
+                        (is_jump and n not in retreat_spent) or n in retreat_from):
+                    # withdrawal reflex (retreat_m): the obstacle where it is now seen, against the current posture;
+                    # once per jump (a jump held back as occluded does not start it again), the direction updated
+                    # with every detection during it
+                    self.checker.set_obstacles({n: self.cylinder(n, new)})
+                    d_r, link_r, pt_r = self.checker.closest(robot.joints("arm"), robot.joints("torso"),
+                                                             robot.joints("hand"))
+                    if n in retreat_from:
+                        retreat_from[n] = (self.cylinder(n, new), d_r, link_r, pt_r)
+                    elif d_r < ocfg.retreat_m:
+                        retreat_from[n], retreat_left = (self.cylinder(n, new), d_r, link_r, pt_r), ocfg.retreat_cycles
+                        retreat_spent.add(n)
+                if not is_jump:
+                    retreat_spent.discard(n)  # the jump was taken (or not seen again): a later one may withdraw
                 if is_jump and ocfg.occluded_jump_cycles is not None and self.occluded.get(n, False):
                     # an occluded view: the jump must be confirmed by consecutive occluded detections
                     h = occ_jumps.setdefault(n, [])
@@ -948,7 +1035,8 @@ class ObstacleController:
                     t = next((t for t in tags if t.name == n), None)
                     first_tag[n] = (t.kind, t.side) if t is not None and t.tagged else None
             # 3. segment choice
-            if active is None and (ocfg.retag_in_descent or approach != "descent"):
+            if active is None and retreat_left == 0 and (ocfg.retag_in_descent or approach != "descent"):
+                # (during a withdrawal the re-plan waits: it is made from the posture the withdrawal leaves)
                 tagged = [t for t in tags if t.tagged]
                 if tagged:
                     t = tagged[0]
@@ -1013,6 +1101,24 @@ class ObstacleController:
                                  fixed_rotation=True, hold_hand=self.descent_hand)
             elif active is None:
                 seg = Segment(q_rest=q_rest)
+            if retreat_left > 0 and retreat_from:  # withdrawal reflex: away from the nearest jumped obstacle
+                cyl_r, d_r, link_r, pt_r = min(retreat_from.values(), key=lambda v: v[1])
+                away = np.array([pt_r[0] - cyl_r.x, pt_r[1] - cyl_r.y, 0.0])
+                away = away / max(np.linalg.norm(away), 1e-9)
+                pos_now, quat_now = robot.palm_pose()
+                from scipy.spatial.transform import Rotation
+
+                R_now = Rotation.from_quat(quat_now).as_matrix()
+                cmd = pos_now + ocfg.retreat_step_m * away + np.array([0.0, 0.0, ocfg.retreat_up_m])
+                seg = ViaSegment(gaze_point=getattr(seg, "gaze_point", None), palm_position=cmd, palm_rotation=R_now,
+                                 q_rest=q_rest, grasp=False, tol_m=0.0, free_rotation=False, fixed_rotation=True,
+                                 command_position=cmd, hold_hand=st.q_hand_cmd.copy())
+                retreats.append((st.k, float(d_r), link_r))
+                retreat_left -= 1
+                if retreat_left == 0:
+                    retreat_from.clear()
+            elif retreat_left > 0:
+                retreat_left = 0
             mode = active["name"] if active is not None else (approach or "target")
             if mode != prev_mode:  # segments are numbered in the order they run (log["segment"])
                 seg_index, prev_mode = seg_index + (prev_mode is not None), mode
@@ -1096,6 +1202,7 @@ class ObstacleController:
         trial.yaw_scores = dict(getattr(self, "yaw_scores", {}))
         trial.occluded_jumps_rejected = n_occ_rejected
         trial.reyawed = reyawed
+        trial.retreats = retreats
         return trial
 
     def _finish(self, res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,

@@ -252,6 +252,7 @@ def trial_summary(r, sc: dict, obstacle_end: np.ndarray) -> dict:
          "via_yaw_deg": [p.get("yaw_deg") for p in r.plans if p.get("via") is not None],
          "occluded_jumps_rejected": int(getattr(r, "occluded_jumps_rejected", 0)),
          "reyawed": [list(x) for x in getattr(r, "reyawed", [])],
+         "retreats": [list(x) for x in getattr(r, "retreats", [])],
          "clearance_check_ms": [float(x) for x in r.clearance_check_ms],
          "yaw_deg": r.yaw_deg, "yaw_scores": {f"{k:g}": v for k, v in r.yaw_scores.items()},
          "first_contact": (lambda k: None if k is None else [int(k), r.contact_cycles[k][0], r.contact_cycles[k][1]])(
