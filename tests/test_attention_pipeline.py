@@ -543,6 +543,8 @@ def test_attention_suite_records_a_short_reach_and_reports_every_key(tmp_path):
             fp = m.get(f"false_positive_rate_{mode}_{det}")  # left out when no distractor was visible
             assert fp is None or 0 <= fp <= 1
     assert "Table 5.4" in obj["tables"] and (tmp_path / "attention_tables.md").is_file()
+    assert m["heap_allocator_fixed"] is __import__("sys").platform.startswith("linux")  # glibc: fixed for the timings
+    assert m["load_average_end"] >= 0  # recorded with the timings (a loaded machine slows the passes unevenly)
     for f in ("fig_5_2.png", "fig_5_5.png", "fig_5_6.png", "fig_random.png"):
         assert (tmp_path / f).stat().st_size > 10_000
     assert m["random_n_frames"] == 3 and m["random_n_draws"] >= 3  # the thesis' random-posture protocol

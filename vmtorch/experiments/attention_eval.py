@@ -29,6 +29,8 @@ mask's or to the processed crop's pixels: ``keypoint_cost_ratio_{mask,crop}_<mod
 from __future__ import annotations
 
 import json
+import logging
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -40,6 +42,8 @@ from vmtorch.utils.timing import fix_heap_allocator
 
 __all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames",
            "get_random_frames", "reach_plans", "sift_cost_breakdown"]
+
+log = logging.getLogger(__name__)
 
 MODES = ("full", "peripersonal", "motor")
 DETS = ("histogram", "keypoints")
@@ -138,6 +142,7 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     fixed_heap = bool(s.get("fix_allocator", True)) and fix_heap_allocator()  # vmtorch.utils.timing: no page faults
+    load0 = _load_average()
     out_dir = run_output_dir(cfg, "attention")
     out_dir.mkdir(parents=True, exist_ok=True)
     frames = get_frames(s, seed, bool(s.get("progress", True)))
@@ -259,6 +264,11 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
         curve = _budget_curve(frames, n, s, att, proj, hist, kp, pipe, plans_of, per_frame, totals, roles, like, tol,
                               min_pts, min_area, seed)  # fmt: skip
         (out_dir / "budget_curve.json").write_text(json.dumps(curve, indent=1))
+    # other work on the machine slows the passes unevenly (shared caches): the timings of a loaded run are suspect
+    metrics["load_average_start"], metrics["load_average_end"] = load0, _load_average()
+    if max(load0, metrics["load_average_end"]) > 1.5:
+        log.warning("load average %.1f / %.1f during the attention timings: other processes share the CPUs, the "
+                    "stage times and speed-ups are not those of a quiet machine", load0, metrics["load_average_end"])
     metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in metrics.items()}
     metrics = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in metrics.items()}
     tables = _tables(metrics)
@@ -571,6 +581,14 @@ def _curve_figure(curve: Mapping[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def _load_average() -> float:
+    """The 1-minute load average (NaN where the OS has none)."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return float("nan")
 
 
 def _now() -> float:
