@@ -325,3 +325,34 @@ def test_per_eye_intrinsics_from_camera_config():
         assert r.intrinsics["left"].fx == pytest.approx(219.1) and r.intrinsics["right"].cx == pytest.approx(157.9)
     with ICub(intrinsics={"fx": 300.0, "fy": 300.0}) as r:  # one mapping: both eyes
         assert r.intrinsics["left"].fx == r.intrinsics["right"].fx == 300.0
+
+
+def test_suite_robot_takes_the_physics_from_the_suites_robot_config(tmp_path):
+    """The trial suites build the robot from ``suite.robot`` (configs/robot/<name>.yaml or a path): a changed hand
+    friction reaches the finger links of the suite's world; bad names and files give clear errors."""
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.evaluate import CONFIGS, suite_robot
+    from vmtorch.experiments.reach_eval import _world
+
+    cfg = OmegaConf.load(CONFIGS / "robot" / "icub.yaml")
+    cfg.hand_friction = 2.75
+    path = tmp_path / "rubber.yaml"
+    OmegaConf.save(cfg, path)
+    suite = {**OmegaConf.to_container(OmegaConf.load(CONFIGS / "suite" / "reach.yaml")), "robot": str(path)}
+    robot, scene, _ = _world(suite)
+    try:
+        link = robot._link_index["r_index_3"]
+        assert p.getDynamicsInfo(robot.id, link, physicsClientId=robot.client)[1] == pytest.approx(2.75)
+    finally:
+        robot.close()
+    with suite_robot({}) as default:  # no key: configs/robot/icub.yaml
+        link = default._link_index["r_index_3"]
+        shipped = float(OmegaConf.load(CONFIGS / "robot" / "icub.yaml").hand_friction)
+        assert p.getDynamicsInfo(default.id, link, physicsClientId=default.client)[1] == pytest.approx(shipped)
+    with pytest.raises(FileNotFoundError, match="robot config 'nao'"):
+        suite_robot({"robot": "nao"})
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("_target_: vmtorch.sim.scene.Scene\n")
+    with pytest.raises(ValueError, match="_target_"):
+        suite_robot({"robot": str(bad)})

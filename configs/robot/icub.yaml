@@ -1,5 +1,6 @@
 # The simulated iCub (vmtorch.sim.robot.ICub): torso, neck + eyes, right arm, right hand in one pybullet client.
-# Build with hydra.utils.instantiate(cfg.robot) (client=None connects a new p.DIRECT client).
+# Build with hydra.utils.instantiate(cfg.robot) (client=None connects a new p.DIRECT client); the trial suites build
+# theirs from it by name (suite.robot: icub, vmtorch.experiments.evaluate.suite_robot).
 # Angles in radians; joint limits are the real-robot limits of vmtorch.sim.joints (not configurable here).
 _target_: vmtorch.sim.robot.ICub
 urdf: null            # null: vmtorch.sim.urdf.build_icub_urdf(urdf_cfg), cached under ~/.cache/vmtorch/urdf

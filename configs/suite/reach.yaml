@@ -9,6 +9,7 @@ ckpt_dir: checkpoints  # <ckpt_dir>/cds.pt unless ckpt= is given
 n_trials: 50
 n_workers: 1           # trial processes (each its own pybullet client); trial i is seeded with seed + i
 scene: reach           # configs/scene/<scene>.yaml
+robot: icub            # configs/robot/<robot>.yaml (or a .yaml path): forces, speeds, hand friction
 vision: full_image     # configs/vision/<vision>.yaml
 workspace:             # glass centres, root frame [m]: a 15 x 15 x 7.5 cm box. z = 0 is a glass standing on the table
   center: [-0.345, 0.115, 0.0375] # (top -0.05); higher glasses stand on a grey support column (suite.support).

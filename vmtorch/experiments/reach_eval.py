@@ -129,9 +129,9 @@ def _world(suite: Mapping[str, Any]):
     """A fresh robot (torso at the controller's ``q_torso_deg``), the suite's scene and its vision config."""
     from hydra.utils import instantiate
 
-    from vmtorch.sim.robot import ICub
+    from vmtorch.experiments.evaluate import suite_robot
 
-    robot = ICub()
+    robot = suite_robot(suite)
     robot.reset_joints("torso", np.radians(dict(suite["controller"]).get("q_torso_deg", [15.0, 0.0, 0.0])))
     scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
     vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
