@@ -57,6 +57,8 @@ from typing import Any, Mapping, Sequence
 import cv2
 import numpy as np
 
+from vmtorch.vision.detectors import check_image
+
 __all__ = [
     "BlobNotFoundError",
     "ColorSpec",
@@ -156,12 +158,7 @@ class Blob:
 
 
 def _check_image(image: np.ndarray, size: tuple[int, int] | None = None) -> None:
-    if not isinstance(image, np.ndarray):
-        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
-    if image.dtype != np.uint8:
-        raise ValueError(f"image must be uint8 RGB, got dtype {image.dtype}")
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"image must have shape (H, W, 3) RGB, got {image.shape}")
+    check_image(image)  # an RGB uint8 (H, W, 3) array; ``size`` is (W, H) here, as the segmenters take it
     if size is not None and (image.shape[1], image.shape[0]) != tuple(size):
         raise ValueError(
             f"image is {image.shape[1]}x{image.shape[0]} (WxH), segmenter was built for {size[0]}x{size[1]}"
