@@ -761,3 +761,37 @@ def test_retreat_withdraws_the_palm_from_an_obstacle_that_jumped_against_the_han
             scene.perturbations.clear()
             oc.close()
     assert gain[0.025] > 0.015 and gain[0.025] > gain[None] + 0.01
+
+
+def test_torso_fallback_clears_a_grasp_that_the_upright_torso_cannot(world):
+    """blocked_torso_rests_deg (perturb_obstacle trial 15, session 8): the obstacle 10 cm behind the glass (towards
+    the robot) and 4 cm to its right, where the side grasp's forearm lies: from the upright torso every accepted
+    yaw's grasp / descent is predicted in contact; with the torso rolled and turned ([15, -15, -20] deg) yaw -60
+    clears it, and the trial's torso command and rest are set there; without the option there is no fallback."""
+    robot, scene = world
+    glass, obst = [-0.352, 0.0825], [-0.2496, 0.1247]
+    oc = _controller(robot, scene, blocked_torso_rests_deg=[[15.0, -15.0, -20.0]], blocked_yaw_candidates_deg=[-45, -60])
+    try:
+        _start(oc.ctl, robot, scene, glass, [-0.45, -0.15], offset=(0.03, 0.15, 0.09))
+        st = oc.ctl.begin_trial()
+        c = scene.object_position("obstacle").copy()
+        c[:2] = obst
+        cyls = {"obstacle": oc.cylinder("obstacle", c)}  # the model where the obstacle jumped to
+        oc.choose_yaw_for_clearance(st, cyls)
+        assert oc.yaw_predicted_contact  # upright torso: every accepted yaw in contact
+        qtc = st.q_torso_cmd.copy()
+        fb = oc.torso_fallback(st, cyls)
+        assert fb is not None and fb["clearance_m"] >= 0.0 and np.degrees(fb["yaw"]) == pytest.approx(-60.0)
+        assert oc.target_blocked(st.est, fb["yaw"], cyls) is None and not oc.yaw_predicted_contact
+        np.testing.assert_allclose(np.degrees(st.q_torso_cmd[1:]), [-15.0, -20.0])
+        assert st.q_torso_cmd[0] == pytest.approx(qtc[0])
+        np.testing.assert_allclose(np.degrees(oc.ctl.q_torso), [15.0, -15.0, -20.0])
+        oc.ctl.q_torso = oc._q_torso0.copy()
+        robot.set_targets("torso", qtc)
+        off = _controller(robot, scene, blocked_torso_rests_deg=None)
+        try:
+            assert off.torso_fallback(st, cyls) is None
+        finally:
+            off.close()
+    finally:
+        oc.close()

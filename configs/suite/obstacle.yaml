@@ -109,6 +109,16 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   retreat_cycles: 3            # margin to the robot in its current posture: for 3 cycles the palm withdraws 2 cm
   retreat_step_m: 0.02         # per cycle away from the obstacle axis and 1 cm up (orientation and hand held),
   retreat_up_m: 0.01           # before the re-plan
+  blocked_torso_rests_deg:     # every accepted yaw blocked / predicted in contact (target_blocked, or no clear
+    - [15.0, -15.0, -20.0]     # via-point: blocked): the yaw chosen again with the arm IK moving the torso's roll
+    - [15.0, -15.0, 0.0]       # and yaw too, once per torso rest [pitch, roll, yaw] deg; the clearest is kept
+    - [15.0, -15.0, 20.0]      # (perturb trial 15: the forearm in the jumped obstacle at every posture of the
+    - [15.0, 0.0, -20.0]       # fixed torso; with rest [15, -15, -20] yaw -60 clears it by 1.4 cm)
+    - [15.0, 0.0, 20.0]
+    - [15.0, 15.0, -20.0]
+    - [15.0, 15.0, 0.0]
+    - [15.0, 15.0, 20.0]
+  blocked_yaw_candidates_deg: [0, -15, 15, -30, 30, -45, 45, -60, -75]
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]

@@ -185,6 +185,17 @@ class ObstacleConfig:
     retreat_cycles: int = 3
     retreat_step_m: float = 0.02
     retreat_up_m: float = 0.01
+    retreat_passed: bool = False  # also for an obstacle already passed (False: not; its estimate is frozen and a
+    # jump of it is mostly the hand beside the glass occluding it: perturb trial 10, a withdrawal from such a
+    # phantom in the pre-grasp segment let the phantom be seen unoccluded and taken -> target_blocked)
+    blocked_torso_rests_deg: Sequence[Sequence[float]] | None = None  # with clearance_check and clearance_yaw: when
+    # every accepted approach yaw is blocked or predicted in contact (target_blocked at the start or after a jump,
+    # or no via-point clear of the moved obstacle: blocked), the yaw is chosen again from other torso postures
+    # [pitch, roll, yaw] of this list: the torso's roll and yaw commanded there (the arm IK's lean still moves the
+    # pitch, its rest the listed pitch); the clearest (yaw, torso) is kept for the rest of the trial (with the side
+    # grasp the forearm lies 8-12 cm behind the glass: an obstacle jumped there touches it at every arm posture of
+    # the upright torso, perturb_obstacle trials 15, 18, 26). None: off
+    blocked_yaw_candidates_deg: Sequence[float] | None = None  # yaws tried then (None: clearance_yaw_candidates_deg)
 
 
 @dataclass
@@ -213,6 +224,8 @@ class ObstacleTrial:
     reyawed: list = field(default_factory=list)  # reyaw_blocked: (cycle, new approach yaw [deg]) of each re-choice
     retreats: list = field(default_factory=list)  # retreat_m: (cycle, robot-obstacle distance [m], link) of each
     # withdrawal cycle
+    torso_fallbacks: list = field(default_factory=list)  # blocked_torso_rests_deg: (cycle, yaw [deg], torso rest
+    # [deg] or None when no posture cleared, predicted clearance [m]) of each try
 
 
 @dataclass
@@ -486,6 +499,14 @@ class ObstacleController:
 
         self.descent_hand = hand_posture(self.ocfg.descent_hand)
         self.checker = ClearanceChecker(robot, self.ctl.arm, self._rest) if self.ocfg.clearance_check else None
+        self._q_torso0 = self.ctl.q_torso.copy()  # restored at every trial's start and end (blocked_torso_rests_deg)
+        self._torso_rests = None
+        if self.ocfg.blocked_torso_rests_deg is not None:
+            rests = np.radians(np.asarray(self.ocfg.blocked_torso_rests_deg, float))
+            if rests.ndim != 2 or rests.shape[1] != 3 or not len(rests):
+                raise ValueError(f"blocked_torso_rests_deg must be a list of [pitch, roll, yaw], got "
+                                 f"{self.ocfg.blocked_torso_rests_deg}")
+            self._torso_rests = rests
 
     def close(self) -> None:
         """Close the clearance checker's pybullet client (the robot and the scene are the caller's)."""
@@ -691,7 +712,48 @@ class ObstacleController:
         # the best accepted yaw still predicted in contact (grasp or descent): no approach clears the obstacle
         lim = self.ocfg.min_clearance_m
         self.yaw_predicted_contact = bool(lim is not None and np.isfinite(best_d) and best_d < lim)
+        self.yaw_best_clearance = float(best_d)
         return float(best_yaw)
+
+    def torso_fallback(self, st, cyls: dict) -> dict | None:
+        """``blocked_torso_rests_deg``: the approach yaw chosen again (:meth:`choose_yaw_for_clearance`) from each
+        listed torso posture (the torso command's roll and yaw set there, the rest posture of the arm IK's pitch lean
+        the listed pitch); the clearest choice that is neither blocked nor (``min_clearance_m``) predicted in contact
+        is kept: the trial's torso command (``st.q_torso_cmd``, sent to the robot) and the controller's torso rest
+        stay there for the rest of the trial. Returns ``{"yaw", "q_torso", "clearance_m"}``, or None (nothing
+        changed) when no posture clears."""
+        if self._torso_rests is None or self.checker is None:
+            return None
+        ctl = self.ctl
+        qtc0, qt0, scores0 = st.q_torso_cmd.copy(), ctl.q_torso.copy(), dict(self.yaw_scores)
+        pc0, bc0, tries0 = self.yaw_predicted_contact, getattr(self, "yaw_best_clearance", np.nan), \
+            self.ocfg.clearance_yaw_candidates_deg
+        if self.ocfg.blocked_yaw_candidates_deg is not None:
+            self.ocfg.clearance_yaw_candidates_deg = list(self.ocfg.blocked_yaw_candidates_deg)
+        best = None
+        try:
+            for rest in self._torso_rests:
+                qt = qtc0.copy()
+                qt[1:] = rest[1:]  # roll and yaw commanded; the pitch leans from where it is
+                st.q_torso_cmd, ctl.q_torso = qt, rest.copy()
+                yaw = self.choose_yaw_for_clearance(st, cyls)
+                d = self.yaw_best_clearance
+                if self.target_blocked(st.est, yaw, cyls) is not None or self.yaw_predicted_contact or \
+                        not np.isfinite(d):
+                    continue
+                if best is None or d > best["clearance_m"] + self.ocfg.yaw_gain_m:
+                    best = {"yaw": float(yaw), "q_torso": qt.copy(), "q_torso_rest": rest.copy(),
+                            "clearance_m": float(d), "yaw_scores": dict(self.yaw_scores)}
+        finally:
+            self.ocfg.clearance_yaw_candidates_deg = tries0
+            st.q_torso_cmd, ctl.q_torso = qtc0, qt0
+            self.yaw_scores, self.yaw_predicted_contact, self.yaw_best_clearance = scores0, pc0, bc0
+        if best is None:
+            return None
+        st.q_torso_cmd, ctl.q_torso = best["q_torso"].copy(), best.pop("q_torso_rest")
+        self.robot.set_targets("torso", st.q_torso_cmd)
+        self.yaw_scores, self.yaw_predicted_contact = best.pop("yaw_scores"), False
+        return best
 
     def reyaw_for_blocked(self, st, cyls: dict) -> float | None:
         """``reyaw_blocked``: the approach yaw chosen again (:meth:`choose_yaw_for_clearance`, from the current
@@ -923,6 +985,13 @@ class ObstacleController:
             record_images: external-view frames every 5 cycles in ``log["frames"]``.
             perturbed: obstacles that a scripted perturbation may move (not counted as touched when they move).
         """
+        self.ctl.q_torso = self._q_torso0.copy()  # (blocked_torso_rests_deg changes it during a trial)
+        try:
+            return self._run_trial(record_images, perturbed)
+        finally:
+            self.ctl.q_torso = self._q_torso0.copy()
+
+    def _run_trial(self, record_images: bool, perturbed: Sequence[str]) -> ObstacleTrial:
         ctl, cfg, ocfg, robot, scene = self.ctl, self.ctl.cfg, self.ocfg, self.robot, self.scene
         start_pos = {n: scene.object_position(n) for n in self.specs}
         ctl.freeze_target = False
@@ -937,12 +1006,36 @@ class ObstacleController:
         passed: set[str] = set()
         active = None  # dict(name, side, kind, via, center)
         tags_log, plans, planning_ms, check_ms = [], [], [], []
+        torso_fb = []  # blocked_torso_rests_deg: (cycle, yaw [deg], torso rest [deg] | None, clearance [m])
+        failed_fb: list = []  # obstacle positions (1 cm) of the tries that found nothing
+
+        def fallback(cyls_now) -> float | None:  # the yaw chosen again with the torso (None: none clears)
+            key = sorted((n, round(c.x, 2), round(c.y, 2)) for n, c in cyls_now.items())
+            if self._torso_rests is None or len(torso_fb) >= 2 or key in failed_fb:
+                return None  # (not again for the obstacles where a try failed)
+            t_fb = time.perf_counter()
+            fb = self.torso_fallback(st, cyls_now)
+            if fb is None:
+                failed_fb.append(key)
+            check_ms.append(1000 * (time.perf_counter() - t_fb))
+            torso_fb.append((st.k, None if fb is None else float(np.degrees(fb["yaw"])),
+                             None if fb is None else np.degrees(fb["q_torso"]).tolist(),
+                             None if fb is None else fb["clearance_m"]))
+            return None if fb is None else fb["yaw"]
+
         if self.checker is not None and ocfg.clearance_yaw:
             t_check = time.perf_counter()
             seen = self.perceive_obstacles()
             if seen:
-                st.yaw = self.choose_yaw_for_clearance(st, {n: self.cylinder(n, c) for n, c in seen.items()})
-            check_ms.append(1000 * (time.perf_counter() - t_check))
+                cyls0 = {n: self.cylinder(n, c) for n, c in seen.items()}
+                st.yaw = self.choose_yaw_for_clearance(st, cyls0)
+                check_ms.append(1000 * (time.perf_counter() - t_check))
+                if self.yaw_predicted_contact or self.target_blocked(st.est, st.yaw, cyls0) is not None:
+                    yaw_fb = fallback(cyls0)  # every accepted yaw blocked: the torso too (blocked_torso_rests_deg)
+                    if yaw_fb is not None:
+                        st.yaw = yaw_fb
+            else:
+                check_ms.append(1000 * (time.perf_counter() - t_check))
         # min_clearance_m: every accepted yaw's grasp / descent is predicted closer than that: target_blocked
         # before moving (a foreseen contact is not executed)
         start_blocked = bool(getattr(self, "yaw_predicted_contact", False))
@@ -975,6 +1068,7 @@ class ObstacleController:
                 jump = ocfg.jump_passed_m if (n in passed and ocfg.jump_passed_m is not None) else ocfg.jump_m
                 is_jump = old is not None and np.linalg.norm((new - old)[:2]) > jump
                 if ocfg.retreat_m is not None and self.checker is not None and (
+                        ocfg.retreat_passed or n not in passed) and (
                         (is_jump and n not in retreat_spent) or n in retreat_from):
                     # withdrawal reflex (retreat_m): the obstacle where it is now seen, against the current posture;
                     # once per jump (a jump held back as occluded does not start it again), the direction updated
@@ -1015,6 +1109,8 @@ class ObstacleController:
                 t_check = time.perf_counter()
                 yaw = self.reyaw_for_blocked(st, cyls)
                 check_ms.append(1000 * (time.perf_counter() - t_check))
+                if yaw is None:
+                    yaw = fallback(cyls)  # every accepted yaw blocked: with the torso (blocked_torso_rests_deg)
                 if yaw is not None:
                     blocked_by, st.yaw, active, pred = None, float(yaw), None, None
                     reyawed.append((st.k, float(np.degrees(yaw))))
@@ -1043,6 +1139,11 @@ class ObstacleController:
                     t_check = time.perf_counter()
                     active = self.choose_via(st, t, cyls)
                     check_ms.append(1000 * (time.perf_counter() - t_check))
+                    if active is None and (yaw_fb := fallback(cyls)) is not None:
+                        st.yaw, pred = yaw_fb, None  # no via-point clears the obstacle: yaw and torso again
+                        t_check = time.perf_counter()
+                        active = self.choose_via(st, t, cyls)
+                        check_ms.append(1000 * (time.perf_counter() - t_check))
                     if active is None:
                         outcome = "blocked"
                         break
@@ -1203,6 +1304,7 @@ class ObstacleController:
         trial.occluded_jumps_rejected = n_occ_rejected
         trial.reyawed = reyawed
         trial.retreats = retreats
+        trial.torso_fallbacks = torso_fb
         return trial
 
     def _finish(self, res, outcome, tags_log, plans, planning_ms, fixated, first_tag, start_pos, perturbed,

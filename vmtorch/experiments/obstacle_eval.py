@@ -253,6 +253,7 @@ def trial_summary(r, sc: dict, obstacle_end: np.ndarray) -> dict:
          "occluded_jumps_rejected": int(getattr(r, "occluded_jumps_rejected", 0)),
          "reyawed": [list(x) for x in getattr(r, "reyawed", [])],
          "retreats": [list(x) for x in getattr(r, "retreats", [])],
+         "torso_fallbacks": [list(x) for x in getattr(r, "torso_fallbacks", [])],
          "clearance_check_ms": [float(x) for x in r.clearance_check_ms],
          "yaw_deg": r.yaw_deg, "yaw_scores": {f"{k:g}": v for k, v in r.yaw_scores.items()},
          "first_contact": (lambda k: None if k is None else [int(k), r.contact_cycles[k][0], r.contact_cycles[k][1]])(
