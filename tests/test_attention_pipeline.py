@@ -135,6 +135,18 @@ def test_sift_cost_breakdown_splits_the_full_pass():
     assert b["keypoint_n_keypoints"] > 5 and b["keypoint_full_ms"] > 0
     assert b["keypoint_area_share"] + b["keypoint_extrema_share"] + b["keypoint_descriptor_share"] == pytest.approx(1.0)
     assert 0 < b["keypoint_area_share"] < 1 and b["keypoint_descriptor_us_per_keypoint"] > 0
+    # the objects' share: on a flat table every keypoint lies on the two patches (boxes u0, v0, u1, v1, area)
+    both = np.array([[40, 50, 63, 73, 576], [100, 30, 123, 53, 576]], float)
+    o = sift_cost_breakdown(np.stack([img, img]), kp.detector, 1, np.stack([both, both]), tol_px=3)
+    assert o["keypoint_object_share"] > 0.95
+    assert o["keypoint_object_area_fraction"] == pytest.approx(2 * 30**2 / (H * W), rel=0.01)
+    assert o["keypoint_object_area_fraction"] < o["keypoint_object_cost_bound"] < 1.0
+    red_only = both.copy()
+    red_only[1] = -1.0  # the green patch not in view: only the red patch's keypoints count
+    r = sift_cost_breakdown(np.stack([img]), kp.detector, 1, red_only[None], tol_px=3)
+    assert 0.2 < r["keypoint_object_share"] < 0.8 and r["keypoint_object_cost_bound"] < o["keypoint_object_cost_bound"]
+    with pytest.raises(ValueError, match="object_boxes"):
+        sift_cost_breakdown(np.stack([img, img]), kp.detector, 1, both[None])
 
 
 # ------------------------------------------------------------------------------------------------ pipeline

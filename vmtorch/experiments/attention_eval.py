@@ -244,7 +244,9 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     metrics["total_ms_full_histogram_stride_window"] = med(stride20)
     metrics.update(_cost_model(area, times, combos, pipe, frames["rgb"].shape[2] * frames["rgb"].shape[3]))
     if s.get("cost_breakdown", True):
-        metrics.update(sift_cost_breakdown(frames["rgb"][:n:3, 0], kp.detector, reps))
+        must = [k for k, r in enumerate(roles) if r in ("target", "obstacle")]  # what a pass must find
+        metrics.update(sift_cost_breakdown(frames["rgb"][:n:3, 0], kp.detector, reps, frames["boxes"][:n:3, 0][:, must],
+                                           float(tol["keypoints"])))  # fmt: skip
     for m in ("peripersonal", "motor", "motor_tracked"):
         for d in DETS:
             if (m, d) not in combos:
@@ -282,14 +284,22 @@ def evaluate_attention(cfg: DictConfig) -> tuple[dict, dict]:
     return metrics, {"tables": tables, "frames": n}
 
 
-def sift_cost_breakdown(images: np.ndarray, detector, repeats: int = 3) -> dict[str, float]:
+def sift_cost_breakdown(images: np.ndarray, detector, repeats: int = 3, object_boxes: np.ndarray | None = None,
+                        tol_px: float = 0.0) -> dict[str, float]:  # fmt: skip
     """Where a full-image keypoint pass spends its time, over ``images`` (N, H, W, 3) RGB: ``detectAndCompute`` on the
     image, ``detect`` only (no descriptors), and ``detect`` on a flat grey image of the same size (the scale space and
     the extrema scan with no keypoint: the part that scales with the area alone). Keys (medians over the images, ms
     per image, thread CPU time, fastest of ``repeats``): ``keypoint_full_ms``, ``keypoint_detect_ms``,
     ``keypoint_flat_ms``, ``keypoint_n_keypoints``; the shares of ``keypoint_full_ms``: ``keypoint_area_share`` (flat),
     ``keypoint_extrema_share`` (detect - flat: refinement and orientation of the keypoints), ``keypoint_descriptor_share``
-    (full - detect) and ``keypoint_descriptor_us_per_keypoint``."""
+    (full - detect) and ``keypoint_descriptor_us_per_keypoint``.
+
+    With ``object_boxes`` (N, K, >= 4) the ground-truth boxes ``u0, v0, u1, v1`` of the objects a pass must find
+    (a box with u0 < 0 is not in view), grown by ``tol_px``: ``keypoint_object_share``, the median fraction of the
+    image's keypoints inside the boxes; ``keypoint_object_area_fraction``, the boxes' share of the pixels; and
+    ``keypoint_object_cost_bound``, the share of the full-image time that a pass processing exactly those boxes would
+    still take by this breakdown (area share x area fraction + keypoint shares x object share): an oracle's bound,
+    which no attention that must find those objects can beat."""
     import cv2
 
     def fastest(f) -> float:
@@ -300,15 +310,34 @@ def sift_cost_breakdown(images: np.ndarray, detector, repeats: int = 3) -> dict[
             ts.append(_now() - t0)
         return min(ts)
 
-    rows = []
-    for img in images:
+    if object_boxes is not None and len(object_boxes) != len(images):
+        raise ValueError(f"object_boxes has {len(object_boxes)} rows for {len(images)} images")
+    rows, obj = [], []
+    for i, img in enumerate(images):
         g = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
         flat = np.full_like(g, int(np.median(g)))
-        n_kp = len(detector.detect(g, None))
+        kps = detector.detect(g, None)
         rows.append((fastest(lambda: detector.detectAndCompute(g, None)), fastest(lambda: detector.detect(g, None)),
-                     fastest(lambda: detector.detect(flat, None)), n_kp))  # fmt: skip
+                     fastest(lambda: detector.detect(flat, None)), len(kps)))  # fmt: skip
+        if object_boxes is not None:
+            inside = np.zeros(g.shape, bool)
+            for b in np.asarray(object_boxes[i], float):
+                if b[0] < 0:
+                    continue
+                v0, v1 = max(0, int(b[1] - tol_px)), min(g.shape[0], int(np.ceil(b[3] + tol_px)) + 1)
+                u0, u1 = max(0, int(b[0] - tol_px)), min(g.shape[1], int(np.ceil(b[2] + tol_px)) + 1)
+                inside[v0:v1, u0:u1] = True
+            pts = np.array([k.pt for k in kps], float).reshape(-1, 2).astype(int)
+            on = inside[pts[:, 1], pts[:, 0]].mean() if len(pts) else float("nan")
+            obj.append((on, inside.mean()))
     full, det, flat, nk = (np.asarray(c, float) for c in zip(*rows))
-    return {"keypoint_full_ms": float(np.median(full)) * 1e3, "keypoint_detect_ms": float(np.median(det)) * 1e3,
+    out = {}
+    if obj:
+        on, area = (np.asarray(c, float) for c in zip(*obj))
+        a_sh, k_sh = flat / full, (full - flat) / full  # area-driven and keypoint-driven shares per image
+        out = {"keypoint_object_share": float(np.nanmedian(on)), "keypoint_object_area_fraction": float(np.median(area)),
+               "keypoint_object_cost_bound": float(np.nanmedian(a_sh * area + k_sh * on))}  # fmt: skip
+    return {**out, "keypoint_full_ms": float(np.median(full)) * 1e3, "keypoint_detect_ms": float(np.median(det)) * 1e3,
             "keypoint_flat_ms": float(np.median(flat)) * 1e3, "keypoint_n_keypoints": float(np.median(nk)),
             "keypoint_area_share": float(np.median(flat / full)),
             "keypoint_extrema_share": float(np.median((det - flat) / full)),
