@@ -13,6 +13,7 @@ n_trials: 50
 n_workers: 1           # trial processes (each its own pybullet client); trial i is seeded with seed + i
 max_resample: 20       # redraw a scene whose palm start the arm IK cannot reach (counted: resampled_scenes_n)
 scene: obstacle        # configs/scene/<scene>.yaml
+robot: icub            # configs/robot/<robot>.yaml (or a .yaml path): forces, speeds, hand friction
 vision: full_image     # configs/vision/<vision>.yaml (the obstacle colour spec is "obstacle")
 workspace:             # glass centres, root frame [m], on the table: the 15 x 15 cm box of suite reach (issue 4), whose
   center: [-0.345, 0.115, 0.0]   # controller leans the torso and checks the gaze and the lift for it; z is fixed

@@ -115,20 +115,14 @@ def _worker(args) -> list[dict]:
     """Run trials ``indices`` in one process (own robot, scene, controller)."""
     suite, ckpts, indices, seed, kind, keep_logs = args
     torch.set_num_threads(1)
-    from hydra.utils import instantiate
-
     from vmtorch.control.obstacle_controller import ObstacleController
     from vmtorch.data.demos import HAND_REST, grasp_frame
+    from vmtorch.experiments.reach_eval import _world
     from vmtorch.models.cds import load_cds
     from vmtorch.models.rest_posture import load_rest_posture
-    from vmtorch.sim.robot import ICub
 
-    robot = ICub()
+    robot, scene, vision = _world(suite)  # the suite's robot config, torso at q_torso_deg, scene, vision
     ctl_cfg = dict(suite["controller"])
-    q_torso = np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0]))
-    robot.reset_joints("torso", q_torso)
-    scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{suite['scene']}.yaml"), robot=robot)
-    vision = to_container(OmegaConf.load(CONFIGS / "vision" / f"{suite['vision']}.yaml"))
     rest = load_rest_posture(ckpts["rest_posture"]) if ckpts.get("rest_posture") else None
     oc = ObstacleController(robot, scene, load_cds(ckpts["cds"]), vision, config=ctl_cfg,
                             planner=suite["planner"], obstacle=suite["obstacle_controller"], rest_posture=rest)
