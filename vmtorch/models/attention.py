@@ -28,6 +28,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -228,13 +229,35 @@ def gaussian_landscape(mu: torch.Tensor, L: torch.Tensor, shape: tuple[int, int]
         raise ValueError(f"sigma must be > 0, got {sigma}")
     if mix is not None and not 0.0 <= float(mix) <= 1.0:
         raise ValueError(f"mix (pi of Eq. 5.10) must be in [0, 1], got {mix}")
-    out = torch.zeros(H, W, dtype=dtype)
+    # numpy inside (deliberately, not torch): the landscape is not differentiated (its parameters enter as floats),
+    # and for these ~200x300 boxes numpy's per-call overhead is about half torch's (0.17 vs 0.35 ms per image)
+    npd = np.float64 if dtype == torch.float64 else np.float32
+    out = np.zeros((H, W), dtype=npd)
     mu_u, mu_v = float(mu[0]), float(mu[1])
     a_u, a_v = sigma * l11, sigma * math.hypot(l21, l22)  # half extents of the ellipse along u and v
     u0, u1 = max(0, math.ceil(mu_u - a_u)), min(W - 1, math.floor(mu_u + a_u))
     v0, v1 = max(0, math.ceil(mu_v - a_v)), min(H - 1, math.floor(mu_v + a_v))
     if u0 > u1 or v0 > v1:
-        return out
+        return torch.from_numpy(out)
+    z1 = (np.arange(u0, u1 + 1, dtype=npd) - npd(mu_u)) / npd(l11)  # (w,)
+    dv = np.arange(v0, v1 + 1, dtype=npd) - npd(mu_v)  # (h,)
+    # in-place chain on one (h, w) buffer: z2 = (dv - L21 z1) / L22, m = z1^2 + z2^2 (squared Mahalanobis distance)
+    m = dv[:, None] - npd(l21) * z1[None, :]  # (h, w)
+    m /= npd(l22)
+    np.square(m, out=m)
+    m += np.square(z1)[None, :]
+    outside = m > sigma**2
+    m *= npd(-0.5)
+    np.exp(m, out=m)
+    m *= npd(1.0 / (2.0 * math.pi * l11 * l22))  # Eq. 5.4, C = 2 pi |L|
+    if mix is not None:
+        n = int(outside.size - np.count_nonzero(outside))
+        if n:
+            m *= npd(mix)
+            m += npd((1.0 - float(mix)) / n)  # Eq. 5.10, uniform on the ellipse
+    m[outside] = 0.0  # Eq. 5.5 cut-off
+    out[v0 : v1 + 1, u0 : u1 + 1] = m
+    return torch.from_numpy(out)
     z1 = (torch.arange(u0, u1 + 1, dtype=dtype) - mu_u) / l11  # (w,)
     dv = torch.arange(v0, v1 + 1, dtype=dtype) - mu_v  # (h,)
     # in-place chain on one (h, w) buffer: z2 = (dv - L21 z1) / L22, m = z1^2 + z2^2 (squared Mahalanobis distance)
