@@ -175,7 +175,9 @@ class ObstacleConfig:
     # at the detection's estimate and clipped to the image (model_area_px): the eyes moving (distance, vergence,
     # the border of the image) change the blob's size but not this ratio (measured 1.05-1.08 unoccluded), a hand in
     # front of the obstacle does. Without it a shrink caused by the gaze alone blinded the controller for 12
-    # cycles, during which the obstacle jumped against the hand (perturb_obstacle trial 12: contact)
+    # cycles, during which the obstacle jumped against the hand (perturb_obstacle trial 12: contact). Only where the
+    # model's projection lies whole in both images; cut by the border, the blob area is gated as without the option
+    # (a blob leaving the image has a biased centroid and the model clipped there shrinks with it: perturb trial 21)
     retreat_m: float | None = None  # with clearance_check: a jump of an obstacle estimate (taken, or an occluded one
     # held back by occluded_jump_cycles) that puts the obstacle (true size, at the new estimate) closer than this to
     # any robot link in the current posture starts a withdrawal reflex before any re-plan: for retreat_cycles
@@ -544,10 +546,20 @@ class ObstacleController:
                                   min_ray_angle_rad=self.ctl.min_ray_angle)
             except DegenerateStereoError:
                 continue
-            if self.ocfg.gate_model_area and not gate.accept(
-                    [a / max(self.model_area_px(name, est.point_root, imgs[sd][1], self.robot.intrinsics[sd]), 1.0)
-                     for a, sd in zip(areas, ("left", "right"))]):
-                continue  # smaller than the model's projection there, relative to the last accepted: occluded
+            if self.ocfg.gate_model_area:
+                model = [self.model_area_px(name, est.point_root, imgs[sd][1], self.robot.intrinsics[sd],
+                                            inside=True) for sd in ("left", "right")]
+                norm = [a / max(m[0], 1.0) for a, m in zip(areas, model)]
+                raw_gate = self._obs_gates.setdefault((name, "raw"), OcclusionGate(self.ctl.cfg.occlusion_frac,
+                                                                                   self.ctl.cfg.occlusion_max_cycles))
+                if all(m[1] for m in model):  # the model seen whole in both images: area / model area
+                    if not gate.accept(norm):
+                        continue  # smaller than the model's projection there, relative to the last accepted
+                    raw_gate.accept(areas, gate=False)
+                else:  # the model cut by the image border (the blob too, its centroid biased): the blob area,
+                    if not raw_gate.accept(areas):  # as without the option
+                        continue
+                    gate.accept(norm, gate=False)
             out[name] = np.asarray(est.point_root, float)
             self.occluded[name] = any(self.arm_overlaps(b[sd].mask, imgs[sd][1], self.robot.intrinsics[sd],
                                                         out[name]) for sd in ("left", "right"))
@@ -574,11 +586,11 @@ class ObstacleController:
         seg = [P["r_elbow_1"] + t * (P["r_wrist_1"] - P["r_elbow_1"]), P["r_wrist_1"] + t * (P["r_palm"] - P["r_wrist_1"])]
         return np.vstack(seg + [np.stack([P[n] for n in self.ARM_LINKS[3:]])])
 
-    def model_area_px(self, name: str, center: np.ndarray, cam_pose, K) -> float:
+    def model_area_px(self, name: str, center: np.ndarray, cam_pose, K, inside: bool = False):
         """Area [px] of the obstacle model (its cylinder, known radius and height, standing on the table at the
         (x, y) of ``center``) projected into the camera (pose (4, 4), intrinsics ``K``), clipped to the image: the
         convex hull of the projected top and bottom circles, counted on the pixel grid (0 where it is behind the
-        camera or outside the image)."""
+        camera or outside the image). ``inside=True``: ``(area, whether the whole projection lies in the image)``."""
         from matplotlib.path import Path as MplPath
         from scipy.spatial import ConvexHull
 
@@ -590,15 +602,17 @@ class ObstacleController:
         T = np.asarray(cam_pose, float)
         pc = (P - T[:3, 3]) @ T[:3, :3]  # camera frame (z forward)
         if np.any(pc[:, 2] < 1e-3):
-            return 0.0
+            return (0.0, False) if inside else 0.0
         uv = np.stack([K.fx * pc[:, 0] / pc[:, 2] + K.cx, K.fy * pc[:, 1] / pc[:, 2] + K.cy], 1)
         hull = uv[ConvexHull(uv).vertices]
+        whole = bool(np.all(hull.min(0) >= 0) and np.all(hull.max(0) <= [K.width - 1, K.height - 1]))
         u0, v0 = np.maximum(np.floor(hull.min(0)), 0).astype(int)
         u1, v1 = np.minimum(np.ceil(hull.max(0)), [K.width - 1, K.height - 1]).astype(int)
         if u1 < u0 or v1 < v0:
-            return 0.0
+            return (0.0, False) if inside else 0.0
         U, V = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
-        return float(MplPath(hull).contains_points(np.c_[U.ravel(), V.ravel()]).sum())
+        area = float(MplPath(hull).contains_points(np.c_[U.ravel(), V.ravel()]).sum())
+        return (area, whole) if inside else area
 
     def arm_overlaps(self, mask, cam_pose, K, center) -> bool:
         """True when a point of the arm (:meth:`arm_points`), projected into the camera, falls inside the blob's
