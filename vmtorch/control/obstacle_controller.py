@@ -190,6 +190,9 @@ class ObstacleConfig:
     retreat_passed: bool = False  # also for an obstacle already passed (False: not; its estimate is frozen and a
     # jump of it is mostly the hand beside the glass occluding it: perturb trial 10, a withdrawal from such a
     # phantom in the pre-grasp segment let the phantom be seen unoccluded and taken -> target_blocked)
+    retreat_in_descent: bool = False  # also in the descent from the pre-grasp point (False: not; the hand beside the
+    # glass occludes the obstacle and its estimate jumps, as for retag_in_descent: obstacle trial 3 withdrew from
+    # such a phantom 0.2 s before the grasp and dropped the glass)
     blocked_torso_rests_deg: Sequence[Sequence[float]] | None = None  # with clearance_check and clearance_yaw: when
     # every accepted approach yaw is blocked or predicted in contact (target_blocked at the start or after a jump,
     # or no via-point clear of the moved obstacle: blocked), the yaw is chosen again from other torso postures
@@ -1083,6 +1086,7 @@ class ObstacleController:
                 is_jump = old is not None and np.linalg.norm((new - old)[:2]) > jump
                 if ocfg.retreat_m is not None and self.checker is not None and (
                         ocfg.retreat_passed or n not in passed) and (
+                        ocfg.retreat_in_descent or approach != "descent") and (
                         (is_jump and n not in retreat_spent) or n in retreat_from):
                     # withdrawal reflex (retreat_m): the obstacle where it is now seen, against the current posture;
                     # once per jump (a jump held back as occluded does not start it again), the direction updated
