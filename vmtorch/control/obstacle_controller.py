@@ -683,9 +683,9 @@ class ObstacleController:
                 return n
         return None
 
-    def choose_yaw_for_clearance(self, st, cyls: dict) -> float:
-        """Among the approach yaws the controller accepts (``clearance_yaw_candidates_deg``, default the
-        controller's ``yaw_candidates_deg``; each must pass :meth:`CDSController.choose_yaw`: grasp and lift
+    def choose_yaw_for_clearance(self, st, cyls: dict, candidates_deg: Sequence[float] | None = None) -> float:
+        """Among the approach yaws the controller accepts (``candidates_deg``, default ``clearance_yaw_candidates_deg``,
+        default the controller's ``yaw_candidates_deg``; each must pass :meth:`CDSController.choose_yaw`: grasp and lift
         reachable, the glass fixatable), the one whose grasp posture (the arm IK from the current posture, the
         rest posture of the model, the descent hand) keeps the robot farthest from the obstacles; with
         ``yaw_score: descent`` the score is the smaller of that and the predicted descent's clearance (pre-grasp
@@ -696,8 +696,8 @@ class ObstacleController:
         by the controller, "blocked")."""
         ctl = self.ctl
         cands = list(ctl.cfg.yaw_candidates_deg)
-        tries = cands if self.ocfg.clearance_yaw_candidates_deg is None else \
-            [float(y) for y in self.ocfg.clearance_yaw_candidates_deg]
+        listed = self.ocfg.clearance_yaw_candidates_deg if candidates_deg is None else candidates_deg
+        tries = cands if listed is None else [float(y) for y in listed]
         self.checker.set_obstacles(cyls)
         q0 = self.robot.joints("arm")
         best_yaw, best_d = st.yaw, -np.inf
@@ -743,17 +743,14 @@ class ObstacleController:
             return None
         ctl = self.ctl
         qtc0, qt0, scores0 = st.q_torso_cmd.copy(), ctl.q_torso.copy(), dict(self.yaw_scores)
-        pc0, bc0, tries0 = self.yaw_predicted_contact, getattr(self, "yaw_best_clearance", np.nan), \
-            self.ocfg.clearance_yaw_candidates_deg
-        if self.ocfg.blocked_yaw_candidates_deg is not None:
-            self.ocfg.clearance_yaw_candidates_deg = list(self.ocfg.blocked_yaw_candidates_deg)
+        pc0, bc0 = self.yaw_predicted_contact, getattr(self, "yaw_best_clearance", np.nan)
         best = None
         try:
             for rest in self._torso_rests:
                 qt = qtc0.copy()
                 qt[1:] = rest[1:]  # roll and yaw commanded; the pitch leans from where it is
                 st.q_torso_cmd, ctl.q_torso = qt, rest.copy()
-                yaw = self.choose_yaw_for_clearance(st, cyls)
+                yaw = self.choose_yaw_for_clearance(st, cyls, self.ocfg.blocked_yaw_candidates_deg)
                 d = self.yaw_best_clearance
                 if self.target_blocked(st.est, yaw, cyls) is not None or self.yaw_predicted_contact or \
                         not np.isfinite(d):
@@ -762,7 +759,6 @@ class ObstacleController:
                     best = {"yaw": float(yaw), "q_torso": qt.copy(), "q_torso_rest": rest.copy(),
                             "clearance_m": float(d), "yaw_scores": dict(self.yaw_scores)}
         finally:
-            self.ocfg.clearance_yaw_candidates_deg = tries0
             st.q_torso_cmd, ctl.q_torso = qtc0, qt0
             self.yaw_scores, self.yaw_predicted_contact, self.yaw_best_clearance = scores0, pc0, bc0
         if best is None:

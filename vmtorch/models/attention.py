@@ -258,19 +258,6 @@ def gaussian_landscape(mu: torch.Tensor, L: torch.Tensor, shape: tuple[int, int]
     m[outside] = 0.0  # Eq. 5.5 cut-off
     out[v0 : v1 + 1, u0 : u1 + 1] = m
     return torch.from_numpy(out)
-    z1 = (torch.arange(u0, u1 + 1, dtype=dtype) - mu_u) / l11  # (w,)
-    dv = torch.arange(v0, v1 + 1, dtype=dtype) - mu_v  # (h,)
-    # in-place chain on one (h, w) buffer: z2 = (dv - L21 z1) / L22, m = z1^2 + z2^2 (squared Mahalanobis distance)
-    m = (dv[:, None] - l21 * z1[None, :]).div_(l22).square_().add_(z1.square()[None, :])  # (h, w)
-    outside = m > sigma**2
-    val = m.mul_(-0.5).exp_().mul_(1.0 / (2.0 * math.pi * l11 * l22))  # Eq. 5.4, C = 2 pi |L|
-    if mix is not None:
-        n = int(outside.numel() - outside.sum())
-        if n:
-            val.mul_(float(mix)).add_((1.0 - float(mix)) / n)  # Eq. 5.10, uniform on the ellipse
-    val.masked_fill_(outside, 0.0)  # Eq. 5.5 cut-off
-    out[v0 : v1 + 1, u0 : u1 + 1] = val
-    return out
 
 
 def kernel_landscape(points: torch.Tensor, shape: tuple[int, int] = (240, 320),
