@@ -4,6 +4,7 @@
 seed: 0
 n_demos: 20
 out_dir: data/demos           # relative to the launch directory
+robot: icub                   # configs/robot/<robot>.yaml (or a .yaml path): the robot's physics
 rate_hz: 25.0
 workspace:                    # target (glass centre) box, root frame [m]; the glass stands on the table (z fixed)
   center: [-0.285, 0.095, 0.0]

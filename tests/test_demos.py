@@ -112,3 +112,10 @@ def test_only_the_default_demo_folder_is_generated_when_missing(tmp_path):
     assert not (tmp_path / "elsewhere").exists()
     assert ensure_default_demos(tmp_path) == tmp_path.resolve()  # an existing path is returned as it is
     assert DEFAULT_DEMOS_DIR.name == "demos" and DEFAULT_DEMOS_DIR.parent.name == "data"
+
+
+def test_generate_demos_builds_its_robot_from_the_named_robot_config():
+    """The demonstrations' robot comes from ``configs/robot/<robot_config>.yaml`` (not the constructor's defaults):
+    an unknown name is a clear error that names it."""
+    with pytest.raises(FileNotFoundError, match="robot config 'nao'"):
+        generate_demos(1, seed=0, robot_config="nao", progress=False)

@@ -332,8 +332,9 @@ def test_suite_robot_takes_the_physics_from_the_suites_robot_config(tmp_path):
     friction reaches the finger links of the suite's world; bad names and files give clear errors."""
     from omegaconf import OmegaConf
 
-    from vmtorch.experiments.evaluate import CONFIGS, suite_robot
+    from vmtorch.experiments.evaluate import suite_robot
     from vmtorch.experiments.reach_eval import _world
+    from vmtorch.utils.paths import CONFIGS
 
     cfg = OmegaConf.load(CONFIGS / "robot" / "icub.yaml")
     cfg.hand_friction = 2.75

@@ -12,6 +12,7 @@ n_init: 3
 test_every: 4          # every 4th demonstration is held out for the reported GMR error
 demos:
   scene: obstacle
+  robot: icub          # configs/robot/<robot>.yaml (or a .yaml path)
   targets: [[-0.28, 0.02], [-0.30, 0.05]]
   repeats: 1
   jitter_m: 0.01

@@ -50,6 +50,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from vmtorch.sim import joints as J
+from vmtorch.utils.paths import REPO_ROOT
 
 __all__ = [
     "GRASP_IN_PALM", "HAND_REST", "STATE_DIMS", "DEMO_COLUMNS", "Demo", "grasp_frame", "arm_state",
@@ -140,6 +141,7 @@ def generate_demos(
     hold_s: float = 0.4,
     max_draws: int | None = None,
     robot=None,
+    robot_config: str = "icub",
     progress: bool = True,
 ) -> tuple[list[Demo], dict]:
     """Synthesise ``n_demos`` human-like demonstrations and execute them on the simulated iCub (module docstring).
@@ -156,6 +158,8 @@ def generate_demos(
         hold_s: recording continues this long after the transport (the states rest at 0).
         max_draws: give up (RuntimeError) after this many rejected draws (default 10 n_demos).
         robot: an existing ``ICub`` to use (default: a new one, closed afterwards).
+        robot_config: the new robot's config (:func:`vmtorch.sim.robot.robot_from_config`: a name in
+            ``configs/robot/`` or a YAML path).
 
     Returns:
         (demos, info) where info holds the number of draws rejected and why.
@@ -188,9 +192,9 @@ def generate_demos(
     q_open, q_grasp = hand_posture("open"), hand_posture("power_grasp")
     own = robot is None
     if own:
-        from vmtorch.sim.robot import ICub
+        from vmtorch.sim.robot import robot_from_config
 
-        robot = ICub()
+        robot = robot_from_config(robot_config)
     robot.reset_joints("torso", q_torso)
     intr_r = robot.intrinsics["right"]
     dt = 1.0 / rate_hz
@@ -470,12 +474,12 @@ def _generate_and_save(plain: Mapping[str, Any], out_dir) -> tuple[list[Demo], d
         workspace=plain["workspace"], q_torso_deg=plain["q_torso_deg"], start_offset_m=plain["start_offset_m"],
         timing=plain["timing"], gaze_start_offset_m=plain["gaze_start_offset_m"],
         yaw_candidates_deg=plain["yaw_candidates_deg"], hold_s=float(plain["hold_s"]), progress=bool(plain["progress"]),
+        robot_config=str(plain.get("robot") or "icub"),
     )
     return demos, info, save_demos(out_dir, demos, info, config=plain)
 
 
-_REPO = Path(__file__).resolve().parents[2]
-DEFAULT_DEMOS_DIR = _REPO / "data" / "demos"  # out_dir of configs/demos.yaml, relative to the repository
+DEFAULT_DEMOS_DIR = REPO_ROOT / "data" / "demos"  # out_dir of configs/demos.yaml, relative to the repository
 
 
 def ensure_default_demos(path) -> Path:
@@ -494,7 +498,7 @@ def ensure_default_demos(path) -> Path:
         raise FileNotFoundError(f"demonstration file not found: {path} (write it with scripts/demos.py out_dir=...)")
     logging.getLogger(__name__).warning("%s is missing: generating the default demonstrations of configs/demos.yaml "
                                         "(python scripts/demos.py) there", p)
-    plain = OmegaConf.to_container(OmegaConf.load(_REPO / "configs" / "demos.yaml"), resolve=True)
+    plain = OmegaConf.to_container(OmegaConf.load(REPO_ROOT / "configs" / "demos.yaml"), resolve=True)
     plain["progress"] = False
     _generate_and_save(plain, p)
     return p

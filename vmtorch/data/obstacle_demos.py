@@ -33,6 +33,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from vmtorch.sim import joints as J
+from vmtorch.utils.paths import CONFIGS
 
 __all__ = ["protocol_positions", "generate_obstacle_demos", "save_obstacle_demos", "load_obstacle_demos",
            "PASSING_HAND_DEG", "HUMAN_OFFSETS_M"]
@@ -71,23 +72,22 @@ def generate_obstacle_demos(cfg: Mapping[str, Any], seed: int = 0, progress: boo
     """Run the protocol demonstrations (module docstring). ``cfg``: ``targets`` (list of (x, y)),
     ``repeats``, ``samples_per_segment``, ``start_offset_m`` (palm start minus grasp, (3,) at the line),
     ``jitter_m``, ``lateral_scale``, ``q_torso_deg``, ``candidates`` {shoulder_pitch_deg, shoulder_roll_deg},
-    ``planner`` (PlannerConfig fields), ``hand_noise_deg``, ``scene`` (configs/scene name)."""
-    from pathlib import Path
-
+    ``planner`` (PlannerConfig fields), ``hand_noise_deg``, ``scene`` (configs/scene name), ``robot`` (configs/robot
+    name or YAML path, default ``icub``: :func:`vmtorch.sim.robot.robot_from_config`)."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     from vmtorch.control.arm_ik import ArmIK
     from vmtorch.control.planning import Cylinder, PlannerConfig, tag_obstacle, via_point
     from vmtorch.data.demos import grasp_frame
-    from vmtorch.sim.robot import ICub
+    from vmtorch.sim.robot import robot_from_config
 
     rng = np.random.default_rng(seed)
     pcfg = PlannerConfig(**dict(cfg.get("planner") or {}))
-    robot = ICub()
+    robot = robot_from_config(cfg.get("robot") or "icub")
     qt = np.radians(np.asarray(cfg["q_torso_deg"], float))
     robot.reset_joints("torso", qt)
-    scene_cfg = OmegaConf.load(Path(__file__).resolve().parents[2] / "configs" / "scene" / f"{cfg['scene']}.yaml")
+    scene_cfg = OmegaConf.load(CONFIGS / "scene" / f"{cfg['scene']}.yaml")
     scene = instantiate(scene_cfg, robot=robot)
     ik = ArmIK(max_iter=80)
     cands = [np.radians([p, r, e]) for p in cfg["candidates"]["shoulder_pitch_deg"]

@@ -39,6 +39,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
 from vmtorch.utils.timing import fix_heap_allocator
+from vmtorch.utils.paths import CONFIGS
 
 __all__ = ["evaluate_attention", "build_detectors", "object_hits", "attention_overlay_demo", "get_frames",
            "get_random_frames", "reach_plans", "sift_cost_breakdown"]
@@ -666,8 +667,7 @@ def _reach_check(s: Mapping[str, Any]):
     from vmtorch.vision.attention_tracker import ReachCheck
 
     rec = dict(s["record"])
-    ctl = dict(to_container(OmegaConf.load(Path(__file__).resolve().parents[2] / "configs" / "suite" /
-                                           f"{rec['suite']}.yaml"))["controller"])  # fmt: skip
+    ctl = dict(to_container(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))["controller"])
     ctl.update(dict(rec.get("controller") or {}))
     return ReachCheck(ctl.get("q_torso_deg", (15.0, 0.0, 0.0)), ctl.get("torso_dofs") or ())
 
@@ -862,8 +862,7 @@ def attention_overlay_demo(out_dir: str | Path = "outputs/demo_attention", frame
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    root = Path(__file__).resolve().parents[2]
-    s = to_container(OmegaConf.load(root / "configs" / "suite" / "attention.yaml"))
+    s = to_container(OmegaConf.load(CONFIGS / "suite" / "attention.yaml"))
     s["frames"] = frames_path or s["frames"]
     if not Path(s["frames"]).is_file():
         s["frames"] = str(Path(out_dir) / "short_reach_frames.npz")

@@ -27,11 +27,11 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 from vmtorch.utils.config import to_container
+from vmtorch.utils.paths import CONFIGS
 
 __all__ = ["record_reach_frames", "record_random_frames", "load_frames", "setup_world", "start_trial", "World",
            "texture_png", "FRAMES_VERSION"]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 FRAMES_VERSION = 2  # 2: measured torso joints in q_proj (1 had the configured torso), yaw, target_est
 SIDES = ("left", "right")
 

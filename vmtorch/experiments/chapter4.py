@@ -12,9 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["demo_chapter4"]
+from vmtorch.utils.paths import CONFIGS
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+__all__ = ["demo_chapter4"]
 
 
 def demo_chapter4(out_dir="outputs/demo_chapter4", n_trials: int = 60) -> dict[str, dict[str, Any]]:

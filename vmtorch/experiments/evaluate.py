@@ -5,13 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from vmtorch.utils.runs import dispatch, run_output_dir
 
 __all__ = ["evaluate", "output_dir", "trial_suite_setup", "suite_robot"]
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def output_dir(cfg: DictConfig) -> Path:
@@ -31,20 +29,12 @@ def trial_suite_setup(cfg: DictConfig) -> tuple[Path, int]:
 
 
 def suite_robot(suite: Mapping[str, Any], **kwargs: Any):
-    """A fresh :class:`~vmtorch.sim.robot.ICub` built from the suite's ``robot`` config: a name in
-    ``configs/robot/`` (default ``icub``) or a path to a YAML file, instantiated like ``configs/robot/icub.yaml``
-    (``kwargs`` override its keys, e.g. ``intrinsics``). So the robot's physics (forces, speeds, hand friction) is
-    set in the config the suites run with, not by the constructor's defaults."""
-    from hydra.utils import instantiate
+    """A fresh :class:`~vmtorch.sim.robot.ICub` built from the suite's ``robot`` config
+    (:func:`vmtorch.sim.robot.robot_from_config`: a name in ``configs/robot/``, default ``icub``, or a YAML path;
+    ``kwargs`` override its keys, e.g. ``intrinsics``)."""
+    from vmtorch.sim.robot import robot_from_config
 
-    name = str(suite.get("robot") or "icub")
-    path = Path(name) if name.endswith((".yaml", ".yml")) else CONFIGS / "robot" / f"{name}.yaml"
-    if not path.is_file():
-        raise FileNotFoundError(f"robot config {name!r}: no file {path} (a name in {CONFIGS / 'robot'} or a .yaml path)")
-    cfg = OmegaConf.load(path)
-    if cfg.get("_target_") != "vmtorch.sim.robot.ICub":
-        raise ValueError(f"robot config {path} must have _target_: vmtorch.sim.robot.ICub, got {cfg.get('_target_')!r}")
-    return instantiate(cfg, **kwargs)
+    return robot_from_config(suite.get("robot") or "icub", **kwargs)
 
 
 def evaluate(cfg: DictConfig) -> tuple[dict, dict]:

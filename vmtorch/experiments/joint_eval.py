@@ -33,10 +33,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
+from vmtorch.utils.paths import CONFIGS
 
 __all__ = ["evaluate_reach_joint", "evaluate_perturb_target_joint", "run_joint_trials", "lesion_grasp_trials"]
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 

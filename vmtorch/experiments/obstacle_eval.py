@@ -31,11 +31,10 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
+from vmtorch.utils.paths import CONFIGS, REPO_ROOT
 
 __all__ = ["evaluate_obstacle", "evaluate_perturb_obstacle", "evaluate_human_protocol", "run_obstacle_trials",
            "sample_scenario", "HUMAN", "speed_profile", "has_local_minimum", "demo_obstacle_trial", "suite_config"]
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 # Human results of the eight-position study, from the thesis text (2.2.5, Figure 2.3 and footnote 2):
 HUMAN = {
@@ -601,7 +600,7 @@ def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", p
     s = suite_config(suite)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt_dir = Path(__file__).resolve().parents[2] / s["ckpt_dir"]
+    ckpt_dir = REPO_ROOT / s["ckpt_dir"]
     ckpts = {"cds": str(ckpt_dir / "cds.pt"), "rest_posture": str(ckpt_dir / s["rest_posture_ckpt"])}
     rows = _worker((s, ckpts, [position - 1], seed, "protocol", True))
     plot_paths(rows, out / "obstacle_paths.png", title=f"obstacle position {position}")

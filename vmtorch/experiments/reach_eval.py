@@ -32,10 +32,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from vmtorch.utils.config import to_container
+from vmtorch.utils.paths import CONFIGS
 
 __all__ = ["evaluate_reach", "evaluate_perturb_target", "run_trials", "trial_summary", "cds_latency"]
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 

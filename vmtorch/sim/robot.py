@@ -30,7 +30,7 @@ from vmtorch.sim import joints as J
 from vmtorch.sim.urdf import build_icub_urdf
 from vmtorch.utils.config import to_container
 
-__all__ = ["ICub", "SIDES"]
+__all__ = ["ICub", "SIDES", "robot_from_config"]
 
 SIDES = ("left", "right")
 _CAMERA_LINKS = {"left": "l_eye_camera", "right": "r_eye_camera"}
@@ -320,3 +320,23 @@ class ICub:
 
     def __repr__(self) -> str:
         return f"ICub(client={self.client}, urdf={self.urdf_path.name})"
+
+
+def robot_from_config(name: str | Path = "icub", **kwargs: Any) -> "ICub":
+    """A fresh :class:`ICub` built from a robot config: a name in ``configs/robot/`` (default ``icub``) or a path
+    to a YAML file with ``_target_: vmtorch.sim.robot.ICub``, instantiated by Hydra (``kwargs`` override its keys,
+    e.g. ``intrinsics``). Used by the trial suites and the demonstration generators, so that the robot's physics
+    (forces, speeds, hand friction) comes from the config, not from the constructor's defaults."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from vmtorch.utils.paths import CONFIGS
+
+    name = str(name or "icub")
+    path = Path(name) if name.endswith((".yaml", ".yml")) else CONFIGS / "robot" / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"robot config {name!r}: no file {path} (a name in {CONFIGS / 'robot'} or a .yaml path)")
+    cfg = OmegaConf.load(path)
+    if cfg.get("_target_") != "vmtorch.sim.robot.ICub":
+        raise ValueError(f"robot config {path} must have _target_: vmtorch.sim.robot.ICub, got {cfg.get('_target_')!r}")
+    return instantiate(cfg, **kwargs)
