@@ -407,16 +407,18 @@ class ClearanceChecker:
     def path(self, points, rotations, hands, q_arm0, q_torso0, q_torso_rest, iters: int = 15) -> dict:
         """Clearance along palm ``points`` (N, 3) with palm ``rotations`` (N entries, None: position only) and
         hand postures (N, 9): ``{"clearance_m", "link", "index", "max_position_error_m", "q_arm", "q_torso",
-        "distances", "q_path", "qt_path"}`` (the last three per point: clearance, arm and torso posture)."""
+        "distances", "position_errors", "q_path", "qt_path"}`` (the last four per point: clearance, the arm IK's
+        position error, arm and torso posture)."""
         q, qt = np.asarray(q_arm0, float).copy(), np.asarray(q_torso0, float).copy()
         out = {"clearance_m": self.max_d, "link": "-", "index": -1, "max_position_error_m": 0.0, "distances": [],
-               "q_path": [], "qt_path": []}
+               "position_errors": [], "q_path": [], "qt_path": []}
         for i, (x, R, h) in enumerate(zip(points, rotations, hands)):
             r = self.arm.solve(x, R, qt, q, max_iter=iters, q_rest=self.rest_fn(x), q_torso_rest=q_torso_rest)
             q, qt = r.q_arm, r.q_torso
             out["q_path"].append(q.copy())
             out["qt_path"].append(qt.copy())
             out["max_position_error_m"] = max(out["max_position_error_m"], r.position_error_m)
+            out["position_errors"].append(float(r.position_error_m))
             d, link = self.posture_distance(q, qt, h)
             out["distances"].append(d)
             if d < out["clearance_m"]:
