@@ -179,3 +179,23 @@ def test_external_view_shows_scene(robot, scene):
     assert img.shape == (120, 160, 3)
     hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
     assert ((hsv[..., 1] > 200) & ((hsv[..., 0] < 8) | (hsv[..., 0] > 172))).sum() > 5  # the red glass is in it
+
+
+def test_palm_ik_restores_an_arm_held_past_its_limit_by_position_control(robot):
+    """Position control under gravity holds a joint at its limit a few mrad past it (measured: shoulder pitch
+    +4e-3 rad); palm_ik's restore of those measured joints used to raise in reset_joints. Now it solves, and the
+    arm is put back at the nearest posture inside the limits."""
+    import pybullet as p
+
+    from vmtorch.sim import joints as J
+
+    lo, hi = J.limits("arm")
+    q = np.radians([-30.0, 30.0, 0.0, 60.0, 0.0, 0.0, 0.0])
+    q[3] = hi[3]  # elbow at its limit
+    robot.reset_joints("arm", q)
+    i = robot.joint_index(J.URDF_JOINTS["arm"][3])
+    p.resetJointState(robot.id, i, hi[3] + 4e-3, 0.0, physicsClientId=robot.client)  # past it, as measured
+    assert robot.joints("arm")[3] > hi[3] + 3e-3
+    ik = palm_ik(robot, robot.palm_pose()[0] + np.array([0.0, 0.02, 0.0]), q0=q)
+    assert ik.success
+    np.testing.assert_allclose(robot.joints("arm"), q, atol=1e-9)

@@ -70,8 +70,9 @@ def palm_ik(
 
     Damped least squares ``dq = J^T (J J^T + lambda^2 I)^-1 e`` on the arm columns of pybullet's Jacobian,
     orientation error as the rotation vector of ``R_target R^T`` (weighted by ``rot_weight`` metres per radian),
-    each iterate clipped to the joint limits. The robot's joints are restored afterwards unless
-    ``restore=False`` (then the arm is left at the solution).
+    each iterate clipped to the joint limits. The robot's joints are restored afterwards (a measured joint a few
+    mrad past its limit, as position control leaves one under load, at the limit) unless ``restore=False`` (then
+    the arm is left at the solution).
     """
     position = np.asarray(position, dtype=np.float64)
     if position.shape != (3,) or not np.all(np.isfinite(position)):
@@ -116,5 +117,8 @@ def palm_ik(
         q = np.clip(q + dq, lo, hi)
     success = e_pos < pos_tol_m and (rotation is None or e_rot < rot_tol_rad)
     if restore:
-        robot.reset_joints("arm", q_saved)
+        # the measured joints, put back at the nearest posture inside the limits: pybullet's position control
+        # lets a joint held at its limit under gravity sit a few mrad past it (elbow at 106 deg +1e-4, shoulder
+        # pitch at 8 deg +4e-3 rad), which reset_joints would refuse
+        robot.reset_joints("arm", np.clip(q_saved, lo, hi))
     return PalmIKResult(q_arm=q, position_error_m=e_pos, rotation_error_rad=e_rot, iterations=it, success=success)
