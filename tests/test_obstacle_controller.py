@@ -795,3 +795,52 @@ def test_torso_fallback_clears_a_grasp_that_the_upright_torso_cannot(world):
             off.close()
     finally:
         oc.close()
+
+
+def test_occluded_dv_flags_a_detection_hidden_a_little_more_every_cycle(world):
+    """occluded_dv (perturb_obstacle trial 26, session 9): the lower part of the obstacle's blob hidden a little
+    more every cycle (8 % of its height per cycle in the right image, the cameras unchanged) passes the occlusion
+    gate, which compares with the last accepted detection, and the stereo estimate rises; the blob's centroid moves
+    off the centroid of the model projected at the estimate. With the option the detections more than 10 % of the
+    model's height off count as occluded (their jumps wait for occluded_jump_cycles), without it none does; the
+    unoccluded detection lies within 3 % in both images and is not flagged."""
+    robot, scene = world
+    flags = {}
+    for frac in (0.1, None):
+        oc = _controller(robot, scene, gate_model_area=True, occluded_dv=frac)
+        try:
+            _start(oc.ctl, robot, scene, [-0.30, 0.05], [-0.30, -0.06])  # the obstacle left of the glass, arm away
+            obst = scene.object_position("obstacle")
+            robot.reset_joints("head", oc.ctl.gaze.solve(obst, robot.joints("torso"), robot.joints("head"),
+                                                          max_iter=30).q_head)
+            spec = oc.specs["obstacle"]
+
+            def dv(est, images):
+                out = []
+                for s in ("left", "right"):
+                    m = oc.model_projection("obstacle", est, images[s][1], robot.intrinsics[s])
+                    out.append(abs(oc.ctl.segmenter.segment(images[s][0], spec).uv[1] - m["v"]) / m["height"])
+                return max(out)
+
+            first = _see(oc, robot)
+            assert "obstacle" in first and not oc.occluded["obstacle"]
+            clean = dict(oc.ctl.images)
+            assert dv(first["obstacle"], clean) < 0.03
+            mask = oc.ctl.segmenter.segment(clean["right"][0], spec).mask
+            vs = np.nonzero(mask)[0]
+            zs, occ, dvs = [], [], []
+            for k in range(1, 8):  # the lower k * 8 % of the right blob hidden
+                img = clean["right"][0].copy()
+                cut = mask & (np.arange(mask.shape[0])[:, None] > vs.max() - 0.08 * k * (vs.max() - vs.min()))
+                img[cut] = (128, 116, 104)
+                oc.ctl.images = {"left": clean["left"], "right": (img, clean["right"][1])}
+                seen = oc.perceive_obstacles()
+                assert "obstacle" in seen  # the gate takes every step
+                zs.append(seen["obstacle"][2])
+                occ.append(oc.occluded["obstacle"])
+                dvs.append(dv(seen["obstacle"], oc.ctl.images))
+            assert zs[-1] - first["obstacle"][2] > 0.03  # the estimate rose
+            flags[frac] = occ
+        finally:
+            oc.close()
+    assert not any(flags[None]) and flags[0.1][-1] and not flags[0.1][0]

@@ -120,6 +120,11 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
     - [15.0, 15.0, 0.0]
     - [15.0, 15.0, 20.0]
   blocked_yaw_candidates_deg: [0, -15, 15, -30, 30, -45, 45, -60, -75]
+  # session 9 (docs/obstacle.md, "Session 9"):
+  occluded_dv: 0.1             # a blob whose centroid lies > 10 % of the model's projected height off the centroid
+                               # of the obstacle model projected at the estimate is partly hidden: occluded (its
+                               # jump waits for occluded_jump_cycles); unoccluded 1-3 %. An occlusion growing a few
+                               # per cent per cycle passed the gate (perturb trial 26: a 6 cm phantom jump, blocked)
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]

@@ -201,6 +201,17 @@ class ObstacleConfig:
     # grasp the forearm lies 8-12 cm behind the glass: an obstacle jumped there touches it at every arm posture of
     # the upright torso, perturb_obstacle trials 15, 18, 26). None: off
     blocked_yaw_candidates_deg: Sequence[float] | None = None  # yaws tried then (None: clearance_yaw_candidates_deg)
+    # --- session 9 ---
+    occluded_dv: float | None = None  # a detection whose blob centroid lies farther than this fraction of the
+    # model's projected height above or below the centroid of the obstacle model projected at its estimate (in
+    # either image; the model standing on the table, model_projection) counts as occluded (occluded_jump_cycles
+    # applies), whatever the arm overlap test says: a blob cut by something in front of it or by the image border
+    # loses its lower or upper part, its centroid moves up or down and the stereo estimate with it. The occlusion
+    # gate compares with the LAST accepted detection, so an occlusion that grows a few per cent per cycle passes
+    # it: in perturb_obstacle trial 26 the arm hid the passed obstacle from the right camera outside the links the
+    # overlap test projects (blob 1343 -> 568 px while the model stays at ~1300), the estimate rose from 1.7 to 7 cm
+    # above the table and drifted 6 cm towards the robot, was taken as a jump and the trial ended blocked. (The
+    # stereo height alone is no test: unoccluded it lies 0.7-1.7 cm above the model's centre, by the view.) None: off
 
 
 @dataclass
@@ -578,6 +589,11 @@ class ObstacleController:
                 # estimate, the fit is not taken
                 if xy is not None and np.hypot(*(xy - out[name][:2])) <= self.ocfg.axis_max_shift_m:
                     out[name][:2] = xy
+            if self.ocfg.occluded_dv is not None:  # the blob's centroid off the model's: part of it hidden
+                for sd in ("left", "right"):
+                    m = self.model_projection(name, out[name], imgs[sd][1], self.robot.intrinsics[sd])
+                    if np.isfinite(m["v"]) and abs(b[sd].uv[1] - m["v"]) > self.ocfg.occluded_dv * m["height"]:
+                        self.occluded[name] = True
         return out
 
     ARM_LINKS = ("r_elbow_1", "r_wrist_1", "r_palm", "r_index_3", "r_middle_3", "r_ring_3", "r_little_3",
@@ -596,9 +612,17 @@ class ObstacleController:
         (x, y) of ``center``) projected into the camera (pose (4, 4), intrinsics ``K``), clipped to the image: the
         convex hull of the projected top and bottom circles, counted on the pixel grid (0 where it is behind the
         camera or outside the image). ``inside=True``: ``(area, whether the whole projection lies in the image)``."""
+        m = self.model_projection(name, center, cam_pose, K)
+        return (m["area"], m["whole"]) if inside else m["area"]
+
+    def model_projection(self, name: str, center: np.ndarray, cam_pose, K) -> dict:
+        """The obstacle model projected into the camera (see :meth:`model_area_px`): ``{"area"}`` [px, clipped to the
+        image], ``"whole"`` (the projection lies in the image), ``"v"`` (image row of the centroid of its pixels,
+        nan where none) and ``"height"`` [px] (rows it spans, unclipped)."""
         from matplotlib.path import Path as MplPath
         from scipy.spatial import ConvexHull
 
+        none = {"area": 0.0, "whole": False, "v": float("nan"), "height": float("nan")}
         r, h = (float(v) for v in self.scene._get(name).size[:2])
         z0 = self.scene.table_top_z if self.ocfg.on_table else float(center[2]) - h / 2
         a = np.linspace(0.0, 2 * np.pi, 32, endpoint=False)
@@ -607,17 +631,19 @@ class ObstacleController:
         T = np.asarray(cam_pose, float)
         pc = (P - T[:3, 3]) @ T[:3, :3]  # camera frame (z forward)
         if np.any(pc[:, 2] < 1e-3):
-            return (0.0, False) if inside else 0.0
+            return none
         uv = np.stack([K.fx * pc[:, 0] / pc[:, 2] + K.cx, K.fy * pc[:, 1] / pc[:, 2] + K.cy], 1)
         hull = uv[ConvexHull(uv).vertices]
         whole = bool(np.all(hull.min(0) >= 0) and np.all(hull.max(0) <= [K.width - 1, K.height - 1]))
         u0, v0 = np.maximum(np.floor(hull.min(0)), 0).astype(int)
         u1, v1 = np.minimum(np.ceil(hull.max(0)), [K.width - 1, K.height - 1]).astype(int)
         if u1 < u0 or v1 < v0:
-            return (0.0, False) if inside else 0.0
+            return none
         U, V = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
-        area = float(MplPath(hull).contains_points(np.c_[U.ravel(), V.ravel()]).sum())
-        return (area, whole) if inside else area
+        inside = MplPath(hull).contains_points(np.c_[U.ravel(), V.ravel()])
+        return {"area": float(inside.sum()), "whole": whole,
+                "v": float(V.ravel()[inside].mean()) if inside.any() else float("nan"),
+                "height": float(hull[:, 1].max() - hull[:, 1].min())}
 
     def arm_overlaps(self, mask, cam_pose, K, center) -> bool:
         """True when a point of the arm (:meth:`arm_points`), projected into the camera, falls inside the blob's
