@@ -369,7 +369,7 @@ def _evaluate(cfg: DictConfig, kind: str) -> tuple[dict, dict]:
     (out / "trials.json").write_text(json.dumps([{k: v for k, v in r.items() if k not in ("log", "plans")}
                                                 for r in rows], indent=1, default=str))
     if s.plot:
-        plot_paths(rows, out / "paths.png", title=str(s.get("name", kind)))
+        plot_paths(rows, out / "paths.png", title=str(s.get("name", kind)), sizes=plot_sizes(s))
         if kind == "protocol":
             plot_protocol(rows, extra["table"], out / "human_protocol.png")
         _gif(rows, out)
@@ -427,9 +427,21 @@ def _table_md(table: list[dict]) -> str:
             "0.142 +- 0.01 m for obs1-6).\n\n" + head + "\n".join(lines) + "\n")
 
 
-def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6) -> None:
+def plot_sizes(suite: Mapping[str, Any]) -> dict:
+    """Radii [m] drawn by :func:`plot_paths`: the glass and the obstacle of the suite's scene
+    (``configs/scene/<scene>.yaml``, objects ``target`` and ``obstacle``) and the planner's margin."""
+    from vmtorch.control.planning import PlannerConfig
+
+    objs = OmegaConf.load(CONFIGS / "scene" / f"{suite.get('scene', 'obstacle')}.yaml").objects
+    return {"glass": float(objs.target.size[0]), "obstacle": float(objs.obstacle.size[0]),
+            "margin": float(PlannerConfig(**dict(suite.get("planner") or {})).margin_m)}
+
+
+def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6, sizes: Mapping | None = None) -> None:
     """Top view (y, x) of predicted (dashed, first plan and every re-plan with a via-point) and executed palm
-    paths, the obstacle (its cylinder and the enlarged one), via-points and the glass (like Figures 3.4, 3.5)."""
+    paths, the obstacle (its cylinder and the one enlarged by the margin), via-points and the glass (like Figures
+    3.4, 3.5); ``sizes``: the radii of :func:`plot_sizes` (default: the ``obstacle`` scene's)."""
+    sz = dict(sizes or plot_sizes({}))
     import matplotlib
 
     matplotlib.use("Agg")
@@ -451,26 +463,37 @@ def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6) -> Non
                 ax.plot(p["via"][1], p["via"][0], "*", color="navy", ms=12)
         ax.plot(L["palm"][:, 1], L["palm"][:, 0], "-", color="C4", lw=1.8, label="executed")
         o0 = r["obstacle_start"]
-        ax.add_patch(Circle((o0[1], o0[0]), 0.015, color="navy", alpha=0.6))
-        ax.add_patch(Circle((o0[1], o0[0]), 0.04, color="navy", fill=False, ls=":"))
+        ax.add_patch(Circle((o0[1], o0[0]), sz["obstacle"], color="navy", alpha=0.6))
+        ax.add_patch(Circle((o0[1], o0[0]), sz["obstacle"] + sz["margin"], color="navy", fill=False, ls=":"))
         if r.get("new_obstacle") is not None and r.get("perturbation_fired"):
             o1 = r["new_obstacle"]
-            ax.add_patch(Circle((o1[1], o1[0]), 0.015, color="teal", alpha=0.6))
+            ax.add_patch(Circle((o1[1], o1[0]), sz["obstacle"], color="teal", alpha=0.6))
         t = r["target"]
-        ax.add_patch(Circle((t[1], t[0]), 0.02, color="C3", alpha=0.6))
+        ax.add_patch(Circle((t[1], t[0]), sz["glass"], color="C3", alpha=0.6))
         ax.set_aspect("equal")
         ax.invert_xaxis()  # the robot's right (+y) on the left of the plot, as seen from above facing the robot
         ok = "success" if r["success"] else f"{r['outcome']}{' + contact' if r.get('contact') else ''}"
         ax.set_title(f"trial {r['trial']}: {r.get('first_tag') or 'ignored'} {r.get('first_side') or ''} -> {ok}",
                      fontsize=9)
-        ax.set_xlabel("y [m] (robot's right ->)")
+        ax.set_xlabel("y [m] (<- robot's right)")  # +y is the robot's right, drawn on the left (inverted axis)
         ax.set_ylabel("x [m] (body ->)")
-    axes.flat[0].legend(fontsize=8, loc="best")
+    from matplotlib.lines import Line2D
+
+    proxies = [Line2D([], [], ls="--", color="C1", label="predicted"), Line2D([], [], color="C4", label="executed"),
+               Line2D([], [], ls="", marker="*", color="navy", ms=10, label="via-point"),
+               Line2D([], [], ls="", marker="o", color="C3", alpha=0.6, ms=9, label="glass"),
+               Line2D([], [], ls="", marker="o", color="navy", alpha=0.6, ms=7, label="obstacle (start)"),
+               Line2D([], [], ls="", marker="o", color="navy", fillstyle="none", ms=12, label="+ margin (start)")]
+    if any(r.get("perturbation_fired") for r in R):
+        proxies.append(Line2D([], [], ls="", marker="o", color="teal", alpha=0.6, ms=7, label="obstacle (moved)"))
+    ncol = 4 if cols > 1 else 2
+    fig.legend(handles=proxies, fontsize=8, loc="lower center", ncol=ncol, frameon=False)
+    legend_h = 0.22 * int(np.ceil(len(proxies) / ncol)) / (4.0 * nr)  # legend rows of ~0.22 in, figure height
     for ax in list(axes.flat)[len(R):]:
         ax.axis("off")
     sep = "\n" if cols < 2 else " "  # a one-column figure is too narrow for the title on one line
     fig.suptitle(f"{title}:{sep}predicted (dashed) and executed palm paths,{sep}via-points (stars)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, legend_h, 1, 1))  # room for the legend below the panels
     fig.savefig(path, dpi=80)
     plt.close(fig)
 
@@ -603,7 +626,7 @@ def demo_obstacle_trial(out_dir, seed: int = 0, suite: str = "human_protocol", p
     ckpt_dir = REPO_ROOT / s["ckpt_dir"]
     ckpts = {"cds": str(ckpt_dir / "cds.pt"), "rest_posture": str(ckpt_dir / s["rest_posture_ckpt"])}
     rows = _worker((s, ckpts, [position - 1], seed, "protocol", True))
-    plot_paths(rows, out / "obstacle_paths.png", title=f"obstacle position {position}")
+    plot_paths(rows, out / "obstacle_paths.png", title=f"obstacle position {position}", sizes=plot_sizes(s))
     frames = rows[0].get("log", {}).get("frames")
     if frames is not None and len(frames):
         from PIL import Image
