@@ -241,6 +241,8 @@ def test_clearance_options_bad_input(world):
         _controller(robot, scene, via_base="middle")
     with pytest.raises(ValueError, match="check_stride"):
         _controller(robot, scene, check_stride=0)
+    with pytest.raises(ValueError, match="occluded_dv"):
+        _controller(robot, scene, occluded_dv=-0.1)
 
 
 @pytest.mark.slow

@@ -513,6 +513,8 @@ class ObstacleController:
             raise ValueError(f"via_base must be 'top' or 'path', got {self.ocfg.via_base!r}")
         if self.ocfg.check_stride < 1 or not len(self.ocfg.via_distance_scale) or not len(self.ocfg.via_dz_m):
             raise ValueError("check_stride must be >= 1 and via_distance_scale, via_dz_m non-empty")
+        if self.ocfg.occluded_dv is not None and not self.ocfg.occluded_dv > 0:
+            raise ValueError(f"occluded_dv must be > 0 or None, got {self.ocfg.occluded_dv}")
         from vmtorch.sim.hand import hand_posture
 
         self.descent_hand = hand_posture(self.ocfg.descent_hand)
