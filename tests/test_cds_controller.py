@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 from vmtorch.control import CDSController
 from vmtorch.data.demos import HAND_REST, grasp_frame
 from vmtorch.models.cds import load_cds
-from vmtorch.sim.hand import side_grasp_rotation
+from vmtorch.sim.hand import hand_posture, side_grasp_rotation
 from vmtorch.sim.robot import ICub
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -307,3 +307,35 @@ def test_occlusion_gate_rejects_a_shrunken_blob_for_at_most_max_cycles():
     assert g.accept([30, 50], gate=False) and g.ref.tolist() == [30, 50]
     g.reset()
     assert g.ref is None and g.accept([1, 1])
+
+
+def test_thumb_first_closes_the_thumb_before_the_fingers_and_still_lifts(world):
+    """thumb_first_s: after the thumb opposes, the hand's targets are the thumb's flexion alone (fingers open) for
+    that long, then the power grasp; the glass is still lifted. Without it the power grasp follows the opposition
+    at once. A negative time is a clear error."""
+    robot, scene, ctl = world
+    sent = {}
+    set_targets = robot.set_targets
+    for t in (0.3, 0.0):
+        hand = []
+        robot.set_targets = lambda g, q, _h=hand: (_h.append(np.asarray(q, float).copy()) if g == "hand" else None,
+                                                     set_targets(g, q))[1]
+        ctl.cfg.thumb_first_s = t
+        try:
+            _start(robot, scene, ctl, (-0.285, 0.095))
+            r = ctl.run_trial()
+        finally:
+            ctl.cfg.thumb_first_s = 0.0
+            del robot.set_targets
+        assert r.outcome == "success", (t, r.outcome)
+        sent[t] = hand
+    thumb = hand_posture("pre_grasp")
+    thumb[2:4] = hand_posture("power_grasp")[2:4]
+    power = hand_posture("power_grasp")
+    i = next(k for k, q in enumerate(sent[0.3]) if np.allclose(q, power))
+    assert np.allclose(sent[0.3][i - 1], thumb)
+    assert not any(np.allclose(q, thumb) for q in sent[0.0])
+    with pytest.raises(ValueError, match="thumb_first_s"):
+        CDSController(robot, scene, ctl.model, OmegaConf.to_container(OmegaConf.load(CONFIGS / "vision" /
+                                                                                        "full_image.yaml")),
+                      config={"thumb_first_s": -0.1})

@@ -112,6 +112,10 @@ class ControllerConfig:
     # (None: off). Without it the closing thumb pushed raised glasses off their support on the last 1-2 cm
     orient_near_m: float | None = None  # palm orientation coupled to the arm state (None: the attractor's orientation
     # throughout): slerp from the start orientation (|xi_a| >= its start value) to the attractor's (|xi_a| <= this)
+    thumb_first_s: float = 0.0  # grasp reflex: after the thumb opposes, its two flexion motors close for this long
+    # before the fingers (0: the whole hand closes at once). Closing at once, only the distal finger links reach
+    # a 4 cm glass and push it along the palm towards its heel, where it slides out during the lift
+    # (perturb_target_joint trial 26, docs/reach.md); the thumb pressing first holds it against the palm
 
 
 @dataclass
@@ -254,6 +258,8 @@ class CDSController:
         if self.cfg.target not in specs:
             raise ValueError(f"no colour spec for the target {self.cfg.target!r} (have {sorted(specs)})")
         self.spec = specs[self.cfg.target]
+        if not (np.isfinite(self.cfg.thumb_first_s) and self.cfg.thumb_first_s >= 0):
+            raise ValueError(f"thumb_first_s must be a finite time >= 0 s, got {self.cfg.thumb_first_s}")
         self.min_ray_angle = float(dict(vision.get("stereo") or {}).get("min_ray_angle_rad", 1e-3))
         self.gaze = GazeIK(kinematics=kinematics, intrinsics=(robot.intrinsics["left"], robot.intrinsics["right"]),
                            max_iter=self.cfg.gaze_iters, tol_px=0.05, center_eyes=self.cfg.gaze_center_eyes)
@@ -543,6 +549,11 @@ class CDSController:
                     robot.set_targets("torso", qt)
                 scene.step(max(1, self.n_sub // 2))
         robot.move_to("hand", hand_posture("pre_grasp"), max_steps=int(round(0.6 / robot.timestep_s)))
+        if cfg.thumb_first_s > 0:  # the thumb's flexion (motors 2, 3: proximal, distal) before the fingers'
+            q_thumb = hand_posture("pre_grasp")
+            q_thumb[2:4] = hand_posture("power_grasp")[2:4]
+            robot.set_targets("hand", q_thumb)
+            scene.step(int(round(cfg.thumb_first_s / robot.timestep_s)))
         robot.set_targets("hand", hand_posture("power_grasp"))
         scene.step(int(round(0.5 * cfg.close_extra_s / robot.timestep_s)))
         # lift along a vertical line and hold
