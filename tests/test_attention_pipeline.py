@@ -657,3 +657,34 @@ def test_seed_sweep_suite_rejects_bad_settings_before_any_work():
         evaluate_attention_seeds(cfg(checkpoints={"Head-Only": "x.pt"}))
     with pytest.raises(ValueError, match="n_seeds"):
         evaluate_attention_seeds(cfg(n_seeds=0))
+
+
+def test_attended_refine_takes_the_glass_blob_not_an_adjacent_distractor():
+    """AttendedController.refine (attention_loop, session 9): a cluster of positive windows centred on the upper
+    part of the glass, a same-coloured distractor just above it in the image. One crop around the cluster centre
+    cuts the glass and takes in the distractor's pixels, so the centroid lies ~20 px above the glass'. With the
+    crop re-centred (refine_iters) on the connected blob nearest the centre (refine_component), the centroid is the
+    glass' within 1 px."""
+    from omegaconf import OmegaConf
+
+    from vmtorch.experiments.attention_loop import make_attended_controller_class
+    from vmtorch.utils.paths import CONFIGS
+    from vmtorch.vision.segmentation import color_specs_from_config
+
+    cls = make_attended_controller_class()
+    ctl = cls.__new__(cls)  # only the refinement: no robot, scene or tracker
+    vision = OmegaConf.to_container(OmegaConf.load(CONFIGS / "vision" / "full_image.yaml"), resolve=True)
+    ctl.spec = color_specs_from_config(vision["colors"])["target"]
+    img = np.full((240, 320, 3), 120, np.uint8)
+    img[100:170, 150:174] = (230, 15, 15)  # the glass: centroid (161.5, 134.5)
+    img[60:97, 146:178] = (230, 15, 15)  # a distractor above it, 3 px apart
+    glass = np.array([161.5, 134.5])
+    uv = np.array([161.0, 110.0])  # the cluster centre on the glass' upper part
+    ctl.refine_px = 45.0
+    ctl.refine_iters, ctl.refine_component = 1, False
+    one, _ = ctl.refine(img, uv)
+    assert np.linalg.norm(one - glass) > 10.0
+    ctl.refine_iters, ctl.refine_component = 5, True
+    c, area = ctl.refine(img, uv)
+    np.testing.assert_allclose(c, glass, atol=1.0)
+    assert area == 70 * 24

@@ -14,6 +14,10 @@ n_trials: 6
 first_trial: 0          # scenario seeds seed + first_trial + i (the recorded trials are 0-3)
 robust_px: 30           # target pixel = mean of the positives within 30 px of the densest one (AttentionTracker)
 refine_px: 45           # colour centroid within 45 px of the densest cluster of positive windows (null: windows' mean)
+refine_iters: 5         # session 9: the crop re-centred on the last centroid up to 5 times (a mean shift), and
+refine_component: true  # only the connected colour blob nearest the centre: one crop around a cluster centre off
+                        # the glass' middle cut it and took in an adjacent distractor's pixels; scenario 3's estimate
+                        # was 2.5-5 cm off (up and back) and the hand knocked the glass off (docs/results/attention.md)
 bootstrap_looks: 5      # before the first estimate: up to 5 peripersonal looks (new windows each) before "not_visible"
 record:
   controller:             # overrides of the reach suite's controller (both controllers; the attended one perceives

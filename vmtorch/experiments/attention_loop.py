@@ -40,11 +40,18 @@ def make_attended_controller_class():
 
         Extra args: tracker; plan {dt, n_steps, n_points} of the mentally simulated palm path; refine_px: the
         estimate of a cluster of positive windows is refined by the target colour's centroid within this distance
-        (None: the windows' mean). The occlusion gate of the base class applies to the refined areas."""
+        (None: the windows' mean); refine_iters: that many times, each crop centred on the last centroid (a mean
+        shift: one crop around a cluster centre off the glass' middle cuts the glass and biases the centroid
+        towards the centre). The occlusion gate of the base class applies to the refined areas."""
 
         def __init__(self, *a, tracker=None, plan: dict | None = None, refine_px: float | None = 45.0,
-                     hand_point: str = "grasp", bootstrap_looks: int = 1, **kw):  # fmt: skip
+                     hand_point: str = "grasp", bootstrap_looks: int = 1, refine_iters: int = 1,
+                     refine_component: bool = False, **kw):  # fmt: skip
             super().__init__(*a, **kw)
+            if int(refine_iters) < 1:
+                raise ValueError(f"refine_iters must be >= 1, got {refine_iters}")
+            self.refine_iters = int(refine_iters)
+            self.refine_component = bool(refine_component)
             if tracker is None:
                 raise ValueError("AttendedController needs an AttentionTracker (tracker=...)")
             if hand_point not in ("grasp", "palm"):
@@ -58,11 +65,26 @@ def make_attended_controller_class():
 
         def refine(self, img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, float]:
             """Centroid and area of the target colour's pixels within ``refine_px`` of a cluster centre (the colour
-            classification of the controller's segmentation, on that crop only); the centre itself if too few."""
-            import cv2
-
+            classification of the controller's segmentation, on that crop only), ``refine_iters`` times from the
+            last centroid (stops when it moves < 0.5 px); the centre itself if too few."""
             if self.refine_px is None:
                 return uv, float("nan")
+            c, area = self._refine_once(img, uv)
+            for _ in range(self.refine_iters - 1):
+                if area == 0.0:
+                    break  # too few pixels of the colour: the cluster centre itself
+                c_new, a_new = self._refine_once(img, c)
+                if a_new == 0.0:
+                    break
+                moved = float(np.linalg.norm(c_new - c))
+                c, area = c_new, a_new
+                if moved < 0.5:
+                    break
+            return c, area
+
+        def _refine_once(self, img: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, float]:
+            import cv2
+
             H, W = img.shape[:2]
             r = self.refine_px
             u0, v0 = max(0, int(uv[0] - r)), max(0, int(uv[1] - r))
@@ -73,6 +95,11 @@ def make_attended_controller_class():
                 m |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8)) > 0
             if m.sum() < 4:
                 return uv, 0.0
+            if self.refine_component:  # only the connected blob nearest the centre (not an adjacent distractor)
+                n, lab, _, cen = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+                if n > 2:
+                    d = np.linalg.norm(cen[1:] - (np.asarray(uv, float) - [u0, v0]), axis=1)
+                    m = lab == 1 + int(np.argmin(d))
             vs, us = np.nonzero(m)
             return np.array([us.mean() + u0, vs.mean() + v0]), float(m.sum())
 
@@ -188,7 +215,8 @@ def evaluate_attention_loop(cfg: DictConfig) -> tuple[dict, dict]:
             "full": setup_world(s["record"], s["cds_ckpt"], CDSController, hide_distractors=False),
             "attended": setup_world(s["record"], s["cds_ckpt"], make_attended_controller_class(),
                                     hide_distractors=False, tracker=tracker, plan=s["record"]["plan"],
-                                    refine_px=s.get("refine_px"),
+                                    refine_px=s.get("refine_px"), refine_iters=int(s.get("refine_iters", 1)),
+                                    refine_component=bool(s.get("refine_component", False)),
                                     hand_point=str(dict(s.get("plans") or {}).get("hand_point", "grasp")),
                                     bootstrap_looks=int(s.get("bootstrap_looks", 1))),
         }  # fmt: skip
