@@ -549,9 +549,10 @@ class CDSController:
                     robot.set_targets("torso", qt)
                 scene.step(max(1, self.n_sub // 2))
         robot.move_to("hand", hand_posture("pre_grasp"), max_steps=int(round(0.6 / robot.timestep_s)))
-        if cfg.thumb_first_s > 0:  # the thumb's flexion (motors 2, 3: proximal, distal) before the fingers'
+        if cfg.thumb_first_s > 0:  # the thumb's flexion (proximal, distal motors) before the fingers'
             q_thumb = hand_posture("pre_grasp")
-            q_thumb[2:4] = hand_posture("power_grasp")[2:4]
+            flex = [J.GROUPS["hand"].index(n) for n in ("thumb_proximal", "thumb_distal")]
+            q_thumb[flex] = hand_posture("power_grasp")[flex]
             robot.set_targets("hand", q_thumb)
             scene.step(int(round(cfg.thumb_first_s / robot.timestep_s)))
         robot.set_targets("hand", hand_posture("power_grasp"))

@@ -171,14 +171,14 @@ def setup_world(rec: Mapping[str, Any], cds_ckpt: str, controller_cls=None, hide
     import pybullet as p
     from hydra.utils import instantiate
 
-    from vmtorch.experiments.evaluate import suite_robot
     from vmtorch.models.cds import load_cds
+    from vmtorch.sim.robot import robot_from_config
 
     rec = to_container(rec)
     suite = to_container(OmegaConf.load(CONFIGS / "suite" / f"{rec['suite']}.yaml"))
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    robot = suite_robot({"robot": rec.get("robot") or suite.get("robot")})  # the recording's, else its suite's
+    robot = robot_from_config(rec.get("robot") or suite.get("robot") or "icub")  # the recording's, else its suite's
     ctl_cfg = {**dict(suite["controller"]), **dict(rec.get("controller") or {})}
     robot.reset_joints("torso", np.radians(ctl_cfg.get("q_torso_deg", [15.0, 0.0, 0.0])))
     scene = instantiate(OmegaConf.load(CONFIGS / "scene" / f"{rec['scene']}.yaml"), robot=robot)

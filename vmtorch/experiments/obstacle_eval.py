@@ -458,10 +458,10 @@ def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6, sizes:
         L = r["log"]
         for p in r.get("plans", []):
             P = np.asarray(p["path"])
-            ax.plot(P[:, 1], P[:, 0], "--", color="C1", lw=1.2, label="predicted" if p is r["plans"][0] else None)
+            ax.plot(P[:, 1], P[:, 0], "--", color="C1", lw=1.2)
             if p.get("via") is not None:
                 ax.plot(p["via"][1], p["via"][0], "*", color="navy", ms=12)
-        ax.plot(L["palm"][:, 1], L["palm"][:, 0], "-", color="C4", lw=1.8, label="executed")
+        ax.plot(L["palm"][:, 1], L["palm"][:, 0], "-", color="C4", lw=1.8)
         o0 = r["obstacle_start"]
         ax.add_patch(Circle((o0[1], o0[0]), sz["obstacle"], color="navy", alpha=0.6))
         ax.add_patch(Circle((o0[1], o0[0]), sz["obstacle"] + sz["margin"], color="navy", fill=False, ls=":"))
@@ -488,7 +488,7 @@ def plot_paths(rows: list[dict], path: Path, title: str = "", n: int = 6, sizes:
         proxies.append(Line2D([], [], ls="", marker="o", color="teal", alpha=0.6, ms=7, label="obstacle (moved)"))
     ncol = 4 if cols > 1 else 2
     fig.legend(handles=proxies, fontsize=8, loc="lower center", ncol=ncol, frameon=False)
-    legend_h = 0.22 * int(np.ceil(len(proxies) / ncol)) / (4.0 * nr)  # legend rows of ~0.22 in, figure height
+    legend_h = 0.22 * int(np.ceil(len(proxies) / ncol)) / fig.get_figheight()  # legend rows of ~0.22 in
     for ax in list(axes.flat)[len(R):]:
         ax.axis("off")
     sep = "\n" if cols < 2 else " "  # a one-column figure is too narrow for the title on one line
