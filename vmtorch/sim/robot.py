@@ -35,7 +35,17 @@ __all__ = ["ICub", "SIDES", "robot_from_config"]
 SIDES = ("left", "right")
 _CAMERA_LINKS = {"left": "l_eye_camera", "right": "r_eye_camera"}
 _MOTOR_GROUPS = ("torso", "head", "arm", "hand")  # groups that own speed limits / forces
-_HAND_LINK_PREFIXES = ("r_hand", "r_thumb_", "r_index_", "r_middle_", "r_ring_", "r_little_")
+_HAND_LINK_PREFIXES = ("r_hand", "r_thumb_", "r_index_", "r_middle_", "r_ring_", "r_little_",
+                       "l_hand", "l_thumb_", "l_index_", "l_middle_", "l_ring_", "l_little_")  # fmt: skip
+ARM_SIDES = ("right", "left")
+_SIDED_GROUPS = ("arm", "hand")
+
+
+def left_name(name: str) -> str:
+    """The left-side URDF name of a right-side one (``r_elbow`` -> ``l_elbow``)."""
+    if not name.startswith("r_"):
+        raise ValueError(f"{name!r} is not a right-side URDF name")
+    return "l_" + name[2:]
 
 
 def _group_values(name: str, values: Mapping[str, float] | None, default: Mapping[str, float]) -> dict[str, float]:
@@ -135,6 +145,9 @@ class ICub:
         if missing:
             raise ValueError(f"URDF {self.urdf_path} lacks joints/links {missing}")
         self._A, self._b = _coupling_matrix()
+        # the optional left arm (urdf_cfg left_arm: true, the mirror image of the right): groups arm / hand with
+        # side="left"; vmtorch.sim.mirror.MirroredRobot presents it as the right arm of a mirrored robot
+        self.left_arm = "l_palm" in self._link_index
         self.hand_links = tuple(i for n, i in self._link_index.items() if n.startswith(_HAND_LINK_PREFIXES))
         for i in self.hand_links:
             p.changeDynamics(self.id, i, lateralFriction=float(hand_friction),
@@ -159,24 +172,43 @@ class ICub:
         self.reset_home()
 
     def reset_home(self) -> None:
-        """Kinematic reset of every group to the home posture (``initial`` or zero/nearest limit)."""
+        """Kinematic reset of every group to the home posture (``initial`` or zero/nearest limit); a left arm
+        and hand to the right ones' home posture (a mirrored posture)."""
         for g, q in self.home_posture.items():
             self.reset_joints(g, q)
+        if self.left_arm:
+            for g in _SIDED_GROUPS:
+                self.reset_joints(g, self.home_posture[g], side="left")
+
+    def _check_side(self, group: str, side: str) -> None:
+        if side == "right":
+            return
+        if side != "left":
+            raise ValueError(f"side must be one of {ARM_SIDES}, got {side!r}")
+        if group not in _SIDED_GROUPS:
+            raise ValueError(f"group {group!r} has no side; side='left' applies to {_SIDED_GROUPS}")
+        if not self.left_arm:
+            raise ValueError(f"URDF {self.urdf_path.name} has no left arm (build it with urdf_cfg left_arm: true)")
 
     # ------------------------------------------------------------------------------------------ internals
-    def _physical(self, group: str, q: np.ndarray) -> list[tuple[int, float, str]]:
+    def _physical(self, group: str, q: np.ndarray, side: str = "right") -> list[tuple[int, float, str]]:
         """(joint index, value, motor group) of the physical joints that realise group vector ``q``."""
         if group == "proj":
             return self._physical("torso", q[:3]) + self._physical("head", q[3:])
         if group == "hand":
             f = J.hand_coupling(q)  # (19,)
-            return [(self._joint_index[n], float(v), "hand") for n, v in zip(J.FINGER_JOINTS, f)]
-        out = [(self._joint_index[n], float(v), group) for n, v in zip(J.URDF_JOINTS[group], q) if n is not None]
+            return [(self._joint_index[self._sided(n, side)], float(v), "hand") for n, v in zip(J.FINGER_JOINTS, f)]
+        out = [(self._joint_index[self._sided(n, side)], float(v), group)
+               for n, v in zip(J.URDF_JOINTS[group], q) if n is not None]
         if group == "head":
             lpan, rpan = J.eye_pans(q[4], q[5])
             out += [(self._joint_index[J.EYE_PAN_JOINTS[0]], float(lpan), "head"),
                     (self._joint_index[J.EYE_PAN_JOINTS[1]], float(rpan), "head")]  # fmt: skip
         return out
+
+    @staticmethod
+    def _sided(name: str, side: str) -> str:
+        return name if side == "right" else left_name(name)
 
     def urdf_joint_positions(self, names) -> np.ndarray:
         """Positions (radians) of physical URDF joints by name, e.g. ``("l_eye_pan", "r_eye_pan")``."""
@@ -196,15 +228,17 @@ class ICub:
             raise ValueError(f"unknown URDF link {name!r}; e.g. {sorted(self._link_index)[:8]}...")
         return self._link_index[name]
 
-    def reset_joints(self, group: str, q: Any) -> None:
+    def reset_joints(self, group: str, q: Any, side: str = "right") -> None:
         """Set a joint group instantly (kinematic reset, zero velocity); the controllers then hold it.
 
         Args:
             group: ``torso``, ``head``, ``arm``, ``hand`` or ``proj``.
             q: (n,) joint vector in radians, group order (``vmtorch.sim.joints.GROUPS``); checked, never clamped.
+            side: ``"left"``: the left arm / hand (a URDF built with ``left_arm``; same limits as the right).
         """
+        self._check_side(group, side)
         q = J.check_in_limits(group, q)
-        for i, v, mg in self._physical(group, q):
+        for i, v, mg in self._physical(group, q, side):
             p.resetJointState(self.id, i, v, 0.0, physicsClientId=self.client)
             self._control(i, v, mg)
 
@@ -214,11 +248,12 @@ class ICub:
             maxVelocity=self.max_velocity[motor_group], positionGain=self.position_gain, physicsClientId=self.client,
         )  # fmt: skip
 
-    def set_targets(self, group: str, q: Any) -> None:
+    def set_targets(self, group: str, q: Any, side: str = "right") -> None:
         """Position-control targets of a group (radians, group order); reached by ``step`` at the group's speed
         limit (``max_velocity_rad_s``) and force limit. Checked like ``reset_joints``."""
+        self._check_side(group, side)
         q = J.check_in_limits(group, q)
-        for i, v, mg in self._physical(group, q):
+        for i, v, mg in self._physical(group, q, side):
             self._control(i, v, mg)
 
     def step(self, n: int = 1) -> None:
@@ -228,7 +263,7 @@ class ICub:
         for _ in range(int(n)):
             p.stepSimulation(physicsClientId=self.client)
 
-    def joints(self, group: str) -> np.ndarray:
+    def joints(self, group: str, side: str = "right") -> np.ndarray:
         """Current joint vector of a group, (n,) radians in group order.
 
         ``head`` reads version/vergence back from the two pans (``joints.eye_motors``); ``hand`` reads the 9
@@ -237,30 +272,32 @@ class ICub:
         """
         if group not in J.GROUPS:
             raise ValueError(f"unknown joint group {group!r}; expected one of {sorted(J.GROUPS)}")
+        self._check_side(group, side)
         if group == "proj":
             return np.concatenate([self.joints("torso"), self.joints("head")])
         if group == "hand":
-            f = self.urdf_joint_positions(J.FINGER_JOINTS)
+            f = self.urdf_joint_positions([self._sided(n, side) for n in J.FINGER_JOINTS])
             return np.linalg.lstsq(self._A, f - self._b, rcond=None)[0]
-        q = self.urdf_joint_positions([n for n in J.URDF_JOINTS[group] if n is not None])
+        q = self.urdf_joint_positions([self._sided(n, side) for n in J.URDF_JOINTS[group] if n is not None])
         if group == "head":
             lpan, rpan = self.urdf_joint_positions(J.EYE_PAN_JOINTS)
             version, vergence = J.eye_motors(lpan, rpan)
             q = np.concatenate([q, [version, vergence]])
         return q
 
-    def finger_joints(self) -> np.ndarray:
+    def finger_joints(self, side: str = "right") -> np.ndarray:
         """The 19 physical finger joint angles (radians), ``joints.FINGER_JOINTS`` order."""
-        return self.urdf_joint_positions(J.FINGER_JOINTS)
+        self._check_side("hand", side)
+        return self.urdf_joint_positions([self._sided(n, side) for n in J.FINGER_JOINTS])
 
-    def move_to(self, group: str, q: Any, tol: float = 1e-3, max_steps: int = 2000) -> int:
+    def move_to(self, group: str, q: Any, tol: float = 1e-3, max_steps: int = 2000, side: str = "right") -> int:
         """``set_targets`` then ``step`` until every joint of the group is within ``tol`` (rad) of its target or
         ``max_steps`` elapse. Returns the number of steps taken (``max_steps`` if not reached, e.g. when the
         hand is blocked by a grasped object)."""
         q = J.check_in_limits(group, q)
-        self.set_targets(group, q)
+        self.set_targets(group, q, side=side)
         for k in range(int(max_steps)):
-            if np.max(np.abs(self.joints(group) - q)) < tol:
+            if np.max(np.abs(self.joints(group, side=side) - q)) < tol:
                 return k
             self.step()
         return int(max_steps)
@@ -282,12 +319,15 @@ class ICub:
         T[:3, 3] = pos
         return T
 
-    def palm_pose(self) -> tuple[np.ndarray, np.ndarray]:
+    def palm_pose(self, side: str = "right") -> tuple[np.ndarray, np.ndarray]:
         """Pose of the ``r_palm`` frame: position (3,) [m] and quaternion (4,) xyzw.
 
         ``r_palm`` sits at the centre of the palm surface; x towards the finger tips, y towards the little
-        finger, z out of the palm (``vmtorch.sim.urdf``)."""
-        s = p.getLinkState(self.id, self._link_index["r_palm"], computeForwardKinematics=True,
+        finger, z out of the palm (``vmtorch.sim.urdf``). ``side="left"``: ``l_palm``, the mirror image of
+        ``r_palm`` (its frame is ``M T M`` of the mirrored right pose, ``M`` = diag(1, -1, 1))."""
+        self._check_side("arm", side)
+        s = p.getLinkState(self.id, self._link_index["r_palm" if side == "right" else "l_palm"],
+                           computeForwardKinematics=True,
                            physicsClientId=self.client)  # fmt: skip
         return np.array(s[4]), np.array(s[5])
 
