@@ -14,6 +14,7 @@ n_workers: 1           # trial processes (each its own pybullet client); trial i
 max_resample: 20       # redraw a scene whose palm start the arm IK cannot reach (counted: resampled_scenes_n)
 scene: obstacle        # configs/scene/<scene>.yaml
 robot: icub            # configs/robot/<robot>.yaml (or a .yaml path): forces, speeds, hand friction
+left_arm: true         # the robot's URDF with the mirrored left arm (obstacle_controller.second_arm)
 vision: full_image     # configs/vision/<vision>.yaml (the obstacle colour spec is "obstacle")
 workspace:             # glass centres, root frame [m], on the table: the 15 x 15 cm box of suite reach (issue 4), whose
   center: [-0.345, 0.115, 0.0]   # controller leans the torso and checks the gaze and the lift for it; z is fixed
@@ -125,6 +126,14 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
                                # of the obstacle model projected at the estimate is partly hidden: occluded (its
                                # jump waits for occluded_jump_cycles); unoccluded 1-3 %. An occlusion growing a few
                                # per cent per cycle passed the gate (perturb trial 26: a 6 cm phantom jump, blocked)
+  # session 10 (docs/obstacle.md, "Session 10"):
+  second_arm:                  # a trial the right arm ends blocked / target_blocked without contact goes on with the
+    ready_palm_m: [-0.26, -0.22, 0.08]   # LEFT arm (vmtorch.sim.mirror: the right arm's models in the mirrored
+    withdraw_s: 3.0            # world), from this ready position of its palm; the right arm first withdraws to its
+    controller:                # start posture (predicted clear) and the torso turns to the second arm's rest
+      q_torso_deg: [15.0, 0.0, -20.0]    # in the mirrored world: the real torso turns 20 deg towards the left arm
+    obstacle:                  # the glass lies 4-11 cm right of the midline, across the body for the left arm: only
+      clearance_yaw_candidates_deg: [0, 15, -15, 5, -5, 10, -10]   # yaws near 0 reach it (30-45 deg: timeouts)
 controller:            # vmtorch.control.ControllerConfig (as suite reach, a longer timeout for two segments)
   dt: 0.04
   q_torso_deg: [15.0, 0.0, 0.0]

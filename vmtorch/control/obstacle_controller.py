@@ -54,6 +54,7 @@ from vmtorch.control.cds_controller import CDSController, OcclusionGate, Segment
 from vmtorch.control.planning import (Cylinder, EyeArmPlanner, PlannerConfig, hand_paths, plan_obstacles,
                                       palm_path, segment_point_distance, via_point)
 from vmtorch.data.demos import arm_state, grasp_frame
+from vmtorch.sim import joints as J
 
 __all__ = ["ObstacleController", "ObstacleConfig", "ObstacleTrial"]
 
@@ -212,6 +213,15 @@ class ObstacleConfig:
     # overlap test projects (blob 1343 -> 568 px while the model stays at ~1300), the estimate rose from 1.7 to 7 cm
     # above the table and drifted 6 cm towards the robot, was taken as a jump and the trial ended blocked. (The
     # stereo height alone is no test: unoccluded it lies 0.7-1.7 cm above the model's centre, by the view.) None: off
+    # --- session 10 ---
+    second_arm: Mapping[str, Any] | None = None  # a trial the right arm ends blocked / target_blocked (no contact)
+    # goes on with the LEFT arm (a robot built with urdf_cfg left_arm: true): the right arm withdraws to its start
+    # posture in joint space (if the checker predicts that path clear), the torso turns to the second arm's rest and
+    # this controller, run on the mirrored world (vmtorch.sim.mirror: the left arm is the right arm there, every
+    # model holds unchanged), reaches from the left arm's ready posture. Keys: ready_palm_m (3,) the left palm's
+    # ready position in the root frame (set by place_second_arm at the trial's set-up), controller / obstacle:
+    # overrides of the ControllerConfig / ObstacleConfig of the mirrored controller (e.g. its torso rest
+    # q_torso_deg in the mirrored world and its approach yaws), withdraw_s: the withdrawal's time limit. None: off
 
 
 @dataclass
@@ -242,6 +252,10 @@ class ObstacleTrial:
     # withdrawal cycle
     torso_fallbacks: list = field(default_factory=list)  # blocked_torso_rests_deg: (cycle, yaw [deg], torso rest
     # [deg] or None when no posture cleared, predicted clearance [m]) of each try
+    arm: str = "right"  # the arm that ended the trial (second_arm: "left")
+    second_arm: dict | None = None  # second_arm: first_outcome, first_duration_s, switched, withdraw_clearance_m,
+    # withdraw_s, withdraw_contact_links, second_outcome (None: the first arm's trial was not blocked)
+    first_log: dict | None = None  # second_arm: the first (right) arm's log
 
 
 @dataclass
@@ -474,6 +488,8 @@ class ObstacleController:
 
         self.ctl = _CachingController(robot, scene, model, vision, config=config, kinematics=kinematics)
         self.robot, self.scene = robot, scene
+        self._build_args = (model, vision, config, planner, obstacle, rest_posture, kinematics)
+        self.second = None  # the mirrored controller of the left arm (second_arm), built on first use
         self.pcfg = planner if isinstance(planner, PlannerConfig) else PlannerConfig(**dict(planner or {}))
         self.ocfg = obstacle if isinstance(obstacle, ObstacleConfig) else ObstacleConfig(**dict(obstacle or {}))
         self.planner = EyeArmPlanner(self.ctl.fz, self.pcfg)
@@ -533,6 +549,139 @@ class ObstacleController:
         if self.checker is not None:
             self.checker.close()
             self.checker = None
+        if self.second is not None:
+            self.second.close()
+            self.second = None
+
+    # ------------------------------------------------------------------ the second arm (session 10)
+    def second_controller(self) -> "ObstacleController":
+        """The left arm's controller: this controller's settings (with ``second_arm``'s overrides) on the mirrored
+        robot and scene (:mod:`vmtorch.sim.mirror`)."""
+        if self.ocfg.second_arm is None:
+            raise ValueError("second_arm is not configured (ObstacleConfig.second_arm)")
+        if self.second is None:
+            from dataclasses import asdict, is_dataclass
+
+            from vmtorch.sim.mirror import MirroredRobot, MirroredScene
+
+            sa = dict(self.ocfg.second_arm)
+            unknown = set(sa) - {"ready_palm_m", "controller", "obstacle", "withdraw_s"}
+            if unknown:
+                raise ValueError(f"second_arm: unknown keys {sorted(unknown)}")
+            model, vision, config, planner, _, rest, kin = self._build_args
+            ctl_cfg = asdict(config) if is_dataclass(config) else dict(config or {})
+            ctl_cfg.update(dict(sa.get("controller") or {}))
+            ob = asdict(self.ocfg)
+            ob.update(dict(sa.get("obstacle") or {}))
+            ob["second_arm"] = None
+            mr = MirroredRobot(self.robot)
+            self.second = ObstacleController(mr, MirroredScene(self.scene, mr), model, vision, config=ctl_cfg,
+                                             planner=self.pcfg, obstacle=ob, rest_posture=rest, kinematics=kin)
+        return self.second
+
+    def place_second_arm(self) -> None:
+        """Trial set-up: put the left arm (kinematically) at its ready posture, ``second_arm.ready_palm_m`` with
+        the side grasp's orientation (yaw 0) in the mirrored world, the hand relaxed."""
+        from vmtorch.data.demos import HAND_REST
+        from vmtorch.sim.mirror import mirror_point
+
+        sec = self.second_controller()
+        ready = np.asarray(self.ocfg.second_arm.get("ready_palm_m"), float)
+        if ready.shape != (3,) or not np.isfinite(ready).all():
+            raise ValueError(f"second_arm.ready_palm_m must be a finite (3,) position, got {ready}")
+        from vmtorch.control.arm_ik import ArmIK
+
+        pos = mirror_point(ready)
+        _, R = grasp_frame(pos, 0.0)
+        arm_only = ArmIK(kinematics=sec.ctl.arm.kin, q_rest=sec.ctl.arm.q_rest)  # the torso stays where it is
+        ik = arm_only.solve(pos, R, sec.robot.joints("torso"), sec.ctl.arm.q_rest, max_iter=200)
+        if not ik.success:
+            raise ValueError(f"second_arm.ready_palm_m {ready.tolist()} is out of the left arm's reach "
+                             f"({ik.position_error_m * 100:.1f} cm)")
+        sec.robot.reset_joints("arm", ik.q_arm)
+        sec.robot.reset_joints("hand", HAND_REST)
+        table = self.scene.robot_contacts("table", 0.0)
+        if any(k.startswith("l_") for k in table):
+            raise ValueError(f"second_arm.ready_palm_m {ready.tolist()}: the left arm touches the table "
+                             f"({sorted(k for k in table if k.startswith('l_'))})")
+
+    def _switch_arm(self, trial: "ObstacleTrial", record_images: bool, perturbed: Sequence[str]) -> "ObstacleTrial":
+        """The right arm is blocked: withdraw it, hand over to the left arm (``second_arm``); see ObstacleConfig."""
+        from vmtorch.sim.mirror import mirror_point
+
+        robot, scene, ctl = self.robot, self.scene, self.ctl
+        sec = self.second_controller()
+        sa = dict(self.ocfg.second_arm)
+        t_first = float(trial.result.log["t"][-1]) if len(trial.result.log.get("t", [])) else 0.0
+        info = {"first_outcome": trial.outcome, "first_duration_s": t_first, "switched": False}
+        trial.second_arm = info
+        q0, q1 = robot.joints("arm"), self._q_arm_start
+        qt = robot.joints("torso")
+        qt_goal = sec._q_torso0 * np.array([1.0, -1.0, -1.0])  # the second arm's torso rest, in the real world
+        if self.checker is not None:  # the withdrawal path, predicted (the torso turning at the end)
+            cyls = {n: self.cylinder(n, scene.object_position(n)) for n in self.specs}
+            self.checker.set_obstacles(cyls)
+            hand = np.clip(robot.joints("hand"), *J.limits("hand"))  # read back a hair past a limit
+            ds = [self.checker.posture_distance(q0 + f * (q1 - q0), qt + max(0.0, 2 * f - 1) * (qt_goal - qt), hand)[0]
+                  for f in np.linspace(0.0, 1.0, 11)]
+            info["withdraw_clearance_m"] = float(min(ds))
+            if min(ds) <= 0.0:
+                return trial  # no withdrawal predicted clear: the first arm's outcome stands
+        # pending perturbations now follow the left palm (a horizontal trigger keeps its fraction of the start
+        # distance, now the left palm's)
+        palm_l = robot.palm_pose(side="left")[0]
+        for q in scene.perturbations:
+            if not q.fired and q.trigger == "horizontal":
+                o = scene.object_position(q.obj)[:2]
+                d_r, d_l = float(np.hypot(*(self._palm0[:2] - o))), float(np.hypot(*(palm_l[:2] - o)))
+                q.trigger_distance_m *= d_l / max(d_r, 1e-6)
+        scene.palm_side = "left"
+        links: set = set()
+        n_cyc = int(round(float(sa.get("withdraw_s", 3.0)) / ctl.cfg.dt))
+        n_sub = max(1, int(round(ctl.cfg.dt / robot.timestep_s)))
+        robot.set_targets("arm", q1)
+        k = 0
+        for k in range(1, n_cyc + 1):
+            if k * ctl.cfg.dt > 1.0 or np.max(np.abs(robot.joints("arm") - q1)) < np.radians(5.0):
+                robot.set_targets("torso", qt_goal)
+            scene.step(n_sub)
+            for n in self.specs:
+                links |= set(scene.robot_contacts(n, 0.0))
+            if (np.max(np.abs(robot.joints("arm") - q1)) < np.radians(3.0)
+                    and np.max(np.abs(robot.joints("torso") - qt_goal)) < np.radians(2.0)):
+                break
+        info.update({"switched": True, "withdraw_s": k * ctl.cfg.dt, "withdraw_contact_links": sorted(links)})
+        trial2 = sec.run_trial(record_images=record_images, perturbed=perturbed)
+        scene.palm_side = "right"
+        # the second trial's world quantities back to the real world (logs, plans)
+        for key in ("palm", "target_est", "target_true", "gaze_point", "xi_a", "xi_a_des", "obstacle_est", "via"):
+            v = trial2.log.get(key)
+            if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[-1] == 3:
+                trial2.log[key] = mirror_point(v)
+        for pl in trial2.plans:
+            for key in ("path", "via", "executed"):
+                if isinstance(pl.get(key), np.ndarray) and pl[key].shape[-1] == 3:
+                    pl[key] = mirror_point(pl[key])
+            pl["arm"] = "left"
+        t_total = t_first + k * ctl.cfg.dt
+        if np.isfinite(trial2.result.time_to_grasp_s):
+            trial2.result.time_to_grasp_s += t_total
+        info["second_outcome"] = trial2.outcome
+        if links:  # a contact during the withdrawal
+            trial2.contact, trial2.result.success = True, False
+            trial2.contact_links = sorted(set(trial2.contact_links) | links)
+        trial2.min_palm_obstacle_m = float(np.nanmin([trial.min_palm_obstacle_m, trial2.min_palm_obstacle_m]))
+        trial2.min_robot_obstacle_m = float(np.nanmin([trial.min_robot_obstacle_m, trial2.min_robot_obstacle_m]))
+        trial2.planning_ms = list(trial.planning_ms) + list(trial2.planning_ms)
+        trial2.clearance_check_ms = list(trial.clearance_check_ms) + list(trial2.clearance_check_ms)
+        trial2.plans = list(trial.plans) + list(trial2.plans)
+        trial2.fixated = {n: bool(trial.fixated.get(n) or trial2.fixated.get(n)) for n in self.specs}
+        trial2.first_tag = trial.first_tag
+        trial2.occluded_jumps_rejected += trial.occluded_jumps_rejected
+        trial2.second_arm = info
+        trial2.arm = "left"
+        trial2.first_log = trial.result.log
+        return trial2
 
     # ------------------------------------------------------------------ perception
     def perceive_obstacles(self) -> dict[str, np.ndarray]:
@@ -1029,10 +1178,15 @@ class ObstacleController:
             perturbed: obstacles that a scripted perturbation may move (not counted as touched when they move).
         """
         self.ctl.q_torso = self._q_torso0.copy()  # (blocked_torso_rests_deg changes it during a trial)
+        self._q_arm_start, self._palm0 = self.robot.joints("arm").copy(), self.robot.palm_pose()[0].copy()
         try:
-            return self._run_trial(record_images, perturbed)
+            trial = self._run_trial(record_images, perturbed)
         finally:
             self.ctl.q_torso = self._q_torso0.copy()
+        if (self.ocfg.second_arm is not None and trial.outcome in ("blocked", "target_blocked")
+                and not trial.contact):
+            trial = self._switch_arm(trial, record_images, perturbed)
+        return trial
 
     def _run_trial(self, record_images: bool, perturbed: Sequence[str]) -> ObstacleTrial:
         ctl, cfg, ocfg, robot, scene = self.ctl, self.ctl.cfg, self.ocfg, self.robot, self.scene

@@ -31,10 +31,11 @@ def trial_suite_setup(cfg: DictConfig) -> tuple[Path, int]:
 def suite_robot(suite: Mapping[str, Any], **kwargs: Any):
     """A fresh :class:`~vmtorch.sim.robot.ICub` built from the suite's ``robot`` config
     (:func:`vmtorch.sim.robot.robot_from_config`: a name in ``configs/robot/``, default ``icub``, or a YAML path;
-    ``kwargs`` override its keys, e.g. ``intrinsics``)."""
+    ``kwargs`` override its keys, e.g. ``intrinsics``); the suite key ``left_arm: true`` adds the mirrored left arm
+    (a controller with a second arm)."""
     from vmtorch.sim.robot import robot_from_config
 
-    return robot_from_config(suite.get("robot") or "icub", **kwargs)
+    return robot_from_config(suite.get("robot") or "icub", left_arm=suite.get("left_arm"), **kwargs)
 
 
 def evaluate(cfg: DictConfig) -> tuple[dict, dict]:

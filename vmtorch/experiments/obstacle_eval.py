@@ -155,6 +155,8 @@ def _worker(args) -> list[dict]:
                 continue
             robot.reset_joints("arm", ik.q_arm)
             robot.reset_joints("hand", HAND_REST)
+            if oc.ocfg.second_arm is not None:  # the left arm at its ready posture
+                oc.place_second_arm()
             if scene.robot_contacts("obstacle", 0.0):  # the start posture touches the obstacle: another draw
                 row["start_contact"] = True
             gz = ctl.gaze.solve(sc["gaze_point"], ctl.q_torso, np.radians([-25.0, 0, 0, -15.0, 0, 12.0]), max_iter=30)
@@ -249,6 +251,7 @@ def trial_summary(r, sc: dict, obstacle_end: np.ndarray) -> dict:
          "torso_fallbacks": [list(x) for x in getattr(r, "torso_fallbacks", [])],
          "clearance_check_ms": [float(x) for x in r.clearance_check_ms],
          "yaw_deg": r.yaw_deg, "yaw_scores": {f"{k:g}": v for k, v in r.yaw_scores.items()},
+         "arm": getattr(r, "arm", "right"), "second_arm": getattr(r, "second_arm", None),
          "first_contact": (lambda k: None if k is None else [int(k), r.contact_cycles[k][0], r.contact_cycles[k][1]])(
              min(r.contact_cycles) if r.contact_cycles else None)}
     L = r.log
@@ -326,6 +329,8 @@ def _metrics(rows: list[dict], n: int) -> dict:
          "tagged_rate": float(np.mean([r.get("first_tag") is not None for r in rows])),
          "failures_obstacle_related_n": len(obstacle_fail), "failures_reach_related_n": len(reach_fail),
          "resampled_scenes_n": int(sum(r.get("resampled", 0) for r in rows)),
+         "second_arm_switched_n": int(sum(bool((r.get("second_arm") or {}).get("switched")) for r in rows)),
+         "second_arm_success_n": int(sum(bool(r["success"] and r.get("arm") == "left") for r in rows)),
          **{f"outcome_{k}_n": v for k, v in sorted(outcomes.items())}}
     return {k: v for k, v in m.items() if v is not None}
 

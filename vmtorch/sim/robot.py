@@ -362,11 +362,12 @@ class ICub:
         return f"ICub(client={self.client}, urdf={self.urdf_path.name})"
 
 
-def robot_from_config(name: str | Path = "icub", **kwargs: Any) -> "ICub":
+def robot_from_config(name: str | Path = "icub", left_arm: bool | None = None, **kwargs: Any) -> "ICub":
     """A fresh :class:`ICub` built from a robot config: a name in ``configs/robot/`` (default ``icub``) or a path
     to a YAML file with ``_target_: vmtorch.sim.robot.ICub``, instantiated by Hydra (``kwargs`` override its keys,
     e.g. ``intrinsics``). Used by the trial suites and the demonstration generators, so that the robot's physics
-    (forces, speeds, hand friction) comes from the config, not from the constructor's defaults."""
+    (forces, speeds, hand friction) comes from the config, not from the constructor's defaults. ``left_arm``: build
+    the URDF with (True) or without (False) the mirrored left arm whatever the config says (None: as configured)."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
@@ -379,4 +380,6 @@ def robot_from_config(name: str | Path = "icub", **kwargs: Any) -> "ICub":
     cfg = OmegaConf.load(path)
     if cfg.get("_target_") != "vmtorch.sim.robot.ICub":
         raise ValueError(f"robot config {path} must have _target_: vmtorch.sim.robot.ICub, got {cfg.get('_target_')!r}")
+    if left_arm is not None:  # the config's URDF with (or without) the mirrored left arm
+        cfg.urdf_cfg = {**(OmegaConf.to_container(cfg.urdf_cfg) if cfg.get("urdf_cfg") else {}), "left_arm": bool(left_arm)}
     return instantiate(cfg, **kwargs)

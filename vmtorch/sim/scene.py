@@ -144,6 +144,7 @@ class Scene:
         self.objects: dict[str, SceneObject] = {}
         self.perturbations: list[Perturbation] = []
         self.n_steps = 0
+        self.palm_side = "right"  # the palm whose distance fires the perturbations (a second arm: "left")
         for name, spec in (to_container(objects) or {}).items():
             self.add_object(name, **spec)
         for spec in to_container(perturbations) or []:
@@ -390,7 +391,7 @@ class Scene:
         pending = [q for q in self.perturbations if not q.fired]
         if not pending:
             return fired
-        palm, _ = self.robot.palm_pose()
+        palm, _ = self.robot.palm_pose() if self.palm_side == "right" else self.robot.palm_pose(side=self.palm_side)
         for q in pending:
             d = palm - self.object_position(q.obj)
             if np.linalg.norm(d[:2] if q.trigger == "horizontal" else d) <= q.trigger_distance_m:
