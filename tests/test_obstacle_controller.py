@@ -76,7 +76,7 @@ def world():
     robot.close()
 
 
-def _controller(robot, scene, **obstacle):
+def _controller(robot, scene, **obstacle):  # second_arm off: the world's robot has no left arm
     from omegaconf import OmegaConf
 
     from vmtorch.control.obstacle_controller import ObstacleController
@@ -87,7 +87,7 @@ def _controller(robot, scene, **obstacle):
     vision = OmegaConf.to_container(OmegaConf.load(ROOT / "configs" / "vision" / "full_image.yaml"))
     return ObstacleController(robot, scene, load_cds(ROOT / "checkpoints" / "cds.pt"), vision,
                               config=s["controller"], planner=s["planner"],
-                              obstacle={**s["obstacle_controller"], **obstacle},
+                              obstacle={**s["obstacle_controller"], "second_arm": None, **obstacle},
                               rest_posture=load_rest_posture(ROOT / "checkpoints" / "rest_posture.pt"))
 
 
@@ -846,3 +846,48 @@ def test_occluded_dv_flags_a_detection_hidden_a_little_more_every_cycle(world):
         finally:
             oc.close()
     assert not any(flags[None]) and flags[0.1][-1] and not flags[0.1][0]
+
+
+def test_second_arm_needs_a_left_arm_and_a_reachable_ready_posture(world):
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from vmtorch.sim.robot import ICub
+
+    robot, scene = world
+    sa = {"ready_palm_m": [-0.26, -0.22, 0.08], "controller": {"q_torso_deg": [15.0, 0.0, -20.0]}}
+    with pytest.raises(ValueError, match="needs a robot with a left arm"):
+        _controller(robot, scene, second_arm=sa)
+    both = ICub(urdf_cfg={"left_arm": True})
+    try:
+        both.reset_joints("torso", np.radians([15.0, 0.0, 0.0]))
+        sc2 = instantiate(OmegaConf.load(ROOT / "configs" / "scene" / "obstacle.yaml"), robot=both)
+        oc = _controller(both, sc2, second_arm=sa)
+        oc.place_second_arm()
+        lp = both.palm_pose(side="left")[0]
+        assert np.linalg.norm(lp - np.array(sa["ready_palm_m"])) < 0.003  # where asked, the torso unmoved
+        np.testing.assert_allclose(both.joints("torso"), np.radians([15.0, 0.0, 0.0]), atol=1e-9)
+        assert oc.second.robot.palm_pose()[0][1] > 0  # the mirrored world sees it on the right
+        oc.close()
+        with pytest.raises(ValueError, match="out of the left arm's reach"):
+            _controller(both, sc2, second_arm={**sa, "ready_palm_m": [-0.20, -0.16, 0.06]}).place_second_arm()
+        with pytest.raises(ValueError, match="unknown keys"):
+            _controller(both, sc2, second_arm={**sa, "arm": "left"}).second_controller()
+    finally:
+        both.close()
+
+
+@pytest.mark.slow
+def test_second_arm_grasps_where_the_right_arm_is_blocked():
+    """perturb_obstacle trial 8 (seed 0): the obstacle stands where the right forearm would be at every accepted
+    yaw (target_blocked before moving); the left arm, driven by the same controller in the mirrored world, grasps
+    the glass without touching the obstacle."""
+    from vmtorch.experiments import obstacle_eval as oe
+
+    suite = oe.suite_config("perturb_obstacle")
+    suite["plot"] = False
+    ck = {"cds": str(ROOT / "checkpoints" / "cds.pt"), "rest_posture": str(ROOT / "checkpoints" / "rest_posture.pt")}
+    (row,) = oe._worker((suite, ck, [8], 0, "perturb", False))
+    assert row["second_arm"]["first_outcome"] == "target_blocked"
+    assert row["second_arm"]["switched"] and row["arm"] == "left"
+    assert row["success"] and not row["contact"]

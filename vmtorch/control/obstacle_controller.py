@@ -492,6 +492,9 @@ class ObstacleController:
         self.second = None  # the mirrored controller of the left arm (second_arm), built on first use
         self.pcfg = planner if isinstance(planner, PlannerConfig) else PlannerConfig(**dict(planner or {}))
         self.ocfg = obstacle if isinstance(obstacle, ObstacleConfig) else ObstacleConfig(**dict(obstacle or {}))
+        if self.ocfg.second_arm is not None and not getattr(robot, "left_arm", False):
+            raise ValueError("second_arm needs a robot with a left arm (suite left_arm: true, or the robot's "
+                             "urdf_cfg left_arm: true)")
         self.planner = EyeArmPlanner(self.ctl.fz, self.pcfg)
         self.rest = rest_posture
         specs = color_specs_from_config(dict(dict(vision)["colors"]))
