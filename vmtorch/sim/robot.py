@@ -295,9 +295,10 @@ class ICub:
         ``max_steps`` elapse. Returns the number of steps taken (``max_steps`` if not reached, e.g. when the
         hand is blocked by a grasped object)."""
         q = J.check_in_limits(group, q)
-        self.set_targets(group, q, side=side)
+        sided = {} if side == "right" else {"side": side}  # (wrappers of set_targets / joints without a side)
+        self.set_targets(group, q, **sided)
         for k in range(int(max_steps)):
-            if np.max(np.abs(self.joints(group, side=side) - q)) < tol:
+            if np.max(np.abs(self.joints(group, **sided) - q)) < tol:
                 return k
             self.step()
         return int(max_steps)
