@@ -610,7 +610,7 @@ class ObstacleController:
 
     def _switch_arm(self, trial: "ObstacleTrial", record_images: bool, perturbed: Sequence[str]) -> "ObstacleTrial":
         """The right arm is blocked: withdraw it, hand over to the left arm (``second_arm``); see ObstacleConfig."""
-        from vmtorch.sim.mirror import mirror_point
+        from vmtorch.sim.mirror import mirror_point, mirror_torso
 
         robot, scene, ctl = self.robot, self.scene, self.ctl
         sec = self.second_controller()
@@ -620,7 +620,7 @@ class ObstacleController:
         trial.second_arm = info
         q0, q1 = robot.joints("arm"), self._q_arm_start
         qt = robot.joints("torso")
-        qt_goal = sec._q_torso0 * np.array([1.0, -1.0, -1.0])  # the second arm's torso rest, in the real world
+        qt_goal = mirror_torso(sec._q_torso0)  # the second arm's torso rest, in the real world
         if self.checker is not None:  # the withdrawal path, predicted (the torso turning at the end)
             cyls = {n: self.cylinder(n, scene.object_position(n)) for n in self.specs}
             self.checker.set_obstacles(cyls)

@@ -28,12 +28,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vmtorch.sim import joints as J
+from vmtorch.sim.urdf import MIRROR  # the reflection the left arm is built with
 
 __all__ = ["MIRROR", "mirror_point", "mirror_pose", "mirror_rotation", "mirror_torso", "mirror_head",
            "swap_side_name", "MirroredRobot", "MirroredScene"]
 
-MIRROR = np.diag([1.0, -1.0, 1.0])
-_M4 = np.diag([1.0, -1.0, 1.0, 1.0])
+_M4 = np.diag([*np.diag(MIRROR), 1.0])
 _FLIP_X4 = np.diag([-1.0, 1.0, 1.0, 1.0])
 _TORSO_SIGNS = np.array([1.0, -1.0, -1.0])
 _HEAD_SIGNS = np.array([1.0, -1.0, -1.0, 1.0, -1.0, 1.0])
@@ -103,10 +103,10 @@ class MirroredRobot:
         self.timestep_s = robot.timestep_s
         self.max_velocity, self.max_force = robot.max_velocity, robot.max_force
         self.home_posture = {g: _mirror_group(g, q) for g, q in robot.home_posture.items()}
-        self.intrinsics = {s: dataclasses.replace(robot.intrinsics[_OTHER_CAMERA[s]],
-                                                  cx=float(robot.intrinsics[_OTHER_CAMERA[s]].width - 1
-                                                           - robot.intrinsics[_OTHER_CAMERA[s]].cx))
-                           for s in ("left", "right")}  # fmt: skip
+        self.intrinsics = {}
+        for side, other in _OTHER_CAMERA.items():  # the other eye, its principal point flipped with the image
+            intr = robot.intrinsics[other]
+            self.intrinsics[side] = dataclasses.replace(intr, cx=float(intr.width - 1 - intr.cx))
 
     # joints
     def joints(self, group: str) -> np.ndarray:

@@ -27,7 +27,7 @@ import numpy as np
 import pybullet as p
 
 from vmtorch.sim import joints as J
-from vmtorch.sim.urdf import build_icub_urdf
+from vmtorch.sim.urdf import build_icub_urdf, left_name
 from vmtorch.utils.config import to_container
 
 __all__ = ["ICub", "SIDES", "robot_from_config"]
@@ -41,11 +41,6 @@ ARM_SIDES = ("right", "left")
 _SIDED_GROUPS = ("arm", "hand")
 
 
-def left_name(name: str) -> str:
-    """The left-side URDF name of a right-side one (``r_elbow`` -> ``l_elbow``)."""
-    if not name.startswith("r_"):
-        raise ValueError(f"{name!r} is not a right-side URDF name")
-    return "l_" + name[2:]
 
 
 def _group_values(name: str, values: Mapping[str, float] | None, default: Mapping[str, float]) -> dict[str, float]:

@@ -383,9 +383,10 @@ MIRROR = np.diag([1.0, -1.0, 1.0])
 _MIRROR4 = np.diag([1.0, -1.0, 1.0, 1.0])
 
 
-def _mirror_name(name: str) -> str:
-    if not name.startswith("r_"):  # pragma: no cover - every link / joint of the right arm subtree starts with r_
-        raise ValueError(f"cannot mirror {name!r}: not a right-side name")
+def left_name(name: str) -> str:
+    """The left-side URDF name of a right-side one (``r_elbow`` -> ``l_elbow``)."""
+    if not name.startswith("r_"):
+        raise ValueError(f"{name!r} is not a right-side URDF name")
     return "l_" + name[2:]
 
 
@@ -416,9 +417,9 @@ def _add_mirrored_left_arm(tree: _Tree, root_joint: str = "r_shoulder_pitch") ->
         T = _origin_T(j.find("origin"))
         T_new = (M_c if j is j0 else _MIRROR4) @ T @ _MIRROR4
         nj = ET.fromstring(ET.tostring(j))
-        nj.set("name", _mirror_name(j.get("name")))
-        nj.find("parent").set("link", parent0 if j is j0 else _mirror_name(j.find("parent").get("link")))
-        nj.find("child").set("link", _mirror_name(child.get("name")))
+        nj.set("name", left_name(j.get("name")))
+        nj.find("parent").set("link", parent0 if j is j0 else left_name(j.find("parent").get("link")))
+        nj.find("child").set("link", left_name(child.get("name")))
         nj.remove(nj.find("origin"))
         nj.insert(0, _origin_el(T_new))
         ax = nj.find("axis")
@@ -426,7 +427,7 @@ def _add_mirrored_left_arm(tree: _Tree, root_joint: str = "r_shoulder_pitch") ->
             a = np.array([float(v) for v in ax.get("xyz").split()])
             ax.set("xyz", _fmt(-MIRROR @ a))
         nl = ET.fromstring(ET.tostring(child))
-        nl.set("name", _mirror_name(child.get("name")))
+        nl.set("name", left_name(child.get("name")))
         for el in list(nl):
             o = el.find("origin")
             if o is not None:
