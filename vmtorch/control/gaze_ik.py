@@ -37,6 +37,9 @@ from vmtorch.sim.joints import limits
 __all__ = ["GazeIK", "GazeIKResult"]
 
 _FREE = (0, 2, 3, 4, 5)  # neck_pitch, neck_yaw, eyes_tilt, eyes_version, eyes_vergence in the head group
+_AT_LIMIT = 1e-4  # [rad] a joint this close to a limit is at it (joints read back from pybullet sit up to ~2e-6 off
+# a limit they were reset to: with 1e-9 such a joint was not frozen, its outward step was clipped to nothing and the
+# head stayed at its limits, perturb_obstacle trial 37's left-arm gaze)
 
 
 @dataclass
@@ -81,6 +84,11 @@ class GazeIK:
         self.center_eyes = float(center_eyes)
         self._eyes = np.array([0.0, 0.0, 1.0, 1.0, 0.0])  # of the free joints: eye tilt and version
         self._eye_centre = 0.5 * (lo + hi)[list(_FREE)] * self._eyes
+
+    def at_limit(self, q_head, tol: float = _AT_LIMIT) -> bool:
+        """Is any joint the solver moves (neck pitch / yaw, eye tilt / version / vergence) at a joint limit?"""
+        q = np.asarray(q_head, dtype=np.float64)[list(_FREE)]
+        return bool(np.any(q <= self.lo[list(_FREE)] + tol) or np.any(q >= self.hi[list(_FREE)] - tol))
 
     def pixels(self, point: np.ndarray, q_torso: np.ndarray, q_head: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Projections (2, 2) = [right, left] of ``point`` (3,) and their depths (2,)."""
@@ -134,17 +142,20 @@ class GazeIK:
             Jn = (Jfull.numpy() / f[:, :, None]).reshape(4, 6)[:, free]  # (4, 5)
             wi = self.w_inv.copy()
             qf, lo, hi = q[free], self.lo[free], self.hi[free]
-            for _ in range(2):  # active set: freeze joints at a limit whose step points outwards
+            for _ in range(len(free)):  # active set: freeze joints at a limit whose step points outwards
                 JW = Jn * wi
                 Jsharp = wi[:, None] * (Jn.T @ np.linalg.inv(JW @ Jn.T + self.damping**2 * np.eye(4)))  # (5, 4)
                 dq = -Jsharp @ r
                 if self.center_eyes > 0.0:  # secondary task in the null space of the image residuals
                     sec = -self.center_eyes * (qf - self._eye_centre) * self._eyes
                     dq = dq + (np.eye(5) - Jsharp @ Jn) @ (wi * sec) / wi.max()
-                out = ((qf <= lo + 1e-9) & (dq < 0)) | ((qf >= hi - 1e-9) & (dq > 0))
+                out = ((qf <= lo + _AT_LIMIT) & (dq < 0)) | ((qf >= hi - _AT_LIMIT) & (dq > 0))
                 if not out.any():
                     break
-                wi = np.where(out, 0.0, wi)
+                # freeze the joint of the largest outward step only: a joint that points outwards while the others
+                # are free may point inwards once it is the others that are frozen (all at once froze the whole
+                # head of perturb_obstacle trial 37's left-arm gaze at its limits)
+                wi[int(np.argmax(np.where(out, np.abs(dq), -1.0)))] = 0.0
             step = np.abs(dq).max()
             if step > 0.3:  # trust region [rad]
                 dq *= 0.3 / step
