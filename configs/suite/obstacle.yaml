@@ -111,6 +111,8 @@ obstacle_controller:   # vmtorch.control.obstacle_controller.ObstacleConfig
   retreat_cycles: 3            # margin to the robot in its current posture: for 3 cycles the palm withdraws 2 cm
   retreat_step_m: 0.02         # per cycle away from the obstacle axis and 1 cm up (orientation and hand held),
   retreat_up_m: 0.01           # before the re-plan
+  retreat_occluded_max: 1      # jumps seen while the arm overlaps the obstacle start one withdrawal until a jump
+                               # is taken (the hand's occlusion made phantoms: perturb trial 25, four, a drop)
   blocked_torso_rests_deg:     # every accepted yaw blocked / predicted in contact (target_blocked, or no clear
     - [15.0, -15.0, -20.0]     # via-point: blocked): the yaw chosen again with the arm IK moving the torso's roll
     - [15.0, -15.0, 0.0]       # and yaw too, once per torso rest [pitch, roll, yaw] deg; the clearest is kept
@@ -155,5 +157,8 @@ controller:            # vmtorch.control.ControllerConfig (as suite reach, a lon
   torso_dofs: [0]
   torso_cost: 4.0
   torso_range_deg: null
+  gaze_limit_release: true     # a glass beyond the head's limits (the torso leaned back over an obstacle): the eye
+                               # DS converges to the nearest reachable fixation and the arm goes on (perturb trial 17
+                               # stalled 7 s with the neck and eyes at their limits, the arm waiting for the eye)
   check_lift: true
   orient_near_m: 0.05

@@ -59,7 +59,7 @@ __all__ = ["CDSController", "ControllerConfig", "TrialResult", "TrialState", "Se
            "OcclusionGate"]
 
 LOG_KEYS = ("t", "xi_e", "xi_a", "xi_h", "xi_a_des", "xi_h_des", "target_est", "target_true", "palm", "vision_ok",
-            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment", "target_moved", "touch")
+            "gaze_dist_m", "q_hand_cmd", "gaze_point", "segment", "target_moved", "touch", "gaze_limit_px")
 
 
 HAND_LINKS = frozenset({"r_hand", "r_palm"} | {f"r_{f}_{i}" for f in ("index", "ring", "little", "thumb") for i in range(4)}
@@ -87,6 +87,10 @@ class ControllerConfig:
     vision_every: int = 1  # run vision every n-th cycle (others keep the last estimate, like drop-outs)
     gaze_iters: int = 3
     gaze_center_eyes: float = 0.0  # GazeIK secondary task: re-centre the eyes, the neck taking over (0: off)
+    gaze_limit_release: bool = False  # a gaze point beyond the head's joint limits: the eye state is its retinal
+    # error from the nearest fixation the head can reach (not from the image centre), so the eye DS converges there
+    # and the eye-arm coupling lets the arm go on; off: the arm waits for an eye that cannot converge (a stall).
+    # Logged per cycle as ``gaze_limit_px`` (0 when the gaze point is within reach)
     cds_substeps: int = 4  # Euler substeps of the CDS per control cycle (the hand DS has fast modes)
     smoothing: float = 0.3  # estimate <- estimate + smoothing (measurement - estimate) for changes below jump_m
     jump_m: float = 0.015  # a larger change of the estimate (the target moved) is taken at once
@@ -194,6 +198,7 @@ class TrialState:
     segment_index: int = 0
     palm_rotation0: np.ndarray | None = None  # (3, 3) palm orientation at the start (orientation coupling)
     xi_a0_norm: float = float("nan")  # |xi_a| at the first cycle
+    gaze_saturated: bool = False  # the last gaze command was not reached with a head joint at its limit
 
 
 def _check_vec(name: str, v, n: int) -> np.ndarray:
@@ -422,7 +427,13 @@ class CDSController:
         q_head = robot.joints("head")
         qt = state.q_torso_cmd
         uv_now = self.gaze.pixels(seg.gaze_point, qt, q_head)[0]  # (2, 2) right, left
-        xi_e = uv_now[0] - c0
+        il = robot.intrinsics["left"]
+        c_eye, cl = c0, np.array([il.cx, il.cy])  # the eye DS's attractor in the right image, the left one's
+        if cfg.gaze_limit_release and state.gaze_saturated:  # the nearest fixation the head can reach
+            best = self.gaze.solve(seg.gaze_point, qt, q_head, max_iter=30)
+            if not best.success:
+                c_eye, cl = self.gaze.pixels(seg.gaze_point, qt, best.q_head)[0]
+        xi_e = uv_now[0] - c_eye
         palm = robot.palm_pose()[0]
         Rz = _rz(seg.yaw)
         xi_a = (palm - seg.palm_position) @ Rz
@@ -439,10 +450,9 @@ class CDSController:
         t0 = time.perf_counter()
         # the right image error becomes xi_e'; the left image error shrinks by the same factor (vergence follows)
         shrink = float(np.linalg.norm(xi_e_n) / max(np.linalg.norm(xi_e), 1e-9))
-        il = robot.intrinsics["left"]
-        cl = np.array([il.cx, il.cy])
         uv_l_des = cl + (uv_now[1] - cl) * min(shrink, 1.0)
-        g = self.gaze.solve(seg.gaze_point, qt, q_head, uv_right=c0 + xi_e_n, uv_left=uv_l_des)
+        g = self.gaze.solve(seg.gaze_point, qt, q_head, uv_right=c_eye + xi_e_n, uv_left=uv_l_des)
+        state.gaze_saturated = bool(not g.success and self.gaze.at_limit(g.q_head))
         (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", g.q_head)
         tm["gaze_ik"].append(1000 * (time.perf_counter() - t0))
         # arm command
@@ -472,7 +482,8 @@ class CDSController:
                        ("target_est", state.est), ("target_true", true_c), ("palm", palm), ("vision_ok", ok),
                        ("gaze_dist_m", float(np.linalg.norm(fix - true_c)) if fix is not None else np.nan),
                        ("q_hand_cmd", state.q_hand_cmd), ("gaze_point", seg.gaze_point),
-                       ("segment", state.segment_index)):
+                       ("segment", state.segment_index),
+                       ("gaze_limit_px", float(np.linalg.norm(c_eye - c0)))):
             state.log[key].append(v)
         if state.record_images and k % 5 == 0:
             from vmtorch.sim.scene import external_view

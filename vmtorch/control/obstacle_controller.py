@@ -186,6 +186,11 @@ class ObstacleConfig:
     # from the axis to the closest robot point, measured again with every detection) and retreat_up_m up, the palm
     # orientation and the hand held; once per jump (None: off)
     retreat_cycles: int = 3
+    retreat_occluded_max: int | None = None  # withdrawals an obstacle's jumps seen while the arm overlaps its blob
+    # (held back, not yet taken) may start until a jump of it is taken (None: no limit). The hand occluding an
+    # obstacle beside the glass makes its centroid jump back and forth: each phantom started a withdrawal during the
+    # grasp approach (perturb trial 25: four, the glass dropped). A real jump is taken after occluded_jump_cycles
+    # agreeing detections and re-planned for; a real jump after the allowed phantoms gets no reflex (the cost)
     retreat_step_m: float = 0.02
     retreat_up_m: float = 0.01
     retreat_passed: bool = False  # also for an obstacle already passed (False: not; its estimate is frozen and a
@@ -1261,6 +1266,7 @@ class ObstacleController:
         retreat_from: dict = {}  # retreat_m: obstacle name -> (cylinder, distance, link, robot point) of a jump
         retreat_spent: set = set()  # obstacles whose current (not yet taken) jump has had its withdrawal
         retreat_left, retreats = 0, []  # cycles of withdrawal left, (cycle, distance [m], link) of each
+        retreat_occluded: dict = {}  # obstacle -> withdrawals started by occluded jumps since one of its jumps was taken
         while st.k < n_max:
             # 1. obstacle perception (images of the last target perception)
             for n, new in self.perceive_obstacles().items():
@@ -1279,9 +1285,13 @@ class ObstacleController:
                                                              robot.joints("hand"))
                     if n in retreat_from:
                         retreat_from[n] = (self.cylinder(n, new), d_r, link_r, pt_r)
-                    elif d_r < ocfg.retreat_m:
+                    elif d_r < ocfg.retreat_m and not (
+                            self.occluded.get(n, False) and ocfg.retreat_occluded_max is not None
+                            and retreat_occluded.get(n, 0) >= ocfg.retreat_occluded_max):
                         retreat_from[n], retreat_left = (self.cylinder(n, new), d_r, link_r, pt_r), ocfg.retreat_cycles
                         retreat_spent.add(n)
+                        if self.occluded.get(n, False):
+                            retreat_occluded[n] = retreat_occluded.get(n, 0) + 1
                 if not is_jump:
                     retreat_spent.discard(n)  # the jump was taken (or not seen again): a later one may withdraw
                 if is_jump and ocfg.occluded_jump_cycles is not None and self.occluded.get(n, False):
@@ -1297,6 +1307,7 @@ class ObstacleController:
                 if old is None or is_jump:
                     est_obs[n] = new
                     if old is not None:
+                        retreat_occluded.pop(n, None)
                         passed.discard(n)  # a moved obstacle is planned for again
                         if active is not None and active["name"] == n:
                             active = None
