@@ -891,3 +891,22 @@ def test_second_arm_grasps_where_the_right_arm_is_blocked():
     assert row["second_arm"]["first_outcome"] == "target_blocked"
     assert row["second_arm"]["switched"] and row["arm"] == "left"
     assert row["success"] and not row["contact"]
+
+
+@pytest.mark.slow
+def test_gaze_limit_release_and_one_phantom_withdrawal_grasp_two_right_arm_trials():
+    """perturb_obstacle trials 17 and 25 (seed 0), right arm. 17: the torso leaned back over the obstacle holds
+    the glass beyond the head's limits; without gaze_limit_release the arm waited 7 s for an eye that could not
+    converge (timeout). 25: the hand occluding the obstacle made its centroid jump back and forth; every phantom
+    started a withdrawal (four) and the glass was dropped; retreat_occluded_max: 1 allows one."""
+    from vmtorch.experiments import obstacle_eval as oe
+
+    suite = oe.suite_config("perturb_obstacle")
+    suite["plot"] = False
+    ck = {"cds": str(ROOT / "checkpoints" / "cds.pt"), "rest_posture": str(ROOT / "checkpoints" / "rest_posture.pt")}
+    (r17,) = oe._worker((suite, ck, [17], 0, "perturb", True))
+    assert r17["success"] and not r17["contact"] and r17["arm"] == "right"
+    assert max(r17["log"]["gaze_limit_px"]) > 5.0  # the release was what let the arm go on
+    (r25,) = oe._worker((suite, ck, [25], 0, "perturb", False))
+    assert r25["success"] and not r25["contact"] and r25["arm"] == "right"
+    assert len(r25["retreats"]) <= suite["obstacle_controller"]["retreat_cycles"]  # one withdrawal (a row a cycle)
