@@ -452,7 +452,7 @@ class CDSController:
         shrink = float(np.linalg.norm(xi_e_n) / max(np.linalg.norm(xi_e), 1e-9))
         uv_l_des = cl + (uv_now[1] - cl) * min(shrink, 1.0)
         g = self.gaze.solve(seg.gaze_point, qt, q_head, uv_right=c_eye + xi_e_n, uv_left=uv_l_des)
-        state.gaze_saturated = bool(not g.success and self.gaze.at_limit(g.q_head))
+        state.gaze_saturated = bool(cfg.gaze_limit_release and not g.success and self.gaze.at_limit(g.q_head))
         (robot.reset_joints if cfg.head_kinematic else robot.set_targets)("head", g.q_head)
         tm["gaze_ik"].append(1000 * (time.perf_counter() - t0))
         # arm command
