@@ -1273,6 +1273,7 @@ class ObstacleController:
                 old = est_obs.get(n)
                 jump = ocfg.jump_passed_m if (n in passed and ocfg.jump_passed_m is not None) else ocfg.jump_m
                 is_jump = old is not None and np.linalg.norm((new - old)[:2]) > jump
+                occluded = self.occluded.get(n, False)  # the arm overlaps its blob in this perception
                 if ocfg.retreat_m is not None and self.checker is not None and (
                         ocfg.retreat_passed or n not in passed) and (
                         ocfg.retreat_in_descent or approach != "descent") and (
@@ -1285,16 +1286,15 @@ class ObstacleController:
                                                              robot.joints("hand"))
                     if n in retreat_from:
                         retreat_from[n] = (self.cylinder(n, new), d_r, link_r, pt_r)
-                    elif d_r < ocfg.retreat_m and not (
-                            self.occluded.get(n, False) and ocfg.retreat_occluded_max is not None
-                            and retreat_occluded.get(n, 0) >= ocfg.retreat_occluded_max):
+                    elif d_r < ocfg.retreat_m and not (occluded and ocfg.retreat_occluded_max is not None
+                                                       and retreat_occluded.get(n, 0) >= ocfg.retreat_occluded_max):
                         retreat_from[n], retreat_left = (self.cylinder(n, new), d_r, link_r, pt_r), ocfg.retreat_cycles
                         retreat_spent.add(n)
-                        if self.occluded.get(n, False):
+                        if occluded:
                             retreat_occluded[n] = retreat_occluded.get(n, 0) + 1
                 if not is_jump:
                     retreat_spent.discard(n)  # the jump was taken (or not seen again): a later one may withdraw
-                if is_jump and ocfg.occluded_jump_cycles is not None and self.occluded.get(n, False):
+                if is_jump and ocfg.occluded_jump_cycles is not None and occluded:
                     # an occluded view: the jump must be confirmed by consecutive occluded detections
                     h = occ_jumps.setdefault(n, [])
                     if h and np.linalg.norm((new - h[-1])[:2]) > 0.5 * ocfg.jump_m:
